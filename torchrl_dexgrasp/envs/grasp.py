@@ -1,0 +1,364 @@
+"""``DexGraspEnv``: N floating Shadow Hands grasping and lifting objects, natively batched.
+
+All N simulations run in one process on MuJoCo's C thread pool
+(:class:`~torchrl_dexgrasp.sim.physics.BatchedPhysics`); each env can show a different task
+(object, scale, resting-pose pool), re-assigned between episodes without rebuilding.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Binary, Bounded, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from torchrl_dexgrasp.envs.observations import GOAL_KEY, OBJECT_KEYS, ROBOT_KEYS
+from torchrl_dexgrasp.envs.rewards import SUCCESS_TOLERANCE, make_reward, object_at_target
+from torchrl_dexgrasp.objects.builtin import Task, builtin_tasks
+from torchrl_dexgrasp.sim.physics import BatchedPhysics
+from torchrl_dexgrasp.sim.scene import GraspScene, ObjectAsset, SceneConfig
+
+logger = logging.getLogger(__name__)
+
+ACTION_DIM = 24
+#: Clearance between the lowest point of a spawned object and the table top, metres.
+SPAWN_CLEARANCE = 0.005
+
+#: A task sampler: (env ids [k], per-env generators) -> task ids [k].
+TaskSampler = Callable[[np.ndarray, Sequence[np.random.Generator]], np.ndarray]
+
+
+def default_tasks(scale: float = 0.10) -> list[Task]:
+    """The built-in tasks: box, cube, cylinder, sphere, capsule and ellipsoid at ``scale``."""
+    return builtin_tasks(scale=scale)
+
+
+def scene_for_tasks(tasks: Sequence[Task], config: SceneConfig | None = None) -> GraspScene:
+    """A scene whose object catalogue holds one asset per task."""
+    config = config or SceneConfig(max_parts=max(len(t.parts) for t in tasks))
+    return GraspScene([ObjectAsset(t.name, t.parts) for t in tasks], config)
+
+
+class UniformTaskSampler:
+    """Each reset draws a task uniformly from ``task_ids``, with the env's own generator."""
+
+    def __init__(self, task_ids: Sequence[int]):
+        self.task_ids = np.asarray(task_ids, np.int64)
+        if self.task_ids.size == 0:
+            raise ValueError("the task pool is empty")
+
+    def __call__(self, env_ids: np.ndarray, generators: Sequence[np.random.Generator]) -> np.ndarray:
+        return np.array([self.task_ids[generators[i].integers(len(self.task_ids))] for i in env_ids], np.int64)
+
+
+class FixedTaskSampler:
+    """Env ``i`` always runs ``task_ids[i % len(task_ids)]`` (contiguous blocks if ``blocks``)."""
+
+    def __init__(self, task_ids: Sequence[int], num_envs: int, blocks: bool = False):
+        task_ids = np.asarray(task_ids, np.int64)
+        if task_ids.size == 0:
+            raise ValueError("the task list is empty")
+        idx = np.arange(num_envs)
+        self.assignment = task_ids[idx * len(task_ids) // num_envs] if blocks else task_ids[idx % len(task_ids)]
+
+    def __call__(self, env_ids: np.ndarray, generators: Sequence[np.random.Generator]) -> np.ndarray:
+        return self.assignment[env_ids]
+
+
+class DexGraspEnv(EnvBase):
+    """Grasp an object on a table with a floating Shadow Hand and lift it to a target point.
+
+    Action ``[N, 24]`` in [-1, 1]: ``a[:, 0:3]`` root force along world x, y, z, ``a[:, 3:6]``
+    root torque about the root hinges, ``a[:, 6:24]`` the 18 finger position targets mapped
+    linearly onto the actuators' ranges. Observation: separate keys under ``"robot"`` and
+    ``"object"`` plus ``"goal_rel_pos"`` (see :mod:`~torchrl_dexgrasp.envs.observations`);
+    :func:`~torchrl_dexgrasp.envs.observations.state_observation` concatenates them.
+    Episodes end by truncation only, after ``episode_length`` control steps, or when a
+    simulation diverges (``("info", "sim_unstable")``).
+
+    Per-step info under ``"info"``: each reward component, ``success`` (the object reached
+    the target at some step of this episode, the reference code's test), ``success_held``
+    (the object is at the target now; read at the last step of an episode, this is the
+    paper's test), ``sim_unstable``, ``task_id``.
+
+    Args:
+        tasks: the task catalogue; defaults to :func:`default_tasks`.
+        num_envs: N.
+        reward: reward preset, ``"paper"`` or ``"reference"``.
+        episode_length: control steps per episode (200).
+        scene_config: physical constants of the scene.
+        nthread: MuJoCo threads (0: all CPUs).
+        obs_clip: observations are clipped to +-this (5, as the paper).
+        task_sampler: how each reset picks a task; uniform over all tasks by default.
+        nan_action: ``"raise"`` (default) rejects NaN/Inf actions with a ``ValueError``;
+            ``"zero"`` replaces them by 0 and counts them in ``num_bad_actions``.
+        device: torch device of the outputs (the physics runs on CPU).
+        seed: seed of the per-env generators (random if None).
+
+    Examples:
+        >>> env = DexGraspEnv(num_envs=4, seed=0)
+        >>> td = env.rollout(3)
+        >>> td["next", "info", "success"].shape
+        torch.Size([4, 3, 1])
+    """
+
+    batch_locked = True
+
+    def __init__(
+        self,
+        tasks: Sequence[Task] | None = None,
+        num_envs: int = 16,
+        *,
+        reward: str = "paper",
+        episode_length: int = 200,
+        scene_config: SceneConfig | None = None,
+        nthread: int = 0,
+        obs_clip: float = 5.0,
+        task_sampler: TaskSampler | None = None,
+        nan_action: str = "raise",
+        device: torch.device | str = "cpu",
+        seed: int | None = None,
+    ):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if episode_length < 1:
+            raise ValueError(f"episode_length must be >= 1, got {episode_length}")
+        if nan_action not in ("raise", "zero"):
+            raise ValueError(f"nan_action must be 'raise' or 'zero', got {nan_action!r}")
+        super().__init__(device=device, batch_size=torch.Size([num_envs]))
+        self.tasks = list(tasks) if tasks is not None else default_tasks()
+        if not self.tasks:
+            raise ValueError("tasks must not be empty")
+        self.num_envs = num_envs
+        self.episode_length = int(episode_length)
+        self.obs_clip = float(obs_clip)
+        self.nan_action = nan_action
+        self.reward_fn = make_reward(reward)
+        self.scene = scene_for_tasks(self.tasks, scene_config)
+        self.physics = BatchedPhysics(self.scene, num_envs, nthread)
+        self.task_sampler: TaskSampler = task_sampler or UniformTaskSampler(np.arange(len(self.tasks)))
+        self.substeps = self.scene.config.substeps
+
+        sc = self.scene
+        self._lo = sc.finger_ctrlrange[:, 0]
+        self._span = sc.finger_ctrlrange[:, 1] - sc.finger_ctrlrange[:, 0]
+        self._jlo = sc.finger_range[:, 0]
+        self._jspan = sc.finger_range[:, 1] - sc.finger_range[:, 0]
+        self._ctrl_order = np.concatenate([sc.root_actuators, sc.finger_actuators])
+        self._lowest = {}  # (task, pose) -> lowest point of the posed object
+
+        self.task_of = np.zeros(num_envs, np.int64)
+        self.step_count = np.zeros(num_envs, np.int64)
+        self.prev_action = np.zeros((num_envs, ACTION_DIM), np.float64)
+        self.success = np.zeros(num_envs, bool)
+        self.num_unstable = 0
+        self.num_bad_actions = 0
+        self._generators: list[np.random.Generator] = []
+        self._make_specs()
+        self._set_seed(seed)
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self) -> None:
+        n = self.batch_size
+        f32 = torch.float32
+        robot = Composite({k: Unbounded((*n, d), dtype=f32) for k, (d, _) in ROBOT_KEYS.items()}, shape=n)
+        obj = Composite({k: Unbounded((*n, d), dtype=f32) for k, (d, _) in OBJECT_KEYS.items()}, shape=n)
+        info = {f"r_{c}": Unbounded((*n, 1), dtype=f32) for c in self.reward_fn.components}
+        for k in ("success", "success_held", "sim_unstable"):
+            info[k] = Binary(n=1, shape=(*n, 1), dtype=torch.bool)
+        info["task_id"] = Unbounded((*n, 1), dtype=torch.int64)
+        self.observation_spec = Composite(
+            robot=robot, object=obj, **{GOAL_KEY: Unbounded((*n, 3), dtype=f32)},
+            info=Composite(info, shape=n), shape=n,
+        )  # fmt: skip
+        self.action_spec = Bounded(-1.0, 1.0, (*n, ACTION_DIM), dtype=f32)
+        self.reward_spec = Unbounded((*n, 1), dtype=f32)
+        self.full_done_spec = Composite(
+            done=Binary(n=1, shape=(*n, 1), dtype=torch.bool),
+            terminated=Binary(n=1, shape=(*n, 1), dtype=torch.bool),
+            truncated=Binary(n=1, shape=(*n, 1), dtype=torch.bool),
+            shape=n,
+        )
+
+    # ------------------------------------------------------------------ tasks
+    def set_tasks(self, task_ids: Sequence[int], mode: str = "uniform") -> None:
+        """Change which tasks the envs run from their next reset on (no rebuild).
+
+        Args:
+            task_ids: indices into ``self.tasks``.
+            mode: ``"uniform"`` draws a task per reset from ``task_ids``; ``"fixed"`` pins
+                env ``i`` to ``task_ids[i % len(task_ids)]``; ``"blocks"`` to contiguous
+                blocks of envs per task, as the reference code assigns objects.
+        """
+        task_ids = np.asarray(task_ids, np.int64).reshape(-1)
+        if task_ids.size and (task_ids.min() < 0 or task_ids.max() >= len(self.tasks)):
+            raise ValueError(f"task ids must lie in [0, {len(self.tasks)})")
+        if mode == "uniform":
+            self.task_sampler = UniformTaskSampler(task_ids)
+        elif mode in ("fixed", "blocks"):
+            self.task_sampler = FixedTaskSampler(task_ids, self.num_envs, blocks=mode == "blocks")
+        else:
+            raise ValueError(f"mode must be 'uniform', 'fixed' or 'blocks', got {mode!r}")
+
+    # ------------------------------------------------------------------ seeding
+    def _set_seed(self, seed: int | None) -> None:
+        root = np.random.SeedSequence(seed)
+        self._generators = [np.random.default_rng(s) for s in root.spawn(self.num_envs)]
+
+    # ------------------------------------------------------------------ reset
+    def _spawn_height(self, task: int, pose: int, quat: np.ndarray) -> float:
+        key = (task, pose)
+        if key not in self._lowest:  # a yaw about z leaves the lowest point where it is
+            self._lowest[key] = self.scene.object_lowest_point(task, quat)
+        return max(self.scene.config.object_spawn_height, SPAWN_CLEARANCE - self._lowest[key])
+
+    def _reset_sims(self, ids: np.ndarray) -> None:
+        new_tasks = self.task_sampler(ids, self._generators)
+        changed = self.physics.object_of[ids] != new_tasks
+        if changed.any():
+            self.physics.set_objects(ids[changed], new_tasks[changed])
+        self.task_of[ids] = new_tasks
+        self.physics.reset(ids)
+        qpos = self.physics.qpos
+        adr = self.scene.object_qpos
+        for i, task in zip(ids, new_tasks):
+            gen = self._generators[i]
+            rest = self.tasks[task].rest_quats
+            pose = int(gen.integers(len(rest)))
+            yaw = gen.uniform(-np.pi, np.pi)
+            qyaw = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+            quat = _quat_mul(qyaw, rest[pose])
+            qpos[i, adr : adr + 3] = (0.0, 0.0, self._spawn_height(int(task), pose, rest[pose]))
+            qpos[i, adr + 3 : adr + 7] = quat
+        self.physics.forward(ids)
+        self.step_count[ids] = 0
+        self.prev_action[ids] = 0.0
+        self.success[ids] = False
+
+    def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict["_reset"].reshape(self.num_envs).cpu().numpy()
+            ids = np.flatnonzero(mask)
+        else:
+            ids = np.arange(self.num_envs)
+        if len(ids):
+            self._reset_sims(ids)
+        zeros = np.zeros(self.num_envs, bool)
+        return self._observe(np.zeros(self.num_envs), zeros, zeros, reset=True)
+
+    # ------------------------------------------------------------------ step
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action").detach().to("cpu", torch.float64).numpy()
+        bad = ~np.isfinite(action).all(axis=1)
+        if bad.any():
+            if self.nan_action == "raise":
+                raise ValueError(
+                    f"non-finite action in envs {np.flatnonzero(bad)[:10].tolist()}; "
+                    "pass nan_action='zero' to DexGraspEnv to replace them by 0 instead"
+                )
+            self.num_bad_actions += int(bad.sum())
+            action = np.where(np.isfinite(action), action, 0.0)
+        action = np.clip(action, -1.0, 1.0)
+        ctrl = np.concatenate([action[:, :6], self._lo + 0.5 * (action[:, 6:] + 1.0) * self._span], axis=1)
+        self.physics.ctrl[:, self._ctrl_order] = ctrl
+        unstable = self.physics.step(self.substeps)
+        self.prev_action[:] = action
+        self.step_count += 1
+        if unstable.any():
+            self.num_unstable += int(unstable.sum())
+            logger.warning("%d simulations diverged and are truncated", int(unstable.sum()))
+        truncated = (self.step_count >= self.episode_length) | unstable
+        return self._observe(action[:, 2], truncated, unstable)
+
+    # ------------------------------------------------------------------ observation
+    def _observe(self, a_z: np.ndarray, truncated: np.ndarray, unstable: np.ndarray,
+                 reset: bool = False) -> TensorDictBase:  # fmt: skip
+        sc, ph, n = self.scene, self.physics, self.num_envs
+        sd = ph.sensordata
+        tip_kin = sd[:, sc.sensor_tip_kinematics : sc.sensor_tip_kinematics + 65].reshape(n, 5, 13)
+        tip_wrench = sd[:, sc.sensor_tip_wrench : sc.sensor_tip_wrench + 30].reshape(n, 5, 6)
+        obj_vel = sd[:, sc.sensor_object_vel : sc.sensor_object_vel + 6]
+        tips = tip_kin[:, :, 0:3]
+        obj_pos = ph.xpos[:, sc.object_body]
+        palm = ph.site_xpos[:, sc.palm_site]
+        qpos = ph.qpos
+        robot = {
+            "joint_pos": 2.0 * (qpos[:, sc.finger_qpos] - self._jlo) / self._jspan - 1.0,
+            "joint_vel": ph.qvel[:, sc.finger_dof],
+            "joint_force": ph.qfrc_actuator[:, sc.finger_dof],
+            "fingertip_pos": tips,
+            "fingertip_quat": tip_kin[:, :, 3:7],
+            "fingertip_linvel": tip_kin[:, :, 7:10],
+            "fingertip_angvel": tip_kin[:, :, 10:13],
+            "fingertip_force": tip_wrench[:, :, 0:3],
+            "fingertip_torque": tip_wrench[:, :, 3:6],
+            "root_pos": palm,
+            "root_rot": ph.xmat[:, sc.hand_root_body],
+            "prev_action": self.prev_action,
+        }
+        obj = {
+            "pos": obj_pos,
+            "rot": ph.xmat[:, sc.object_body],
+            "linvel": obj_vel[:, 0:3],
+            "angvel": obj_vel[:, 3:6],
+        }
+        clip = self.obs_clip
+        out = {
+            "robot": {k: self._tensor(v, ROBOT_KEYS[k][1], clip) for k, v in robot.items()},
+            "object": {k: self._tensor(v, OBJECT_KEYS[k][1], clip) for k, v in obj.items()},
+            GOAL_KEY: self._tensor(sc.target - obj_pos, 1.0, clip),
+        }
+        held = object_at_target(obj_pos, sc.target, SUCCESS_TOLERANCE) & ~unstable
+        if reset:
+            parts = {c: np.zeros(n) for c in self.reward_fn.components}
+            reward = np.zeros(n)
+        else:
+            parts = self.reward_fn(obj_pos, tips, palm, sc.target, a_z)
+            reward = sum(parts.values())
+            # a diverged simulation's state is the model default: it earns nothing
+            reward = np.where(unstable, 0.0, reward)
+            self.success |= held
+        info = {f"r_{c}": self._column(np.where(unstable, 0.0, v), torch.float32) for c, v in parts.items()}
+        info["success"] = self._column(self.success, torch.bool)
+        info["success_held"] = self._column(held, torch.bool)
+        info["sim_unstable"] = self._column(unstable, torch.bool)
+        info["task_id"] = self._column(self.task_of, torch.int64)
+        out["info"] = info
+        trunc = self._column(truncated, torch.bool)
+        if not reset:
+            out["reward"] = self._column(reward, torch.float32)
+        out["done"] = trunc.clone()
+        out["terminated"] = torch.zeros_like(trunc)
+        out["truncated"] = trunc
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+
+    def _tensor(self, value: np.ndarray, scale: float, clip: float) -> torch.Tensor:
+        value = np.asarray(value, np.float64).reshape(self.num_envs, -1)
+        if scale != 1.0:
+            value = value * scale
+        value = np.clip(np.nan_to_num(value, nan=0.0, posinf=clip, neginf=-clip), -clip, clip)
+        return torch.from_numpy(value.astype(np.float32)).to(self.device)
+
+    def _column(self, value: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
+        return torch.as_tensor(np.asarray(value).reshape(self.num_envs, 1).copy(), dtype=dtype, device=self.device)
+
+    # ------------------------------------------------------------------ helpers
+    def __repr__(self) -> str:
+        return (f"DexGraspEnv(num_envs={self.num_envs}, tasks={len(self.tasks)}, "
+                f"reward={self.reward_fn.name!r}, nthread={self.physics.nthread})")  # fmt: skip
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of (w, x, y, z) quaternions."""
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+    ])  # fmt: skip

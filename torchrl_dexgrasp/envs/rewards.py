@@ -1,0 +1,100 @@
+"""Grasp-and-lift rewards and the success test, vectorised over environments (numpy).
+
+Two named presets:
+
+* ``"paper"``: equations 4-7 of the UniDexGrasp++ supplementary,
+  ``r = r_reach + r_lift + r_move`` with
+  ``r_reach = -w_r * sum_i |x_tip_i - x_obj|``,
+  ``f = [sum_i |x_tip_i - x_obj| < lambda_f1] + [d_obj > lambda_0]``,
+  ``r_lift = w_l (1 + a_z)`` if ``f == 2``,
+  ``r_move = -w_m d_obj + [d_obj < lambda_0] / (1 + w_b d_obj)``.
+* ``"reference"``: what the released reference code computes (method.md 3.1): a palm
+  distance term, capped distances, the ``+0.9`` offset on the move term, which is given only
+  when the hand is grasp-ready, and a lift term gated by a height threshold.
+
+Heights are relative to the table top (z = 0 in the scene frame): the reference's
+``z >= 0.63`` and ``z >= 0.80`` with a table top at 0.6 become 0.03 and 0.20 here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+#: Success tolerance on the object-to-target distance, metres (reference and paper).
+SUCCESS_TOLERANCE = 0.05
+
+
+@dataclasses.dataclass(frozen=True)
+class PaperReward:
+    """Supplementary eq. 4-7, with the reference code's lambda_f1 and lambda_0."""
+
+    w_reach: float = 0.5
+    w_lift: float = 0.1
+    w_move: float = 2.0
+    w_bonus: float = 10.0
+    lambda_f1: float = 0.6  # on the sum of the five fingertip distances
+    lambda_0: float = 0.05
+
+    name = "paper"
+    components = ("reach", "lift", "move")
+
+    def __call__(self, obj_pos, tips, palm, target, a_z) -> dict[str, np.ndarray]:
+        d_fing = np.linalg.norm(tips - obj_pos[:, None, :], axis=-1).sum(axis=1)
+        d_obj = np.linalg.norm(target - obj_pos, axis=-1)
+        flag = (d_fing < self.lambda_f1).astype(np.int8) + (d_obj > self.lambda_0)
+        reach = -self.w_reach * d_fing
+        lift = np.where(flag == 2, self.w_lift * (1.0 + a_z), 0.0)
+        near = d_obj < self.lambda_0
+        move = -self.w_move * d_obj + np.where(near, 1.0 / (1.0 + self.w_bonus * d_obj), 0.0)
+        return {"reach": reach, "lift": lift, "move": move}
+
+
+@dataclasses.dataclass(frozen=True)
+class ReferenceReward:
+    """``compute_hand_reward`` of the released reference code, non-goal-conditioned."""
+
+    w_fing: float = 0.5
+    w_palm: float = 1.0
+    fing_cap: float = 3.0
+    palm_cap: float = 0.5
+    fing_ready: float = 0.6
+    palm_ready: float = 0.12
+    lift_height: float = 0.03  # above the table top (reference: 0.63 with the top at 0.6)
+    high_height: float = 0.20  # above the table top (reference: 0.80)
+    move_offset: float = 0.9
+    w_move: float = 2.0
+    w_bonus: float = 10.0
+    bonus_dist: float = 0.05
+
+    name = "reference"
+    components = ("reach", "palm", "lift", "move", "bonus")
+
+    def __call__(self, obj_pos, tips, palm, target, a_z) -> dict[str, np.ndarray]:
+        d_fing = np.minimum(np.linalg.norm(tips - obj_pos[:, None, :], axis=-1).sum(axis=1), self.fing_cap)
+        d_palm = np.minimum(np.linalg.norm(palm - obj_pos, axis=-1), self.palm_cap)
+        d_goal = np.linalg.norm(target - obj_pos, axis=-1)
+        ready = (d_fing <= self.fing_ready) & (d_palm <= self.palm_ready)
+        z = obj_pos[:, 2]
+        lift = np.where(ready & (z >= self.lift_height), 0.1 + 0.1 * a_z, 0.0)
+        lift = np.where(ready & (z >= self.high_height), 0.2, lift)
+        move = np.where(ready, self.move_offset - self.w_move * d_goal, 0.0)
+        bonus = np.where(ready & (d_goal <= self.bonus_dist), 1.0 / (1.0 + self.w_bonus * d_goal), 0.0)
+        return {"reach": -self.w_fing * d_fing, "palm": -self.w_palm * d_palm, "lift": lift,
+                "move": move, "bonus": bonus}  # fmt: skip
+
+
+REWARDS = {"paper": PaperReward, "reference": ReferenceReward}
+
+
+def make_reward(name: str):
+    """The reward preset ``name`` (``"paper"`` or ``"reference"``)."""
+    if name not in REWARDS:
+        raise ValueError(f"unknown reward preset {name!r}; choose from {sorted(REWARDS)}")
+    return REWARDS[name]()
+
+
+def object_at_target(obj_pos: np.ndarray, target: np.ndarray, tol: float = SUCCESS_TOLERANCE) -> np.ndarray:
+    """Whether each object's origin lies within ``tol`` metres of the target."""
+    return np.linalg.norm(target - obj_pos, axis=-1) <= tol

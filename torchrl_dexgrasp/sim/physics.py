@@ -1,0 +1,157 @@
+"""N simulations of one :class:`GraspScene` on MuJoCo's C thread pool (``mujoco.batch``).
+
+All N simulations live in one ``mujoco.batch.Batch``: each call runs on ``nthread`` C threads
+and releases the GIL. Simulation ``i`` can show any object of the scene's catalogue; the
+object slot's model fields are written per simulation (``Batch.expand``), which
+``tests/sim/test_physics.py`` shows to be bit-identical to a model compiled for that object.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+
+import mujoco
+import mujoco.batch
+import numpy as np
+
+from torchrl_dexgrasp.sim.scene import GraspScene
+
+logger = logging.getLogger(__name__)
+
+_UNSTABLE_WARNINGS = np.array(
+    [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                      mujoco.mjtWarning.mjWARN_BADQACC)]  # fmt: skip
+)
+#: Above this speed (m/s or rad/s on any dof) a simulation counts as diverged even when
+#: MuJoCo did not flag it; nothing in this scene moves that fast.
+MAX_QVEL = 1e3
+
+# Object-slot model fields written per simulation, and whether set_const overwrites them
+# (those are written again after it).
+_OBJECT_FIELDS = ("geom_dataid", "geom_size", "geom_aabb", "geom_pos", "geom_quat", "geom_sameframe",
+                  "body_mass", "body_inertia", "body_ipos", "body_iquat", "body_simple",
+                  "body_sameframe", "bvh_aabb")  # fmt: skip
+_AFTER_SETCONST = ("geom_rbound", "dof_length")
+
+
+class BatchedPhysics:
+    """N persistent simulations of a scene, with per-simulation objects and fault detection.
+
+    Args:
+        scene: the compiled scene.
+        nsim: number of simulations.
+        nthread: C threads (0: all CPUs).
+
+    Attributes:
+        qpos, qvel, ctrl: live ``(nsim, ...)`` state arrays.
+        xpos, xmat, site_xpos, site_xmat, sensordata, qfrc_actuator: derived arrays, current
+            after every :meth:`step` for positions and velocities; force-type values
+            describe the last substep.
+
+    Examples:
+        >>> from torchrl_dexgrasp.envs.grasp import default_tasks
+        >>> from torchrl_dexgrasp.envs.grasp import scene_for_tasks
+        >>> phys = BatchedPhysics(scene_for_tasks(default_tasks()[:2]), nsim=4, nthread=1)
+        >>> phys.set_objects(np.arange(4), np.array([0, 1, 0, 1]))
+        >>> phys.step(2)
+    """
+
+    def __init__(self, scene: GraspScene, nsim: int, nthread: int = 0):
+        if nsim < 1:
+            raise ValueError(f"nsim must be >= 1, got {nsim}")
+        self.scene = scene
+        self.nsim = int(nsim)
+        # persistent: derived fields then reflect each simulation, and stage VEL is free
+        self.batch = mujoco.batch.Batch(scene.model, self.nsim, nthread, persistent=True)
+        b = self.batch
+        for name in ("qpos", "qvel", "ctrl", "xpos", "xmat", "site_xpos", "site_xmat", "sensordata",
+                     "qfrc_actuator"):  # fmt: skip
+            setattr(self, name, b.bind(name))
+        self._fields = {name: b.expand(name) for name in _OBJECT_FIELDS + _AFTER_SETCONST}
+        self._warnings_seen = np.zeros(self.nsim, np.int64)
+        self.object_of = np.zeros(self.nsim, np.int64)
+        self._object_cache: dict[int, dict[str, np.ndarray]] = {}
+        self.set_objects(np.arange(self.nsim), np.zeros(self.nsim, np.int64))
+
+    @property
+    def nthread(self) -> int:
+        return self.batch.nthread
+
+    # ---------------------------------------------------------------- objects
+    def _object_values(self, obj: int) -> dict[str, np.ndarray]:
+        if obj not in self._object_cache:
+            self._object_cache[obj] = self.scene.object_fields(obj)
+        return self._object_cache[obj]
+
+    def set_objects(self, ids: Sequence[int], objects: Sequence[int]) -> None:
+        """Show ``scene.objects[objects[k]]`` in simulation ``ids[k]`` (no recompilation)."""
+        ids = np.asarray(ids, np.int64).reshape(-1)
+        objects = np.asarray(objects, np.int64).reshape(-1)
+        if ids.shape != objects.shape:
+            raise ValueError("ids and objects must have the same length")
+        if len(objects) and (objects.min() < 0 or objects.max() >= len(self.scene.objects)):
+            raise ValueError(f"object index out of range [0, {len(self.scene.objects)})")
+        sc = self.scene
+        geoms, body, dof = sc.object_geoms, sc.object_body, sc.object_dof
+        bvh = slice(int(sc.model.body_bvhadr[body]), int(sc.model.body_bvhadr[body] + sc.model.body_bvhnum[body]))
+        f = self._fields
+
+        def write(sim: int, values: dict[str, np.ndarray], names: Sequence[str]) -> None:
+            for name in names:
+                if name.startswith("geom_"):
+                    f[name][sim, geoms] = values[name]
+                elif name.startswith("body_"):
+                    f[name][sim, body] = values[name]
+                elif name == "bvh_aabb":
+                    f[name][sim, bvh] = values[name]
+                else:  # dof_length
+                    f[name][sim, dof : dof + 6] = values[name]
+
+        for sim, obj in zip(ids, objects):
+            write(int(sim), self._object_values(int(obj)), _OBJECT_FIELDS)
+        if len(ids):
+            self.batch.set_const(ids)
+            for sim, obj in zip(ids, objects):
+                write(int(sim), self._object_values(int(obj)), _AFTER_SETCONST)
+        self.object_of[ids] = objects
+
+    # ---------------------------------------------------------------- stepping
+    def reset(self, ids: Sequence[int] | None = None) -> None:
+        """Reset simulations to the model's defaults (no forward pass: write state, then :meth:`forward`)."""
+        self.batch.reset(ids, stage=int(mujoco.mjtStage.mjSTAGE_NONE))
+
+    def forward(self, ids: Sequence[int] | None = None) -> None:
+        """Recompute every derived field of ``ids`` from their state."""
+        self.batch.forward(ids)
+
+    def step(self, nstep: int) -> np.ndarray:
+        """Advance all simulations by ``nstep`` substeps.
+
+        Returns:
+            A bool ``(nsim,)`` mask of simulations that diverged during the call: MuJoCo
+            flagged NaN/Inf/huge qpos, qvel or qacc (it then resets them to the model's
+            defaults by itself), raised an error, or left non-finite or absurd state.
+            Their state is meaningless until they are reset.
+        """
+        failed = np.zeros(self.nsim, bool)
+        try:
+            self.batch.step(nstep=nstep, stage=int(mujoco.mjtStage.mjSTAGE_VEL))
+        except mujoco.batch.SimulationError as err:
+            logger.warning("%s", err)
+            failed[err.ids] = True
+        counts = self.batch.warning[:, _UNSTABLE_WARNINGS, 1].sum(axis=1)
+        failed |= counts != self._warnings_seen
+        self._warnings_seen = counts.astype(np.int64)
+        failed |= ~np.isfinite(self.qpos).all(axis=1)
+        failed |= ~(np.abs(self.qvel) < MAX_QVEL).all(axis=1)  # also catches NaN
+        return failed
+
+    # ---------------------------------------------------------------- views
+    def get_model(self, sim: int) -> mujoco.MjModel:
+        """Simulation ``sim``'s model (with its object), e.g. for rendering."""
+        return self.batch.get_model(sim)
+
+    def get_data(self, sim: int) -> mujoco.MjData:
+        """Simulation ``sim``'s full ``MjData``."""
+        return self.batch.get_data(sim)
