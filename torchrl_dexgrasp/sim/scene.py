@@ -103,6 +103,8 @@ class SceneConfig:
         object_density: kg/m^3 (reference: 500).
         friction: sliding friction of table and object (reference: 1.0).
         max_parts: collision geoms in the object slot (convex parts per object).
+        finger_gain: factor on the finger actuators' position gain kp (1 in the hand model).
+        finger_force: factor on the finger actuators' force limits.
         workspace: half extent of the box the root may move in, metres, beyond which the
             slides stop (a joint limit; the reference has none, a runaway hand is useless).
     """
@@ -120,6 +122,8 @@ class SceneConfig:
     friction: float = 1.0
     max_parts: int = 1
     workspace: float = 0.6
+    finger_gain: float = 1.0
+    finger_force: float = 1.0
 
 
 def look_at_quat(pos: Sequence[float], target: Sequence[float]) -> np.ndarray:
@@ -271,6 +275,14 @@ class GraspScene:
         offset = -rot.reshape(3, 3) @ np.asarray(PALM_CENTRE_LOCAL)
         frame = root.add_frame(pos=offset.tolist(), quat=list(HAND_QUAT))
         frame.attach_body(hand.body(PREFIX + "palm"), HAND_PREFIX, "")
+        for act in spec.actuators:
+            if act.name.startswith(HAND_PREFIX):
+                gain = np.array(act.gainprm)
+                bias = np.array(act.biasprm)
+                gain[0] *= cfg.finger_gain
+                bias[1] *= cfg.finger_gain
+                act.gainprm, act.biasprm = gain.tolist(), bias.tolist()
+                act.forcerange = (np.array(act.forcerange) * cfg.finger_force).tolist()
         for body in spec.bodies:
             if body.name.startswith(HAND_PREFIX):
                 body.gravcomp = 1.0
