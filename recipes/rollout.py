@@ -61,7 +61,8 @@ def main() -> None:
     frames = args.num_envs * steps * args.episodes
     print(f"\n{args.policy} policy, {args.num_envs} envs x {args.episodes} episode(s), {base.physics.nthread} threads")
     print(f"{frames} env-steps in {elapsed:.1f} s: {frames / elapsed:,.0f} env-steps/s "
-          f"({frames * base.substeps / elapsed:,.0f} physics steps/s); mean reward/step {ret / steps / args.episodes:.3f}")  # fmt: skip
+          f"({frames * base.substeps / elapsed:,.0f} physics steps/s); "
+          f"mean reward/step {ret / steps / args.episodes:.3f}")  # fmt: skip
     print(f"{'task':<16}{'episodes':>9}{'reached':>9}{'held':>7}")
     for i, task in enumerate(tasks):
         n = max(count[i].item(), 1)

@@ -150,6 +150,9 @@ class DexGraspEnv(EnvBase):
         self._jspan = sc.finger_range[:, 1] - sc.finger_range[:, 0]
         self._ctrl_order = np.concatenate([sc.root_actuators, sc.finger_actuators])
         self._lowest = {}  # (task, pose) -> lowest point of the posed object
+        specs = [*ROBOT_KEYS.values(), *OBJECT_KEYS.values(), (3, 1.0)]
+        self._obs_dims = [d for d, _ in specs]
+        self._obs_scale = np.concatenate([np.full(d, scale) for d, scale in specs])
 
         self.task_of = np.zeros(num_envs, np.int64)
         self.step_count = np.zeros(num_envs, np.int64)
@@ -306,12 +309,21 @@ class DexGraspEnv(EnvBase):
             "linvel": obj_vel[:, 0:3],
             "angvel": obj_vel[:, 3:6],
         }
+        # one pass over one [N, D] buffer: scale, sanitise, clip, cast; the keys are views of it
+        pieces = [robot[k].reshape(n, -1) for k in ROBOT_KEYS] + [obj[k].reshape(n, -1) for k in OBJECT_KEYS]
+        pieces.append(sc.target - obj_pos)
+        flat = np.concatenate(pieces, axis=1) * self._obs_scale
         clip = self.obs_clip
-        out = {
-            "robot": {k: self._tensor(v, ROBOT_KEYS[k][1], clip) for k, v in robot.items()},
-            "object": {k: self._tensor(v, OBJECT_KEYS[k][1], clip) for k, v in obj.items()},
-            GOAL_KEY: self._tensor(sc.target - obj_pos, 1.0, clip),
-        }
+        np.nan_to_num(flat, copy=False, nan=0.0, posinf=clip, neginf=-clip)
+        np.clip(flat, -clip, clip, out=flat)
+        views = torch.from_numpy(flat.astype(np.float32)).to(self.device).split(self._obs_dims, dim=1)
+        names = [("robot", k) for k in ROBOT_KEYS] + [("object", k) for k in OBJECT_KEYS] + [GOAL_KEY]
+        out = {"robot": {}, "object": {}}
+        for name, view in zip(names, views):
+            if isinstance(name, tuple):
+                out[name[0]][name[1]] = view
+            else:
+                out[name] = view
         held = object_at_target(obj_pos, sc.target, SUCCESS_TOLERANCE) & ~unstable
         if reset:
             parts = {c: np.zeros(n) for c in self.reward_fn.components}
@@ -335,13 +347,6 @@ class DexGraspEnv(EnvBase):
         out["terminated"] = torch.zeros_like(trunc)
         out["truncated"] = trunc
         return TensorDict(out, batch_size=self.batch_size, device=self.device)
-
-    def _tensor(self, value: np.ndarray, scale: float, clip: float) -> torch.Tensor:
-        value = np.asarray(value, np.float64).reshape(self.num_envs, -1)
-        if scale != 1.0:
-            value = value * scale
-        value = np.clip(np.nan_to_num(value, nan=0.0, posinf=clip, neginf=-clip), -clip, clip)
-        return torch.from_numpy(value.astype(np.float32)).to(self.device)
 
     def _column(self, value: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
         return torch.as_tensor(np.asarray(value).reshape(self.num_envs, 1).copy(), dtype=dtype, device=self.device)

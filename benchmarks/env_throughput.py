@@ -1,0 +1,191 @@
+"""Env-steps/s of DexGraspEnv under random actions, side by side with raw mujoco.batch stepping
+of the same model and substeps, and with gymnasium-robotics' HandManipulateBlock-v1 through
+torchrl's GymEnv; also compared per simulated second.
+
+    python benchmarks/env_throughput.py            # N in {64, 256, 1024}, writes results/env_throughput.json
+    python benchmarks/env_throughput.py --quick    # a short smoke run (N in {16, 64}), not saved
+
+Configurations are interleaved over ``--rounds`` rounds and the median is reported, because
+the machine is shared and noisy; ratios are taken within a round.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import mujoco
+import mujoco.batch
+import numpy as np
+import torch
+from _meta import run_metadata
+
+from torchrl_dexgrasp.envs import DexGraspEnv
+from torchrl_dexgrasp.sim.physics import _AFTER_SETCONST, _OBJECT_FIELDS
+
+RESULTS = Path(__file__).parent / "results"
+
+
+def bench_env(env: DexGraspEnv, steps: int, gen: torch.Generator) -> float:
+    td = env.reset()
+    for _ in range(3):  # warm up
+        td["action"] = torch.rand(env.num_envs, 24, generator=gen) * 2 - 1
+        _, td = env.step_and_maybe_reset(td)
+    start = time.perf_counter()
+    for _ in range(steps):
+        td["action"] = torch.rand(env.num_envs, 24, generator=gen) * 2 - 1
+        _, td = env.step_and_maybe_reset(td)
+    return env.num_envs * steps / (time.perf_counter() - start)
+
+
+def bench_raw(env: DexGraspEnv, steps: int, rng: np.random.Generator) -> float:
+    """Raw physics: the same model, objects, start states and substeps in a plain Batch (not
+    persistent, no derived field computed after the step), random controls, nothing else."""
+    model = env.scene.model
+    env.reset()
+    batch = mujoco.batch.Batch(model, env.num_envs, env.physics.nthread)
+    for name in _OBJECT_FIELDS:
+        batch.expand(name)[:] = env.physics.batch.expanded(name)
+    batch.set_const()
+    for name in _AFTER_SETCONST:
+        batch.expand(name)[:] = env.physics.batch.expanded(name)
+    batch.reset()
+    batch.bind("qpos")[:] = env.physics.qpos
+    ctrl = batch.bind("ctrl")
+    lo, hi = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
+    actions = rng.uniform(lo, hi, (steps + 3, env.num_envs, model.nu))
+    for k in range(3):
+        ctrl[:] = actions[k]
+        batch.step(nstep=env.substeps)
+    start = time.perf_counter()
+    for k in range(3, steps + 3):
+        ctrl[:] = actions[k]
+        batch.step(nstep=env.substeps)
+    return env.num_envs * steps / (time.perf_counter() - start)
+
+
+def _patch_gymnasium_robotics_joint_helpers() -> None:
+    """gymnasium-robotics 1.4.2's joint qpos/qvel helpers assert ``np.int32 in (mjtJoint, ...)``,
+    which is False under mujoco 4 (its enums no longer compare inside a tuple), so every
+    Shadow Hand env fails at reset. Replace them by equivalents that compare ints."""
+    from gymnasium_robotics.utils import mujoco_utils
+
+    ndims = {int(mujoco.mjtJoint.mjJNT_FREE): (7, 6), int(mujoco.mjtJoint.mjJNT_BALL): (4, 3)}
+
+    def span(model, name, vel):
+        joint = model.joint(name)
+        qdim, vdim = ndims.get(int(model.jnt_type[joint.id]), (1, 1))
+        start = int(model.jnt_dofadr[joint.id] if vel else model.jnt_qposadr[joint.id])
+        return slice(start, start + (vdim if vel else qdim))
+
+    def get_qpos(model, data, name):
+        return data.qpos[span(model, name, False)].copy()
+
+    def get_qvel(model, data, name):
+        return data.qvel[span(model, name, True)].copy()
+
+    def set_qpos(model, data, name, value):
+        data.qpos[span(model, name, False)] = value
+
+    def set_qvel(model, data, name, value):
+        data.qvel[span(model, name, True)] = value
+
+    mujoco_utils.get_joint_qpos, mujoco_utils.get_joint_qvel = get_qpos, get_qvel
+    mujoco_utils.set_joint_qpos, mujoco_utils.set_joint_qvel = set_qpos, set_qvel
+
+
+def bench_gym(steps: int) -> tuple[float, float] | None:
+    """HandManipulateBlock-v1 through torchrl's GymEnv: (env-steps/s, simulated s per step)."""
+    try:
+        import gymnasium as gym
+        import gymnasium_robotics
+        from torchrl.envs import GymEnv
+    except ImportError:
+        return None
+    gym.register_envs(gymnasium_robotics)
+    _patch_gymnasium_robotics_joint_helpers()
+    env = GymEnv("HandManipulateBlock-v1")
+    dt = float(env._env.unwrapped.dt)
+    td = env.reset()
+    for _ in range(3):
+        _, td = env.step_and_maybe_reset(env.rand_action(td))
+    start = time.perf_counter()
+    for _ in range(steps):
+        _, td = env.step_and_maybe_reset(env.rand_action(td))
+    rate = steps / (time.perf_counter() - start)
+    env.close()
+    return rate, dt
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--sizes", type=int, nargs="+", default=[64, 256, 1024])
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--frames", type=int, default=20_000, help="env-steps per measurement")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--quick", action="store_true")
+    args = parser.parse_args()
+    if args.quick:
+        args.sizes, args.rounds, args.frames = [16, 64], 1, 2_000
+    torch.set_num_threads(1)
+    gen = torch.Generator().manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+
+    envs = {n: DexGraspEnv(num_envs=n, seed=args.seed) for n in args.sizes}
+    control_dt = envs[args.sizes[0]].scene.config.timestep * envs[args.sizes[0]].substeps
+    runs: dict[str, list[float]] = {}
+    ratios: dict[int, list[float]] = {n: [] for n in args.sizes}
+    for _ in range(args.rounds):
+        for n, env in envs.items():
+            steps = max(10, args.frames // n)
+            ours = bench_env(env, steps, gen)
+            raw = bench_raw(env, steps, rng)
+            runs.setdefault(f"dexgrasp_N{n}", []).append(ours)
+            runs.setdefault(f"raw_batch_N{n}", []).append(raw)
+            ratios[n].append(ours / raw)
+        gym_run = bench_gym(max(200, args.frames // 20))
+        if gym_run is not None:
+            runs.setdefault("gym_block", []).append(gym_run[0])
+            gym_dt = gym_run[1]
+
+    rows = []
+    for n in args.sizes:
+        ours = statistics.median(runs[f"dexgrasp_N{n}"])
+        raw = statistics.median(runs[f"raw_batch_N{n}"])
+        rows.append({"N": n, "dexgrasp_env_steps_per_s": ours, "raw_batch_env_steps_per_s": raw,
+                     "ratio_env_over_raw": statistics.median(ratios[n]),
+                     "dexgrasp_sim_seconds_per_s": ours * control_dt})  # fmt: skip
+    gym = None
+    if "gym_block" in runs:
+        rate = statistics.median(runs["gym_block"])
+        gym = {"env": "HandManipulateBlock-v1 via torchrl GymEnv (1 env)", "env_steps_per_s": rate,
+               "sim_seconds_per_step": gym_dt, "sim_seconds_per_s": rate * gym_dt}  # fmt: skip
+
+    print(f"\nDexGraspEnv vs raw mujoco.batch ({envs[args.sizes[0]].physics.nthread} threads, "
+          f"{envs[args.sizes[0]].substeps} substeps of {envs[args.sizes[0]].scene.config.timestep:.5f} s; "
+          f"median of {args.rounds} rounds)")  # fmt: skip
+    print(f"{'N':>6}{'env steps/s':>14}{'raw steps/s':>14}{'env/raw':>9}{'sim s/s':>10}")
+    for r in rows:
+        print(f"{r['N']:>6}{r['dexgrasp_env_steps_per_s']:>14,.0f}{r['raw_batch_env_steps_per_s']:>14,.0f}"
+              f"{r['ratio_env_over_raw']:>9.2f}{r['dexgrasp_sim_seconds_per_s']:>10.1f}")  # fmt: skip
+    if gym:
+        best = max(rows, key=lambda r: r["dexgrasp_sim_seconds_per_s"])
+        speedup = best["dexgrasp_sim_seconds_per_s"] / gym["sim_seconds_per_s"]
+        print(f"{gym['env']}: {gym['env_steps_per_s']:,.0f} env-steps/s, {gym['sim_seconds_per_s']:.1f} sim s/s "
+              f"(dt {gym['sim_seconds_per_step']} s); DexGraspEnv at N={best['N']} simulates "
+              f"{speedup:.1f}x more seconds per second")  # fmt: skip
+    if not args.quick:
+        RESULTS.mkdir(exist_ok=True)
+        out = {"benchmark": "env_throughput", **run_metadata(args.seed, "default"), "rounds": args.rounds,
+               "frames_per_measurement": args.frames, "policy": "uniform random actions in [-1, 1]",
+               "results": rows, "gym_baseline": gym, "raw_runs": runs}  # fmt: skip
+        path = RESULTS / "env_throughput.json"
+        path.write_text(json.dumps(out, indent=2))
+        print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
