@@ -50,11 +50,14 @@ class BatchedPhysics:
             describe the last substep.
 
     Examples:
-        >>> from torchrl_dexgrasp.envs.grasp import default_tasks
-        >>> from torchrl_dexgrasp.envs.grasp import scene_for_tasks
-        >>> phys = BatchedPhysics(scene_for_tasks(default_tasks()[:2]), nsim=4, nthread=1)
+        >>> from torchrl_dexgrasp.objects.builtin import builtin_tasks
+        >>> from torchrl_dexgrasp.sim.scene import GraspScene, ObjectAsset
+        >>> scene = GraspScene([ObjectAsset(t.name, t.parts) for t in builtin_tasks()[:2]])
+        >>> phys = BatchedPhysics(scene, nsim=4, nthread=1)
         >>> phys.set_objects(np.arange(4), np.array([0, 1, 0, 1]))
-        >>> phys.step(2)
+        >>> phys.reset(); phys.forward()
+        >>> phys.step(2).tolist()  # which simulations diverged
+        [False, False, False, False]
     """
 
     def __init__(self, scene: GraspScene, nsim: int, nthread: int = 0):

@@ -170,8 +170,9 @@ class GraspScene:
             from which the per-object model fields are read.
 
     Examples:
-        >>> from torchrl_dexgrasp.objects.builtin import builtin_assets
-        >>> scene = GraspScene(builtin_assets()[:2])
+        >>> from torchrl_dexgrasp.objects.builtin import builtin_task
+        >>> box = builtin_task("box", 0.06)
+        >>> scene = GraspScene([ObjectAsset(box.name, box.parts)])
         >>> scene.model.nu
         24
     """
@@ -300,8 +301,8 @@ class GraspScene:
             tgt = TOP_CAMERA_TARGET if k == len(CAMERA_POSITIONS) - 1 else CAMERA_TARGET
             world.add_camera(name=f"cam{k}", pos=list(pos), quat=look_at_quat(pos, tgt).tolist(),
                              fovy=45.0)  # fmt: skip
-        world.add_camera(name="overview", pos=[0.45, -0.45, 0.4],
-                         quat=look_at_quat((0.45, -0.45, 0.4), (0, 0, 0.1)).tolist(), fovy=45.0)  # fmt: skip
+        world.add_camera(name="overview", pos=[0.5, -0.5, 0.45],
+                         quat=look_at_quat((0.5, -0.5, 0.45), (0, 0, 0.15)).tolist(), fovy=45.0)  # fmt: skip
 
         # Sensors, in the order the observation reads them.
         for name in FINGERTIP_BODIES:
