@@ -18,7 +18,8 @@ from torchrl.envs import EnvBase
 
 from torchrl_dexgrasp.envs.observations import GOAL_KEY, OBJECT_KEYS, ROBOT_KEYS
 from torchrl_dexgrasp.envs.rewards import SUCCESS_TOLERANCE, make_reward, object_at_target
-from torchrl_dexgrasp.objects.builtin import Task, builtin_tasks
+from torchrl_dexgrasp.objects.builtin import builtin_tasks
+from torchrl_dexgrasp.objects.tasks import Task
 from torchrl_dexgrasp.sim.physics import BatchedPhysics
 from torchrl_dexgrasp.sim.scene import GraspScene, ObjectAsset, SceneConfig
 
@@ -86,7 +87,9 @@ class DexGraspEnv(EnvBase):
     paper's test), ``sim_unstable``, ``task_id``.
 
     Args:
-        tasks: the task catalogue; defaults to :func:`default_tasks`.
+        tasks: the task catalogue (a list of tasks or a
+            :class:`~torchrl_dexgrasp.objects.tasks.TaskSet`, e.g. one split or subset of the
+            procedural benchmark); defaults to :func:`default_tasks`.
         num_envs: N.
         reward: reward preset, ``"paper"`` or ``"reference"``.
         episode_length: control steps per episode (200).
@@ -230,8 +233,8 @@ class DexGraspEnv(EnvBase):
         adr = self.scene.object_qpos
         for i, task in zip(ids, new_tasks):
             gen = self._generators[i]
-            rest = self.tasks[task].rest_quats
-            pose = int(gen.integers(len(rest)))
+            rest, probs = self.tasks[task].rest_quats, self.tasks[task].rest_probs
+            pose = int(gen.choice(len(rest), p=probs)) if probs is not None else int(gen.integers(len(rest)))
             yaw = gen.uniform(-np.pi, np.pi)
             qyaw = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
             quat = _quat_mul(qyaw, rest[pose])

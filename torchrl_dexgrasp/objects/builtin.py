@@ -7,21 +7,11 @@ so ``s`` is the bounding radius in metres (method.md 1.5).
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import trimesh
 
-#: The scales of the reference dataset (bounding radius in metres).
-SCALES: tuple[float, ...] = (0.06, 0.08, 0.10, 0.12, 0.15)
-
-
-def normalise(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
-    """Centre ``mesh`` on its bounding box and scale it into the unit sphere."""
-    mesh = mesh.copy()
-    mesh.apply_translation(-mesh.bounds.mean(axis=0))
-    mesh.apply_scale(1.0 / np.linalg.norm(mesh.vertices, axis=1).max())
-    return mesh
+from torchrl_dexgrasp.objects.meshes import normalise
+from torchrl_dexgrasp.objects.tasks import Task
 
 
 def _quat_about(axis: str, angle: float) -> tuple[float, float, float, float]:
@@ -55,26 +45,6 @@ def _ellipsoid(radii: tuple[float, float, float]) -> trimesh.Trimesh:
 BUILTIN_NAMES: tuple[str, ...] = tuple(_builtin_meshes())
 
 
-@dataclasses.dataclass(frozen=True)
-class Task:
-    """A grasping task: an object at a scale, with its pool of resting orientations.
-
-    Args:
-        name: unique task name, e.g. ``"box@0.10"``.
-        category: object category.
-        scale: bounding radius in metres.
-        parts: convex collision parts ``(vertices [V, 3], faces [F, 3])`` in metres.
-        rest_quats: resting orientations ``[P, 4]`` (w, x, y, z); each reset draws one and
-            adds a uniform random yaw.
-    """
-
-    name: str
-    category: str
-    scale: float
-    parts: tuple[tuple[np.ndarray, np.ndarray], ...]
-    rest_quats: np.ndarray
-
-
 def builtin_task(category: str, scale: float = 0.10) -> Task:
     """The built-in object ``category`` at bounding radius ``scale`` metres."""
     meshes = _builtin_meshes()
@@ -83,10 +53,11 @@ def builtin_task(category: str, scale: float = 0.10) -> Task:
     if not 0.01 <= scale <= 0.5:
         raise ValueError(f"scale must be a bounding radius in metres in [0.01, 0.5], got {scale}")
     mesh, quats = meshes[category]
-    mesh = normalise(mesh)
+    mesh, _, _ = normalise(mesh)
     mesh.apply_scale(scale)
     parts = ((np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int32)),)
-    return Task(f"{category}@{scale:.2f}", category, float(scale), parts, np.asarray(quats, np.float64))
+    return Task(f"{category}@{scale:.2f}", category, float(scale), parts, np.asarray(quats, np.float64),
+                object_id=category)
 
 
 def builtin_tasks(categories: tuple[str, ...] = BUILTIN_NAMES, scale: float = 0.10) -> list[Task]:

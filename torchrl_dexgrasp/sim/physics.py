@@ -30,6 +30,7 @@ MAX_QVEL = 1e3
 # Object-slot model fields written per simulation, and whether set_const overwrites them
 # (those are written again after it).
 _OBJECT_FIELDS = ("geom_dataid", "geom_size", "geom_aabb", "geom_pos", "geom_quat", "geom_sameframe",
+                  "geom_contype", "geom_conaffinity", "geom_group", "geom_rgba",
                   "body_mass", "body_inertia", "body_ipos", "body_iquat", "body_simple",
                   "body_sameframe", "bvh_aabb")  # fmt: skip
 _AFTER_SETCONST = ("geom_rbound", "dof_length")

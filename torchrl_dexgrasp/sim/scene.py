@@ -139,21 +139,30 @@ def look_at_quat(pos: Sequence[float], target: Sequence[float]) -> np.ndarray:
     return quat
 
 
-def _add_object_body(spec: mujoco.MjSpec, cfg: SceneConfig, name: str, mesh_names: Sequence[str],
+def _add_object_body(spec: mujoco.MjSpec, cfg: SceneConfig, name: str, mesh_names: Sequence[str], nparts: int,
                      pos: Sequence[float]) -> mujoco.MjsBody:  # fmt: skip
+    """The object body: ``max_parts`` mesh geoms, of which the first ``nparts`` are used.
+
+    Unused slots repeat a used mesh but neither collide, nor weigh, nor show (group 5).
+    """
     body = spec.worldbody.add_body(name=name, pos=list(pos))
     body.add_freejoint(name=f"{name}_joint")
     for k, mesh in enumerate(mesh_names):
-        body.add_geom(
+        used = k < nparts
+        geom = body.add_geom(
             name=f"{name}_part{k}",
             type=mujoco.mjtGeom.mjGEOM_MESH,
             meshname=mesh,
             density=cfg.object_density,
             friction=[cfg.friction, 0.005, 0.0001],
             condim=4,
-            group=GROUP_OBJECT,
-            rgba=[1.0, 0.2, 0.2, 1.0],
+            group=GROUP_OBJECT if used else GROUP_PARKED,
+            rgba=[1.0, 0.2, 0.2, 1.0 if used else 0.0],
+            contype=1 if used else 0,
+            conaffinity=1 if used else 0,
         )
+        if not used:
+            geom.mass = 0.0
     return body
 
 
@@ -291,7 +300,7 @@ class GraspScene:
             spec.body(HAND_PREFIX + PREFIX + name).add_site(name=f"tip_{name}", pos=list(FINGERTIP_LOCAL),
                                               size=[0.004, 0, 0], group=3)  # fmt: skip
 
-        _add_object_body(spec, cfg, "object", self._slot_meshes(0),
+        _add_object_body(spec, cfg, "object", self._slot_meshes(0), len(self.objects[0].parts),
                          (0.0, 0.0, cfg.object_spawn_height))  # fmt: skip
         spec.body("object").simple = 0  # its inertia frame differs per simulation
 
@@ -326,7 +335,7 @@ class GraspScene:
         self._set_options(spec)
         self._add_meshes(spec)
         for i in range(len(self.objects)):
-            body = _add_object_body(spec, self.config, f"cat{i}", self._slot_meshes(i),
+            body = _add_object_body(spec, self.config, f"cat{i}", self._slot_meshes(i), len(self.objects[i].parts),
                                     (2.0 * i, 0.0, 1.0))  # fmt: skip
             body.simple = 0
         return spec
@@ -398,6 +407,10 @@ class GraspScene:
             "geom_pos": c.geom_pos[geoms],
             "geom_quat": c.geom_quat[geoms],
             "geom_sameframe": c.geom_sameframe[geoms],
+            "geom_contype": c.geom_contype[geoms],
+            "geom_conaffinity": c.geom_conaffinity[geoms],
+            "geom_group": c.geom_group[geoms],
+            "geom_rgba": c.geom_rgba[geoms],
             "body_mass": c.body_mass[body],
             "body_inertia": c.body_inertia[body],
             "body_ipos": c.body_ipos[body],

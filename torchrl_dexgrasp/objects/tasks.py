@@ -1,0 +1,430 @@
+"""Tasks (object, scale, resting poses), task sets with splits, the procedural benchmark and
+loaders for real meshes.
+
+A :class:`TaskSet` holds objects at unit scale and a table of tasks ``(object, scale, split)``.
+The embedded default is :func:`procedural_benchmark`: 28 generated categories, 6 of them held
+out, split like the UniDexGrasp++ benchmark (3,200 train pairs, about 140 pairs of unseen
+objects of seen categories, about 100 pairs of unseen categories), built in under two minutes on
+two cores and cached on disk.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import os
+import re
+from collections.abc import Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from tqdm import tqdm
+
+from torchrl_dexgrasp.objects.generate import CATEGORIES, GENERATOR_VERSION, generate
+from torchrl_dexgrasp.objects.meshes import (
+    BadMeshError,
+    ObjectRecord,
+    cache_dir,
+    check_mesh,
+    convex_parts,
+    make_record,
+    normalise,
+)
+
+logger = logging.getLogger(__name__)
+
+#: The reference dataset's scales (bounding radius, metres) and how often its train set uses each.
+SCALES: tuple[float, ...] = (0.06, 0.08, 0.10, 0.12, 0.15)
+SCALE_WEIGHTS: tuple[float, ...] = (1342, 913, 543, 281, 121)
+SPLITS: tuple[str, ...] = ("train", "unseen_object", "unseen_category")
+#: Categories never seen in training in the procedural benchmark.
+HELD_OUT: tuple[str, ...] = ("mug", "torus", "star", "stool", "lamp", "wedge")
+
+#: Named sizes of the procedural benchmark: (train, unseen-object, unseen-category) pairs.
+PRESETS: dict[str, tuple[int, int, int]] = {
+    "default": (3200, 140, 100),
+    "small": (300, 40, 30),  # CPU experiments
+    "tiny": (30, 8, 6),  # tests
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+    """A grasping task: an object at a scale, with its pool of resting orientations.
+
+    Args:
+        name: unique task name, e.g. ``"bottle/0042@0.08"``.
+        category: object category.
+        scale: bounding radius in metres.
+        parts: convex collision parts ``(vertices [V, 3], faces [F, 3])`` in metres.
+        rest_quats: ``[P, 4]`` resting orientations (w, x, y, z); each reset draws one and
+            adds a uniform random yaw.
+        rest_probs: ``[P]`` probability of each (uniform if None).
+        object_id: the object's id.
+        split: ``"train"``, ``"unseen_object"`` or ``"unseen_category"`` (or None).
+        point_cloud: ``[1024, 3]`` surface points of the object in its first resting pose,
+            metres, centred on the object origin (P_0 of the paper before the yaw).
+    """
+
+    name: str
+    category: str
+    scale: float
+    parts: tuple[tuple[np.ndarray, np.ndarray], ...]
+    rest_quats: np.ndarray
+    rest_probs: np.ndarray | None = None
+    object_id: str | None = None
+    split: str | None = None
+    point_cloud: np.ndarray | None = None
+
+
+def _quat_to_mat(q: np.ndarray) -> np.ndarray:
+    return trimesh.transformations.quaternion_matrix(q)[:3, :3]
+
+
+class TaskSet:
+    """Objects at unit scale and the tasks ``(object, scale, split)`` built on them.
+
+    Args:
+        objects: the objects.
+        task_object: ``[T]`` object index of each task.
+        task_scale: ``[T]`` scale of each task.
+        task_split: ``[T]`` split name of each task.
+        meta: how the set was made (preset, seed, source), recorded in results.
+
+    Examples:
+        >>> ts = procedural_benchmark("tiny", seed=0, progress=False)
+        >>> sorted(ts.split_sizes())
+        ['train', 'unseen_category', 'unseen_object']
+        >>> train = ts.split("train")
+        >>> len(train) == ts.split_sizes()["train"]
+        True
+    """
+
+    def __init__(self, objects: Sequence[ObjectRecord], task_object, task_scale, task_split, meta=None):
+        self.objects = list(objects)
+        self.task_object = np.asarray(task_object, np.int64)
+        self.task_scale = np.asarray(task_scale, np.float64)
+        self.task_split = np.asarray(task_split, dtype=object)
+        self.meta = dict(meta or {})
+        if not (len(self.task_object) == len(self.task_scale) == len(self.task_split)):
+            raise ValueError("task arrays must have the same length")
+        if len(self.task_object) and (self.task_object.min() < 0 or self.task_object.max() >= len(self.objects)):
+            raise ValueError("task_object indexes past the objects")
+
+    def __len__(self) -> int:
+        return len(self.task_object)
+
+    def __iter__(self) -> Iterator[Task]:
+        return (self[i] for i in range(len(self)))
+
+    def __getitem__(self, i: int) -> Task:
+        obj = self.objects[int(self.task_object[i])]
+        s = float(self.task_scale[i])
+        r0 = _quat_to_mat(obj.rest_quats[0])
+        return Task(
+            name=f"{obj.name}@{s:.2f}",
+            category=obj.category,
+            scale=s,
+            parts=tuple((v * s, f) for v, f in obj.parts),
+            rest_quats=obj.rest_quats,
+            rest_probs=obj.rest_probs,
+            object_id=obj.name,
+            split=str(self.task_split[i]),
+            point_cloud=(obj.cloud @ r0.T.astype(np.float32)) * np.float32(s),
+        )
+
+    @property
+    def categories(self) -> list[str]:
+        """Categories of the tasks, in order of first appearance."""
+        return list(dict.fromkeys(self.objects[o].category for o in self.task_object))
+
+    def task_categories(self) -> np.ndarray:
+        return np.array([self.objects[o].category for o in self.task_object], dtype=object)
+
+    def split_sizes(self) -> dict[str, int]:
+        names, counts = np.unique(self.task_split.astype(str), return_counts=True)
+        return dict(zip(names.tolist(), counts.tolist()))
+
+    def subset(self, ids: Sequence[int]) -> TaskSet:
+        """The tasks ``ids`` (objects they do not use are dropped)."""
+        ids = np.asarray(ids, np.int64)
+        used, inverse = np.unique(self.task_object[ids], return_inverse=True)
+        return TaskSet([self.objects[i] for i in used], inverse, self.task_scale[ids], self.task_split[ids],
+                       {**self.meta, "subset_of": len(self)})  # fmt: skip
+
+    def split(self, name: str) -> TaskSet:
+        """The tasks of split ``name``."""
+        if name not in set(self.task_split.tolist()):
+            raise ValueError(f"no task in split {name!r}; splits: {self.split_sizes()}")
+        return self.subset(np.flatnonzero(self.task_split == name))
+
+    def point_clouds(self) -> np.ndarray:
+        """``[T, 1024, 3]`` float32: every task's P_0."""
+        return np.stack([t.point_cloud for t in self])
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path: Path) -> None:
+        """Write the set to one ``.npz`` file, atomically."""
+        objs = self.objects
+        part_verts = [v for o in objs for v, _ in o.parts]
+        part_faces = [f for o in objs for _, f in o.parts]
+        arrays = {
+            "verts": np.vstack(part_verts),
+            "faces": np.vstack(part_faces),
+            "vert_offsets": np.cumsum([0] + [len(v) for v in part_verts]),
+            "face_offsets": np.cumsum([0] + [len(f) for f in part_faces]),
+            "part_offsets": np.cumsum([0] + [len(o.parts) for o in objs]),
+            "quats": np.vstack([o.rest_quats for o in objs]),
+            "probs": np.concatenate([o.rest_probs for o in objs]),
+            "pose_offsets": np.cumsum([0] + [len(o.rest_quats) for o in objs]),
+            "clouds": np.stack([o.cloud for o in objs]),
+            "task_object": self.task_object,
+            "task_scale": self.task_scale,
+            "task_split": self.task_split.astype(str),
+            "names": np.array([o.name for o in objs]),
+            "cats": np.array([o.category for o in objs]),
+            "meta": np.array(json.dumps(self.meta)),
+        }
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + f".{os.getpid()}.tmp.npz")
+        np.savez(tmp, **arrays)
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: Path) -> TaskSet:
+        d = np.load(path, allow_pickle=False)
+        vo, fo, po, qo = d["vert_offsets"], d["face_offsets"], d["part_offsets"], d["pose_offsets"]
+        verts, faces, quats, probs, clouds = d["verts"], d["faces"], d["quats"], d["probs"], d["clouds"]
+        objects = []
+        for i, (name, cat) in enumerate(zip(d["names"].tolist(), d["cats"].tolist())):
+            parts = [(verts[vo[k]:vo[k + 1]], faces[fo[k]:fo[k + 1]]) for k in range(po[i], po[i + 1])]
+            objects.append(ObjectRecord(name, cat, parts, quats[qo[i]:qo[i + 1]], probs[qo[i]:qo[i + 1]], clouds[i]))
+        return cls(objects, d["task_object"], d["task_scale"], d["task_split"].astype(object),
+                   json.loads(str(d["meta"])))  # fmt: skip
+
+
+# --------------------------------------------------------------------------- procedural
+def _scales_for(rng: np.random.Generator) -> np.ndarray:
+    k = int(rng.choice([1, 2, 3], p=[0.6, 0.3, 0.1]))
+    p = np.asarray(SCALE_WEIGHTS, float) / sum(SCALE_WEIGHTS)
+    return np.sort(rng.choice(SCALES, size=k, replace=False, p=p))
+
+
+def _plan(preset: str, seed: int) -> list[tuple[str, str, int, list[float]]]:
+    """(object name, category, object seed, [(scale, split)]) for every object of the benchmark."""
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")
+    n_train, n_obj, n_cat = PRESETS[preset]
+    seen = [c for c in CATEGORIES if c not in HELD_OUT]
+    plan = []
+    counter = 0
+    for split, cats, target in (("train", seen, n_train), ("unseen_object", seen, n_obj),
+                                ("unseen_category", list(HELD_OUT), n_cat)):  # fmt: skip
+        made = 0
+        k = 0
+        while made < target:
+            cat = cats[k % len(cats)]
+            obj_seed = int(np.random.SeedSequence([seed, counter]).generate_state(1)[0])
+            scales = _scales_for(np.random.default_rng(obj_seed))[: target - made]
+            plan.append((f"{cat}/{counter:05d}", cat, obj_seed, [(float(s), split) for s in scales]))
+            made += len(scales)
+            counter += 1
+            k += 1
+    return plan
+
+
+def _build_object(item: tuple[str, str, int, list]) -> ObjectRecord:
+    name, cat, obj_seed, _ = item
+    return make_record(name, cat, generate(cat, np.random.default_rng(obj_seed)), obj_seed)
+
+
+def procedural_benchmark(preset: str = "default", seed: int = 0, *, cache: bool = True, progress: bool = True,
+                         workers: int | None = None) -> TaskSet:  # fmt: skip
+    """The embedded benchmark: procedural objects, splits, resting poses and point clouds.
+
+    Deterministic from ``(preset, seed)``; cached in :func:`~torchrl_dexgrasp.objects.meshes.cache_dir`
+    under a key of the generator version, the preset's sizes and the seed.
+
+    Args:
+        preset: ``"default"`` (3,200 / 140 / 100 pairs), ``"small"`` (300 / 40 / 30) or ``"tiny"``.
+        seed: benchmark seed.
+        cache: read and write the on-disk cache.
+        progress: show a progress bar while building.
+        workers: processes used to build (default: all CPUs).
+    """
+    plan = _plan(preset, seed)
+    key = hashlib.sha256(json.dumps([GENERATOR_VERSION, preset, PRESETS[preset], seed, sorted(CATEGORIES),
+                                     HELD_OUT, SCALES]).encode()).hexdigest()[:12]  # fmt: skip
+    path = cache_dir() / f"procedural-v{GENERATOR_VERSION}-{preset}-seed{seed}-{key}.npz"
+    if cache and path.is_file():
+        try:
+            return TaskSet.load(path)
+        except Exception as err:  # a corrupt or foreign file: rebuild
+            logger.warning("ignoring unreadable cache %s (%s)", path, err)
+    workers = workers or os.cpu_count() or 1
+    bar = tqdm(total=len(plan), desc=f"building {preset} benchmark", unit="obj", disable=not progress)
+    if workers > 1 and len(plan) > 16:
+        with ProcessPoolExecutor(workers) as pool:
+            objects = []
+            for rec in pool.map(_build_object, plan, chunksize=16):
+                objects.append(rec)
+                bar.update()
+    else:
+        objects = []
+        for item in plan:
+            objects.append(_build_object(item))
+            bar.update()
+    bar.close()
+    rows = [(i, s, split) for i, item in enumerate(plan) for s, split in item[3]]
+    obj, scale, split = zip(*rows)
+    meta = {"source": "procedural", "preset": preset, "seed": seed, "generator_version": GENERATOR_VERSION,
+            "held_out": list(HELD_OUT)}  # fmt: skip
+    ts = TaskSet(objects, obj, scale, split, meta)
+    if cache:
+        ts.save(path)
+    return ts
+
+
+# --------------------------------------------------------------------------- real meshes
+MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb")
+
+
+def _load_mesh(path: Path) -> trimesh.Trimesh:
+    try:
+        mesh = trimesh.load(path, force="mesh", process=True)
+    except Exception as err:  # trimesh raises many types for unreadable files
+        raise BadMeshError(f"unreadable ({type(err).__name__}: {err})") from err
+    if not isinstance(mesh, trimesh.Trimesh):
+        raise BadMeshError("no triangle mesh in the file")
+    return mesh
+
+
+def load_mesh_folder(root: str | Path, scales: Sequence[float] = (0.06, 0.08, 0.10), split: str = "train",
+                     seed: int = 0, coacd_threshold: float = 0.08) -> TaskSet:  # fmt: skip
+    """Real meshes from ``root/<category>/<mesh file>`` in any format trimesh reads.
+
+    Each mesh is normalised into the unit sphere; nearly convex meshes keep their hull,
+    others are decomposed with CoACD (cached). Unreadable, empty, degenerate, non-watertight
+    or absurdly sized files are skipped with a warning naming the file and the reason, and
+    a summary is logged; nothing bad reaches the simulator.
+
+    Args:
+        root: the folder.
+        scales: the scales at which every object becomes a task.
+        split: split name given to every task.
+        seed: seed of the point-cloud sampling.
+        coacd_threshold: CoACD concavity threshold.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"mesh folder {root} does not exist")
+    files = sorted(p for p in root.glob("*/*") if p.suffix.lower() in MESH_SUFFIXES)
+    if not files:
+        raise FileNotFoundError(f"no mesh files ({', '.join(MESH_SUFFIXES)}) in {root}/<category>/")
+    objects, skipped = [], []
+    for k, path in enumerate(tqdm(files, desc="loading meshes", unit="mesh", leave=False)):
+        try:
+            mesh = _load_mesh(path)
+            check_mesh(mesh)
+            mesh, _, _ = normalise(mesh)
+            parts = convex_parts(mesh, threshold=coacd_threshold)
+            objects.append(make_record(f"{path.parent.name}/{path.stem}", path.parent.name, parts, seed + k))
+        except BadMeshError as err:
+            logger.warning("skipping %s: %s", path, err)
+            skipped.append((str(path), str(err)))
+    logger.info("loaded %d meshes from %s, skipped %d", len(objects), root, len(skipped))
+    if not objects:
+        raise ValueError(f"no usable mesh in {root}: all {len(files)} files were skipped")
+    rows = [(i, float(s)) for i in range(len(objects)) for s in scales]
+    obj, scale = zip(*rows)
+    meta = {"source": "folder", "root": str(root), "skipped": skipped}
+    return TaskSet(objects, obj, scale, [split] * len(rows), meta)
+
+
+#: Split file of the UniDexGrasp layout -> our split name.
+UNIDEXGRASP_SPLITS = {
+    "train_set.yaml": "train",
+    "test_set_seen_cat.yaml": "unseen_object",
+    "test_set_unseen_cat.yaml": "unseen_category",
+}
+_SPLIT_LINE = re.compile(r"""['"]?([^'":\s]+)['"]?\s*:\s*\[([^\]]*)\]""")
+
+
+def parse_unidexgrasp_split(path: str | Path) -> dict[str, list[float]]:
+    """``code -> [scales]`` from a UniDexGrasp split file, merging repeated codes.
+
+    Each line reads ``'code':[scale],``; the same code appears on several lines, one per
+    scale, so loading the file as one YAML mapping would keep only the last (method.md 4.1).
+    """
+    out: dict[str, list[float]] = {}
+    for line in Path(path).read_text().splitlines():
+        m = _SPLIT_LINE.search(line)
+        if not m:
+            continue
+        scales = [float(x) for x in m.group(2).split(",") if x.strip()]
+        merged = out.setdefault(m.group(1), [])
+        merged.extend(s for s in scales if s not in merged)
+    return out
+
+
+def _category_of(code: str) -> str:
+    """``sem/Car-669043...`` -> ``car``; ``core/bottle-b13f...`` -> ``bottle``."""
+    return code.split("/")[-1].split("-")[0].lower()
+
+
+def load_unidexgrasp(root: str | Path, splits: Sequence[str] | None = None, seed: int = 0) -> TaskSet:
+    """Tasks from the UniDexGrasp / DexGraspNet layout.
+
+    ``root/meshdatav3_scaled/<code>/coacd/decomposed_<sss>.obj`` (CoACD parts at scale
+    ``sss/100``) and the split files ``train_set.yaml``, ``test_set_seen_cat.yaml``,
+    ``test_set_unseen_cat.yaml`` (in ``root`` or ``root/cfg``). One object per code; its
+    scales become tasks. Parts are read from the largest available scale file and kept at
+    unit scale, so the per-scale files must be scaled copies of each other, as they are.
+    """
+    root = Path(root)
+    cfg = root / "cfg" if (root / "cfg").is_dir() else root
+    wanted = splits or list(UNIDEXGRASP_SPLITS.values())
+    objects: list[ObjectRecord] = []
+    index: dict[str, int] = {}
+    rows = []
+    for fname, split in UNIDEXGRASP_SPLITS.items():
+        if split not in wanted or not (cfg / fname).is_file():
+            continue
+        for k, (code, scales) in enumerate(parse_unidexgrasp_split(cfg / fname).items()):
+            if code not in index:
+                folder = root / "meshdatav3_scaled" / code / "coacd"
+                try:
+                    objects.append(_unidexgrasp_object(code, folder, seed + k))
+                except (BadMeshError, FileNotFoundError) as err:
+                    logger.warning("skipping %s: %s", code, err)
+                    continue
+                index[code] = len(objects) - 1
+            rows += [(index[code], s, split) for s in scales]
+    if not rows:
+        raise FileNotFoundError(f"no usable task under {root} (split files {list(UNIDEXGRASP_SPLITS)})")
+    obj, scale, split = zip(*rows)
+    return TaskSet(objects, obj, scale, split, {"source": "unidexgrasp", "root": str(root)})
+
+
+def _unidexgrasp_object(code: str, folder: Path, seed: int) -> ObjectRecord:
+    files = sorted(folder.glob("decomposed_*.obj"))
+    if not files:
+        raise FileNotFoundError(f"no decomposed_<sss>.obj in {folder}")
+    path = files[-1]
+    scale = int(path.stem.split("_")[-1]) / 100.0
+    mesh = _load_mesh(path)
+    pieces = [p for p in mesh.split(only_watertight=False) if len(p.faces) >= 4]
+    if not pieces:
+        raise BadMeshError(f"{path}: no convex piece")
+    parts = [trimesh.convex.convex_hull(p.vertices / scale) for p in pieces]
+    verts = np.vstack([p.vertices for p in parts])
+    centre = (verts.min(axis=0) + verts.max(axis=0)) / 2
+    radius = np.linalg.norm(verts - centre, axis=1).max()
+    for p in parts:
+        p.apply_translation(-centre)
+        p.apply_scale(1.0 / radius)
+    return make_record(code, _category_of(code), parts, seed)
