@@ -107,7 +107,8 @@ def resting_poses(surface: trimesh.Trimesh, max_poses: int = MAX_POSES) -> tuple
     """
     hull = surface.convex_hull
     if len(hull.vertices) > _POSE_HULL_VERTICES:
-        idx = fpsample.bucket_fps_kdline_sampling(hull.vertices.astype(np.float32), _POSE_HULL_VERTICES, h=3, start_idx=0)
+        pts = hull.vertices.astype(np.float32)
+        idx = fpsample.bucket_fps_kdline_sampling(pts, _POSE_HULL_VERTICES, h=3, start_idx=0)
         hull = trimesh.convex.convex_hull(hull.vertices[idx])
     com = surface.center_mass if surface.is_watertight else hull.center_mass
     transforms, probs = trimesh.poses.compute_stable_poses(hull, center_mass=com, n_samples=1)
