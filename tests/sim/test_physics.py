@@ -2,10 +2,19 @@ import mujoco
 import numpy as np
 import pytest
 
-from torchrl_dexgrasp.envs.grasp import default_tasks, scene_for_tasks
+from torchrl_dexgrasp.envs.grasp import default_tasks
+from torchrl_dexgrasp.objects.generate import generate
+from torchrl_dexgrasp.objects.meshes import make_record
 from torchrl_dexgrasp.sim.hand import COUPLING_TENDONS, FINGER_ACTUATORS, FINGER_JOINTS
 from torchrl_dexgrasp.sim.physics import BatchedPhysics
-from torchrl_dexgrasp.sim.scene import CAMERA_POSITIONS, CAMERA_TARGET, TOP_CAMERA_TARGET, GraspScene, ObjectAsset
+from torchrl_dexgrasp.sim.scene import (
+    CAMERA_POSITIONS,
+    CAMERA_TARGET,
+    TOP_CAMERA_TARGET,
+    GraspScene,
+    ObjectAsset,
+    SceneConfig,
+)
 
 
 @pytest.fixture(scope="module")
@@ -48,10 +57,23 @@ def test_root_is_a_damped_force_command(assets):
     assert 1.0 < 2 * expected < 3.0  # about 1.9 m/s at full action
 
 
-def test_per_simulation_objects_are_bit_identical(assets):
+@pytest.fixture(scope="module")
+def multipart_assets():
+    """Single- and multi-part objects (1 to 17 convex parts) at scale 0.06."""
+    out = []
+    for i, cat in enumerate(["box", "mug", "stool", "bowl", "dumbbell"]):
+        rec = make_record(cat, cat, generate(cat, np.random.default_rng(i)), i)
+        out.append(ObjectAsset(cat, tuple((v * 0.06, f) for v, f in rec.parts)))
+    return out
+
+
+def test_per_simulation_objects_are_bit_identical(multipart_assets):
     """Sim i showing object i matches a model compiled with object i in the slot, exactly."""
-    k = 4
-    physics = BatchedPhysics(scene_for_tasks(default_tasks()[:k]), nsim=k, nthread=2)
+    assets = multipart_assets
+    k = len(assets)
+    config = SceneConfig(max_parts=max(len(a.parts) for a in assets))
+    assert config.max_parts > 10
+    physics = BatchedPhysics(GraspScene(assets, config), nsim=k, nthread=2)
     physics.set_objects(np.arange(k), np.arange(k))
     physics.reset()
     physics.forward()
@@ -61,7 +83,8 @@ def test_per_simulation_objects_are_bit_identical(assets):
         physics.ctrl[:] = c
         assert not physics.step(2).any()
     for i in range(k):
-        ref = GraspScene(assets[i:k] + assets[:i])
+        ref = GraspScene(assets[i:] + assets[:i], config)
+        assert ref.model.body_mass[ref.object_body] == physics.batch.expanded("body_mass")[i, ref.object_body]
         d = mujoco.MjData(ref.model)
         mujoco.mj_forward(ref.model, d)
         for c in ctrl:

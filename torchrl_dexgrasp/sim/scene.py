@@ -143,7 +143,9 @@ def _add_object_body(spec: mujoco.MjSpec, cfg: SceneConfig, name: str, mesh_name
                      pos: Sequence[float]) -> mujoco.MjsBody:  # fmt: skip
     """The object body: ``max_parts`` mesh geoms, of which the first ``nparts`` are used.
 
-    Unused slots repeat a used mesh but neither collide, nor weigh, nor show (group 5).
+    Unused slots repeat a used mesh but neither collide, nor weigh, nor show (group 5). They
+    keep a collision type bit (2) that no geom accepts, so that every object's body has the
+    same bounding-volume hierarchy size, which is structural in a ``mujoco.batch.Batch``.
     """
     body = spec.worldbody.add_body(name=name, pos=list(pos))
     body.add_freejoint(name=f"{name}_joint")
@@ -158,7 +160,7 @@ def _add_object_body(spec: mujoco.MjSpec, cfg: SceneConfig, name: str, mesh_name
             condim=4,
             group=GROUP_OBJECT if used else GROUP_PARKED,
             rgba=[1.0, 0.2, 0.2, 1.0 if used else 0.0],
-            contype=1 if used else 0,
+            contype=1 if used else 2,
             conaffinity=1 if used else 0,
         )
         if not used:
@@ -396,9 +398,21 @@ class GraspScene:
         body = c.body(f"cat{obj}").id
         geoms = np.array([c.geom(f"cat{obj}_part{k}").id for k in range(self.config.max_parts)])
         dof = int(c.jnt_dofadr[c.body_jntadr[body]])
-        bvh = slice(int(c.body_bvhadr[body]), int(c.body_bvhadr[body] + c.body_bvhnum[body]))
         # mesh ids differ between the models (the scene also holds the hand's meshes)
         dataid = np.array([self.model.mesh(c.mesh(int(i)).name).id for i in c.geom_dataid[geoms]])
+        # The tree of the object's bounding volumes is structural (shared by all simulations);
+        # only the boxes are per simulation. Leaves get their part's box from the catalogue,
+        # inner nodes the whole object's box: conservative, so no contact is ever culled.
+        cat_nodes = np.arange(c.body_bvhadr[body], c.body_bvhadr[body] + c.body_bvhnum[body])
+        leaf_of_geom = {int(c.bvh_nodeid[n]): n for n in cat_nodes if c.bvh_nodeid[n] >= 0}
+        m = self.model
+        first, count = m.body_bvhadr[self.object_body], m.body_bvhnum[self.object_body]
+        nodes = np.arange(first, first + count)
+        bvh = np.empty((len(nodes), 6))
+        slot_of = {int(g): k for k, g in enumerate(self.object_geoms)}
+        for j, n in enumerate(nodes):
+            g = int(m.bvh_nodeid[n])
+            bvh[j] = c.bvh_aabb[leaf_of_geom[int(geoms[slot_of[g]])]] if g >= 0 else c.bvh_aabb[cat_nodes[0]]
         return {
             "geom_dataid": dataid.astype(self.model.geom_dataid.dtype),
             "geom_size": c.geom_size[geoms],
@@ -417,7 +431,7 @@ class GraspScene:
             "body_iquat": c.body_iquat[body],
             "body_simple": c.body_simple[body],
             "body_sameframe": c.body_sameframe[body],
-            "bvh_aabb": c.bvh_aabb[bvh],
+            "bvh_aabb": bvh,
             "dof_length": c.dof_length[dof : dof + 6],
         }
 
