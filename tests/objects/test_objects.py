@@ -159,7 +159,8 @@ def test_unidexgrasp_layout(tmp_path):
     code = "sem/Car-669043a8"
     for sss in ("006", "008"):
         s = int(sss) / 100
-        pieces = [trimesh.creation.box((1.0, 0.4, 0.3)), trimesh.creation.box((0.4, 0.4, 0.3)).apply_translation((0, 0, 0.3))]
+        top = trimesh.creation.box((0.4, 0.4, 0.3)).apply_translation((0, 0, 0.3))
+        pieces = [trimesh.creation.box((1.0, 0.4, 0.3)), top]
         mesh = trimesh.util.concatenate(pieces)
         mesh.apply_scale(s / np.linalg.norm(mesh.vertices, axis=1).max())
         _write(mesh, root / "meshdatav3_scaled" / code / "coacd" / f"decomposed_{sss}.obj")

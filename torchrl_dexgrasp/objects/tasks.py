@@ -14,10 +14,12 @@ import dataclasses
 import hashlib
 import json
 import logging
+import multiprocessing
 import os
 import re
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 import numpy as np
@@ -267,17 +269,19 @@ def procedural_benchmark(preset: str = "default", seed: int = 0, *, cache: bool 
             logger.warning("ignoring unreadable cache %s (%s)", path, err)
     workers = workers or os.cpu_count() or 1
     bar = tqdm(total=len(plan), desc=f"building {preset} benchmark", unit="obj", disable=not progress)
+    objects: list[ObjectRecord] = []
     if workers > 1 and len(plan) > 16:
-        with ProcessPoolExecutor(workers) as pool:
-            objects = []
-            for rec in pool.map(_build_object, plan, chunksize=16):
-                objects.append(rec)
-                bar.update()
-    else:
-        objects = []
-        for item in plan:
-            objects.append(_build_object(item))
-            bar.update()
+        # a worker that dies (it should not) costs speed, not the build: the rest is built here
+        try:
+            with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+                for rec in pool.map(_build_object, plan, chunksize=16):
+                    objects.append(rec)
+                    bar.update()
+        except (BrokenProcessPool, RuntimeError) as err:
+            logger.warning("parallel build failed (%s); building in this process", err)
+    for item in plan[len(objects):]:
+        objects.append(_build_object(item))
+        bar.update()
     bar.close()
     rows = [(i, s, split) for i, item in enumerate(plan) for s, split in item[3]]
     obj, scale, split = zip(*rows)

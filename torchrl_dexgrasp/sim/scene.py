@@ -53,9 +53,9 @@ CAMERA_TARGET = (0.0, 0.0, 0.05)
 #: look-at frame is defined.
 TOP_CAMERA_TARGET = (0.01, 0.0, 0.05)
 
-#: Geom groups: 0 scene, 1 hand visual meshes, 2 object, 4 hand collision, 5 parked assets.
+#: Geom groups: 0 scene, 1 hand visual meshes, 2 object, 4 hand collision, 5 unused object slots.
 GROUP_OBJECT = 2
-GROUP_PARKED = 5
+GROUP_UNUSED = 5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -158,7 +158,7 @@ def _add_object_body(spec: mujoco.MjSpec, cfg: SceneConfig, name: str, mesh_name
             density=cfg.object_density,
             friction=[cfg.friction, 0.005, 0.0001],
             condim=4,
-            group=GROUP_OBJECT if used else GROUP_PARKED,
+            group=GROUP_OBJECT if used else GROUP_UNUSED,
             rgba=[1.0, 0.2, 0.2, 1.0 if used else 0.0],
             contype=1 if used else 2,
             conaffinity=1 if used else 0,
@@ -217,11 +217,15 @@ class GraspScene:
     def _add_meshes(self, spec: mujoco.MjSpec) -> None:
         for i, obj in enumerate(self.objects):
             for k, (verts, faces) in enumerate(obj.parts):
-                spec.add_mesh(
+                mesh = spec.add_mesh(
                     name=self._mesh_name(i, k),
                     uservert=np.asarray(verts, np.float64).reshape(-1).tolist(),
                     userface=np.asarray(faces, np.int32).reshape(-1).tolist(),
                 )
+                # Inertia from the convex hull (the parts are convex: the same body) makes the
+                # compiler build every mesh's hull, also of meshes that no geom of the compiled
+                # model references; collisions need it when a simulation shows that mesh.
+                mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_CONVEX
 
     def _set_options(self, spec: mujoco.MjSpec) -> None:
         opt = spec.option
@@ -253,15 +257,6 @@ class GraspScene:
                        rgba=[0.6, 0.45, 0.3, 1])  # fmt: skip
 
         self._add_meshes(spec)
-        # Each mesh is referenced by a parked, collidable static geom far below the floor, so
-        # that the compiler builds its convex hull (a mesh only referenced per simulation
-        # would have none: mujoco.md section 4).
-        for i, obj in enumerate(self.objects):
-            for k in range(len(obj.parts)):
-                world.add_geom(name=f"parked_{i}_{k}", type=mujoco.mjtGeom.mjGEOM_MESH,
-                               meshname=self._mesh_name(i, k), pos=[3.0 + 0.5 * i, 0, -5.0],
-                               group=GROUP_PARKED, rgba=[0, 0, 0, 0])  # fmt: skip
-
         # Floating root at the palm centre.
         root = world.add_body(name="hand_root", pos=list(cfg.hand_start), gravcomp=1.0)
         root.add_site(name="palm_centre", size=[0.005, 0, 0], group=3)
