@@ -15,6 +15,7 @@ import argparse
 import json
 import statistics
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import mujoco
@@ -24,6 +25,7 @@ import torch
 from _meta import run_metadata
 
 from torchrl_dexgrasp.envs import DexGraspEnv
+from torchrl_dexgrasp.objects.tasks import procedural_benchmark
 from torchrl_dexgrasp.sim.physics import _AFTER_SETCONST, _OBJECT_FIELDS
 
 RESULTS = Path(__file__).parent / "results"
@@ -120,16 +122,36 @@ def bench_gym(steps: int) -> tuple[float, float] | None:
     return rate, dt
 
 
+def bench_distinct(counts: Sequence[int], n: int, steps: int, rounds: int, seed: int) -> list[dict]:
+    """Env-steps/s at N=n with k distinct procedural objects in the model, env i on task i % k."""
+    train = procedural_benchmark("small", seed=seed).split("train")
+    envs = {}
+    for k in counts:
+        start = time.perf_counter()
+        env = DexGraspEnv(train.subset(range(k)), num_envs=n, seed=seed)
+        env.set_tasks(range(k), mode="fixed")
+        envs[k] = (env, time.perf_counter() - start)
+    gen = torch.Generator().manual_seed(seed)
+    runs: dict[int, list[float]] = {k: [] for k in counts}
+    for _ in range(rounds):
+        for k, (env, _) in envs.items():
+            runs[k].append(bench_env(env, steps, gen))
+    return [{"distinct_objects": k, "N": n, "env_steps_per_s": statistics.median(runs[k]),
+             "max_parts": envs[k][0].scene.config.max_parts, "build_s": envs[k][1]} for k in counts]  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--sizes", type=int, nargs="+", default=[64, 256, 1024])
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--frames", type=int, default=20_000, help="env-steps per measurement")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--distinct", type=int, nargs="+", default=[1, 16, 300],
+                        help="distinct objects in the model for the many-objects run (N=256)")
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args()
     if args.quick:
-        args.sizes, args.rounds, args.frames = [16, 64], 1, 2_000
+        args.sizes, args.rounds, args.frames, args.distinct = [16, 64], 1, 2_000, [1, 4]
     torch.set_num_threads(1)
     gen = torch.Generator().manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
@@ -177,11 +199,16 @@ def main() -> None:
         print(f"{gym['env']}: {gym['env_steps_per_s']:,.0f} env-steps/s, {gym['sim_seconds_per_s']:.1f} sim s/s "
               f"(dt {gym['sim_seconds_per_step']} s); DexGraspEnv at N={best['N']} simulates "
               f"{speedup:.1f}x more seconds per second")  # fmt: skip
+    distinct = bench_distinct(args.distinct, 256, max(10, args.frames // 256), args.rounds, args.seed)
+    print("\nmany objects in one model (procedural 'small' train tasks, N=256, random actions)")
+    print(f"{'objects':>8}{'max parts':>10}{'env steps/s':>14}{'build s':>9}")
+    for r in distinct:
+        print(f"{r['distinct_objects']:>8}{r['max_parts']:>10}{r['env_steps_per_s']:>14,.0f}{r['build_s']:>9.2f}")
     if not args.quick:
         RESULTS.mkdir(exist_ok=True)
         out = {"benchmark": "env_throughput", **run_metadata(args.seed, "default"), "rounds": args.rounds,
                "frames_per_measurement": args.frames, "policy": "uniform random actions in [-1, 1]",
-               "results": rows, "gym_baseline": gym, "raw_runs": runs}  # fmt: skip
+               "results": rows, "gym_baseline": gym, "distinct_objects": distinct, "raw_runs": runs}  # fmt: skip
         path = RESULTS / "env_throughput.json"
         path.write_text(json.dumps(out, indent=2))
         print(f"wrote {path}")
