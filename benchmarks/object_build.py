@@ -44,7 +44,8 @@ def main() -> None:
         "poses_per_object_mean": float(np.mean([len(o.rest_quats) for o in ts.objects])),
     }  # fmt: skip
     print(f"{args.preset}: {len(ts.objects)} objects, {len(ts)} tasks {ts.split_sizes()}; "
-          f"build {build:.1f} s on {os.cpu_count()} CPUs, cached load {load:.2f} s, cache {size / 2**20:.1f} MiB")  # fmt: skip
+          f"build {build:.1f} s on {os.cpu_count()} CPUs, cached load {load:.2f} s, "
+          f"cache {size / 2**20:.1f} MiB")  # fmt: skip
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"object_build_{args.preset}.json").write_text(json.dumps(result, indent=2))
 
