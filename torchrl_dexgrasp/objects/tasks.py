@@ -98,7 +98,7 @@ class TaskSet:
         meta: how the set was made (preset, seed, source), recorded in results.
 
     Examples:
-        >>> ts = procedural_benchmark("tiny", seed=0, progress=False)
+        >>> ts = procedural_benchmark("tiny", seed=0, cache=False, progress=False)
         >>> sorted(ts.split_sizes())
         ['train', 'unseen_category', 'unseen_object']
         >>> train = ts.split("train")
