@@ -161,6 +161,7 @@ class DexGraspEnv(EnvBase):
         self.step_count = np.zeros(num_envs, np.int64)
         self.prev_action = np.zeros((num_envs, ACTION_DIM), np.float64)
         self.success = np.zeros(num_envs, bool)
+        self.initial_object_quat = np.tile([1.0, 0.0, 0.0, 0.0], (num_envs, 1))  # spawn orientation (w, x, y, z)
         self.num_unstable = 0
         self.num_bad_actions = 0
         self._generators: list[np.random.Generator] = []
@@ -240,6 +241,7 @@ class DexGraspEnv(EnvBase):
             quat = _quat_mul(qyaw, rest[pose])
             qpos[i, adr : adr + 3] = (0.0, 0.0, self._spawn_height(int(task), pose, rest[pose]))
             qpos[i, adr + 3 : adr + 7] = quat
+            self.initial_object_quat[i] = quat
         self.physics.forward(ids)
         self.step_count[ids] = 0
         self.prev_action[ids] = 0.0

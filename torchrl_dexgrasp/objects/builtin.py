@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from torchrl_dexgrasp.objects.meshes import normalise
+from torchrl_dexgrasp.objects.meshes import normalise, surface_cloud
 from torchrl_dexgrasp.objects.tasks import Task
 
 
@@ -56,8 +56,11 @@ def builtin_task(category: str, scale: float = 0.10) -> Task:
     mesh, _, _ = normalise(mesh)
     mesh.apply_scale(scale)
     parts = ((np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int32)),)
-    return Task(f"{category}@{scale:.2f}", category, float(scale), parts, np.asarray(quats, np.float64),
-                object_id=category)
+    quats = np.asarray(quats, np.float64)
+    rest = trimesh.transformations.quaternion_matrix(quats[0])[:3, :3]
+    cloud = (surface_cloud(mesh, seed=0) @ rest.T.astype(np.float32)).astype(np.float32)  # P_0 in the first pose
+    return Task(f"{category}@{scale:.2f}", category, float(scale), parts, quats, object_id=category,
+                point_cloud=cloud)
 
 
 def builtin_tasks(categories: tuple[str, ...] = BUILTIN_NAMES, scale: float = 0.10) -> list[Task]:

@@ -1,0 +1,125 @@
+import numpy as np
+import pytest
+import torch
+from scipy.spatial import ConvexHull
+from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from torchrl_dexgrasp.envs import DexGraspEnv
+from torchrl_dexgrasp.modules.pointnet import PointNetEncoder
+from torchrl_dexgrasp.objects.generate import generate
+from torchrl_dexgrasp.objects.meshes import make_record
+from torchrl_dexgrasp.objects.tasks import TaskSet
+from torchrl_dexgrasp.transforms import GeometryFeature, ObjectPointCloud, ScenePointCloud
+
+
+@pytest.fixture(scope="module")
+def tasks():
+    cats = ["mug", "bottle", "box"]
+    objs = [make_record(f"{c}/0", c, generate(c, np.random.default_rng(i)), i) for i, c in enumerate(cats)]
+    return TaskSet(objs, range(3), [0.08, 0.06, 0.10], ["train"] * 3)
+
+
+def _object_parts_world(env: DexGraspEnv, i: int) -> list[np.ndarray]:
+    """Each convex part's facet planes ``[F, 4]`` (outward normal, offset) in the world frame."""
+    task = env.tasks[int(env.task_of[i])]
+    pos = env.physics.xpos[i, env.scene.object_body]
+    rot = env.physics.xmat[i, env.scene.object_body].reshape(3, 3)
+    return [ConvexHull(v @ rot.T + pos).equations for v, _ in task.parts]
+
+
+def _surface_distance(parts: list[np.ndarray], points: np.ndarray) -> np.ndarray:
+    """Distance of each point to the boundary of the nearest convex part (0 on a part's surface)."""
+    signed = np.stack([(points @ eq[:, :3].T + eq[:, 3]).max(axis=1) for eq in parts])  # [P, N]
+    return np.abs(signed).min(axis=0)
+
+
+@pytest.mark.parametrize("geoms", ["collision", "visual"])
+def test_scene_point_cloud_specs_shapes_and_masks(tasks, geoms):
+    env = TransformedEnv(DexGraspEnv(tasks, num_envs=3, seed=0, nthread=1), ScenePointCloud(resolution=24, geoms=geoms))
+    env.base_env.set_tasks([0, 1, 2], mode="fixed")
+    check_env_specs(env, seed=0)
+    td = env.reset()
+    for _ in range(10):
+        td = env.step(td.set("action", torch.zeros(3, 24)))["next"]
+    points, mask = td["pointcloud", "points"], td["pointcloud", "mask"]
+    assert points.shape == (3, 1024, 3) and mask.shape == (3, 1024, 2)
+    assert torch.isfinite(points).all()
+    assert ((mask.sum(-1) == 1) | (mask.sum(-1) == 0)).all()  # hand xor object
+    for i in range(3):
+        obj = mask[i, :, 1].bool()
+        assert obj.sum() > 50 and mask[i, :, 0].sum() > 50
+        dist = _surface_distance(_object_parts_world(env.base_env, i), points[i, obj].double().numpy())
+        assert dist.max() < 1e-4, dist.max()  # object-labelled points lie on the object
+        # no table or floor point (an object settling after its drop may sink a few mm into the table)
+        assert (points[i, :, 2] > -5e-3).all(), points[i, points[i, :, 2] <= -5e-3][:5]
+
+
+def test_scene_point_cloud_is_deterministic_and_counts_points(tasks):
+    def run():
+        env = TransformedEnv(DexGraspEnv(tasks, num_envs=3, seed=1, nthread=1), ScenePointCloud(resolution=24))
+        env.base_env.set_tasks([0, 1, 2], mode="fixed")
+        td, out = env.reset(), []
+        for _ in range(3):
+            td = env.step(td.set("action", torch.full((3, 24), 0.3)))["next"]
+            out.append(td["pointcloud", "points"])
+        return torch.stack(out)
+
+    torch.testing.assert_close(run(), run(), rtol=0, atol=0)
+
+
+def test_scene_point_cloud_defaults_see_enough_of_the_object(tasks):
+    """The default cameras give a typical object >= 200 points before sampling (docs/pointcloud.md)."""
+    env = TransformedEnv(DexGraspEnv(tasks, num_envs=3, seed=0, nthread=1), ScenePointCloud())
+    env.base_env.set_tasks([0, 1, 2], mode="fixed")
+    env.reset()
+    _, labels = env.transform.cast()
+    assert np.median((labels == 2).sum(axis=1)) >= 200
+
+
+def test_sampling_without_points_gives_zeros():
+    pc = ScenePointCloud(num_points=16)
+    pts, mask = pc._sample(np.zeros((2, 5, 3)), np.array([[0, 0, 0, 0, 0], [1, 2, 0, 0, 0]]))
+    assert (pts[0] == 0).all() and (mask[0] == 0).all()
+    assert mask[1, :, 0].sum() + mask[1, :, 1].sum() == 16  # two points repeated
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="geoms"):
+        ScenePointCloud(geoms="lidar")
+    with pytest.raises(ValueError, match="sampling"):
+        ScenePointCloud(sampling="grid")
+
+
+def test_object_point_cloud_is_p0_and_survives_partial_resets(tasks):
+    env = TransformedEnv(DexGraspEnv(tasks, num_envs=3, seed=0, nthread=1), ObjectPointCloud())
+    check_env_specs(env, seed=0)
+    env.base_env.set_tasks([0, 1, 2], mode="fixed")
+    td = env.reset()
+    base = env.base_env
+    for i in range(3):  # at reset the object is at its spawn pose: P_0 + position lies on it
+        cloud = td["pointcloud", "object_initial"][i].double().numpy() + base.physics.xpos[i, base.scene.object_body]
+        assert _surface_distance(_object_parts_world(base, i), cloud).max() < 1e-5
+    first = td["pointcloud", "object_initial"].clone()
+    td = env.step(td.set("action", torch.zeros(3, 24)))["next"]
+    torch.testing.assert_close(td["pointcloud", "object_initial"], first)  # constant within an episode
+    td["_reset"] = torch.tensor([[False], [True], [False]])
+    td["done"] = td["_reset"].clone()
+    out = env.reset(td)
+    torch.testing.assert_close(out["pointcloud", "object_initial"][[0, 2]], first[[0, 2]])
+    assert not torch.equal(out["pointcloud", "object_initial"][1], first[1])  # a new yaw
+
+
+def test_geometry_feature(tasks):
+    encoder = PointNetEncoder()
+    env = TransformedEnv(DexGraspEnv(tasks, num_envs=3, seed=0, nthread=1),
+                         Compose(ObjectPointCloud(), GeometryFeature(encoder, scale=0.1)))  # fmt: skip
+    check_env_specs(env, seed=0)
+    env.base_env.set_tasks([0, 1, 2], mode="fixed")
+    td = env.reset()
+    with torch.no_grad():
+        expected = encoder(td["pointcloud", "object_initial"]) * 0.1
+    torch.testing.assert_close(td["geometry_feature"], expected)
+    assert not any(p.requires_grad for p in encoder.parameters())
+    nxt = env.step(td.set("action", torch.zeros(3, 24)))["next"]
+    torch.testing.assert_close(nxt["geometry_feature"], expected)
