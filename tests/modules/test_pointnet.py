@@ -21,7 +21,8 @@ def _brute_chamfer(a, b):
 
 def test_chamfer_matches_brute_force():
     gen = torch.Generator().manual_seed(0)
-    a, b = torch.rand(3, 17, 3, generator=gen, dtype=torch.float64), torch.rand(3, 11, 3, generator=gen, dtype=torch.float64)
+    a = torch.rand(3, 17, 3, generator=gen, dtype=torch.float64)
+    b = torch.rand(3, 11, 3, generator=gen, dtype=torch.float64)
     torch.testing.assert_close(chamfer_distance(a, b), _brute_chamfer(a, b))
     assert torch.allclose(chamfer_distance(a, a), torch.zeros(3, dtype=torch.float64))
     with pytest.raises(ValueError):

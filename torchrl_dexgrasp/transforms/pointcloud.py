@@ -152,7 +152,8 @@ class ScenePointCloud(Transform):
             mask[i, :, 0] = lab == 1
             mask[i, :, 1] = lab == 2
         if self.noise_std > 0:
-            out += self._rng.normal(0.0, self.noise_std, out.shape).astype(np.float32) * (mask.sum(-1, keepdims=True) > 0)
+            seen = mask.sum(-1, keepdims=True) > 0
+            out += self._rng.normal(0.0, self.noise_std, out.shape).astype(np.float32) * seen
         return out, mask
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
