@@ -1,0 +1,1 @@
+"""Logging, checkpoints and run metadata."""

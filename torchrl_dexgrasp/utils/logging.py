@@ -1,0 +1,65 @@
+"""Loggers through torchrl: W&B in offline mode by default (no network, no login), or CSV."""
+
+from __future__ import annotations
+
+import importlib.metadata
+import logging
+import os
+import platform
+import subprocess
+from pathlib import Path
+
+logger = logging.getLogger(__name__)
+
+
+def make_logger(backend: str, out_dir: str | Path, exp_name: str, project: str = "torchrl-dexgrasp",
+                config: dict | None = None):  # fmt: skip
+    """A torchrl logger writing under ``out_dir``: ``"wandb"`` (offline), ``"csv"`` or ``"none"`` (None).
+
+    W&B runs offline unless ``WANDB_MODE`` says otherwise; sync later with ``wandb sync``.
+    A missing wandb falls back to CSV with a warning.
+    """
+    out_dir = Path(out_dir)
+    if backend == "none":
+        return None
+    if backend == "wandb":
+        os.environ.setdefault("WANDB_MODE", "offline")
+        os.environ.setdefault("WANDB_SILENT", "true")
+        try:
+            from torchrl.record.loggers import WandbLogger
+
+            log = WandbLogger(exp_name=exp_name, offline=os.environ["WANDB_MODE"] == "offline",
+                              save_dir=str(out_dir), project=project, log_env_packages=False)  # fmt: skip
+        except ImportError:
+            logger.warning("wandb is not installed: logging to CSV instead")
+            backend = "csv"
+        else:
+            if config:
+                log.log_hparams(config)
+            return log
+    if backend == "csv":
+        from torchrl.record.loggers import CSVLogger
+
+        return CSVLogger(exp_name=exp_name, log_dir=str(out_dir))
+    raise ValueError(f"logger backend must be 'wandb', 'csv' or 'none', got {backend!r}")
+
+
+def run_metadata(seed: int, preset: str) -> dict:
+    """Commit (and whether the tree was dirty), package versions, seed, preset and the machine:
+    what every result file records."""
+    here = Path(__file__).parent
+    try:
+        git = lambda *a: subprocess.run(["git", *a], capture_output=True, text=True, check=True, cwd=here).stdout  # noqa: E731
+        commit = git("rev-parse", "HEAD").strip()
+        dirty = bool(git("status", "--porcelain", "--untracked-files=no").strip())
+    except (OSError, subprocess.CalledProcessError):
+        commit, dirty = "unknown", None
+    versions = {}
+    for pkg in ("torch", "torchrl", "tensordict", "mujoco", "gymnasium-robotics", "numpy"):
+        try:
+            versions[pkg] = importlib.metadata.version(pkg)
+        except importlib.metadata.PackageNotFoundError:
+            versions[pkg] = None
+    return {"commit": commit, "dirty": dirty, "versions": versions, "python": platform.python_version(),
+            "cpu_count": os.cpu_count(), "cpu": platform.processor() or platform.machine(), "seed": seed,
+            "preset": preset}  # fmt: skip
