@@ -66,7 +66,8 @@ def main(cfg: DictConfig) -> None:
     train, evals = bench.split("train"), {s: bench.split(s) for s in ("unseen_object", "unseen_category")}
     model_cfg = AutoencoderConfig(latent_dim=cfg.model.latent_dim, point_widths=tuple(cfg.model.point_widths),
                                   head_widths=tuple(cfg.model.head_widths),
-                                  decoder_widths=tuple(cfg.model.decoder_widths))  # fmt: skip
+                                  decoder_widths=tuple(cfg.model.decoder_widths),
+                                  normalize=cfg.model.normalize)  # fmt: skip
     train_cfg = AutoencoderTrainConfig(
         seed=cfg.seed, num_samples=cfg.data.num_samples, points=cfg.data.points, jitter=cfg.data.jitter,
         rotation=cfg.data.rotation, steps=cfg.optim.steps, batch_size=cfg.optim.batch_size, lr=cfg.optim.lr,

@@ -11,13 +11,14 @@ benchmark:
 data:
   num_samples: 20000     # distinct (task, resting pose, yaw) samples (paper: 270,000)
   points: 512            # points of each training cloud (random subset of the 1024 of P_0)
-  jitter: 0.01           # Gaussian jitter, in units of the 0.15 m normalisation
+  jitter: 0.01           # Gaussian jitter, as a fraction of each cloud's radius
   rotation: yaw          # random rotation augmentation: yaw (about z, like initial poses), so3, none
 model:
   latent_dim: 64
   point_widths: [64, 128, 1024]
   head_widths: [512]
   decoder_widths: [256, 256]
+  normalize: unit_sphere # unit_sphere (reference: shape + pose, no size) | fixed (divide by 0.15 m: size kept)
 optim:
   steps: 600
   batch_size: 32

@@ -11,9 +11,21 @@ from pathlib import Path
 import torch
 from torch import nn
 
-#: Clouds are divided by this before encoding, so that every object of the reference scales
-#: (bounding radius <= 0.15 m) fits the unit sphere while its size still shows in the latent.
+#: With ``normalize="fixed"`` clouds are divided by this, so that every object of the reference
+#: scales (bounding radius <= 0.15 m) fits the unit sphere while its size shows in the latent.
 INPUT_SCALE = 0.15
+
+
+def normalize_cloud(points: torch.Tensor, mode: str) -> torch.Tensor:
+    """``"unit_sphere"``: centre each cloud on its centroid and scale it into the unit sphere (the
+    reference autoencoder's input; the latent then describes shape and pose, not size).
+    ``"fixed"``: divide by 0.15 m (size kept)."""
+    if mode == "unit_sphere":
+        centred = points - points.mean(dim=-2, keepdim=True)
+        return centred / centred.norm(dim=-1).amax(dim=-1)[..., None, None].clamp_min(1e-9)
+    if mode == "fixed":
+        return points / INPUT_SCALE
+    raise ValueError(f"normalize must be 'unit_sphere' or 'fixed', got {mode!r}")
 
 
 def chamfer_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -42,6 +54,7 @@ class AutoencoderConfig:
     head_widths: tuple[int, ...] = (512,)
     decoder_widths: tuple[int, ...] = (256, 256)
     num_points: int = 1024
+    normalize: str = "unit_sphere"
 
 
 def _mlp(sizes, last_act=False) -> list[nn.Module]:
@@ -56,7 +69,8 @@ def _mlp(sizes, last_act=False) -> list[nn.Module]:
 class PointNetEncoder(nn.Module):
     """PointNet: a shared per-point MLP (3 -> 64 -> 128 -> 1024), max-pool, then 1024 -> 512 -> 64.
 
-    Takes ``[..., N, 3]`` clouds in metres and returns ``[..., latent_dim]``.
+    Takes ``[..., N, 3]`` clouds in metres, normalises them (:func:`normalize_cloud`) and
+    returns ``[..., latent_dim]``.
 
     Examples:
         >>> enc = PointNetEncoder(AutoencoderConfig())
@@ -72,12 +86,12 @@ class PointNetEncoder(nn.Module):
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         batch = points.shape[:-2]
-        x = self.point_mlp(points.reshape(-1, *points.shape[-2:]) / INPUT_SCALE)
+        x = self.point_mlp(normalize_cloud(points.reshape(-1, *points.shape[-2:]), self.config.normalize))
         return self.head(x.max(dim=-2).values).reshape(*batch, -1)
 
 
 class PointDecoder(nn.Module):
-    """An MLP from the latent to ``num_points`` points, in metres."""
+    """An MLP from the latent to ``num_points`` points, in the encoder's normalised frame."""
 
     def __init__(self, config: AutoencoderConfig | None = None):
         super().__init__()
@@ -85,11 +99,12 @@ class PointDecoder(nn.Module):
         self.mlp = nn.Sequential(*_mlp((config.latent_dim, *config.decoder_widths, 3 * config.num_points)))
 
     def forward(self, latent: torch.Tensor) -> torch.Tensor:
-        return self.mlp(latent).reshape(*latent.shape[:-1], self.config.num_points, 3) * INPUT_SCALE
+        return self.mlp(latent).reshape(*latent.shape[:-1], self.config.num_points, 3)
 
 
 class PointCloudAutoencoder(nn.Module):
-    """Encoder + decoder; ``forward`` returns ``(reconstruction, latent)``."""
+    """Encoder + decoder; ``forward`` returns ``(reconstruction, latent)``, the reconstruction in
+    the normalised frame: compare it with :meth:`target` of the input."""
 
     def __init__(self, config: AutoencoderConfig | None = None):
         super().__init__()
@@ -100,6 +115,10 @@ class PointCloudAutoencoder(nn.Module):
     def forward(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         latent = self.encoder(points)
         return self.decoder(latent), latent
+
+    def target(self, points: torch.Tensor) -> torch.Tensor:
+        """``points`` in the frame the reconstruction lives in."""
+        return normalize_cloud(points, self.config.normalize)
 
 
 def save_encoder(encoder: PointNetEncoder, path: str | Path, **extra) -> None:

@@ -97,7 +97,8 @@ def encode(encoder, clouds: torch.Tensor, batch: int = 64) -> torch.Tensor:
 
 @torch.no_grad()
 def mean_chamfer(model: PointCloudAutoencoder, clouds: torch.Tensor, points: int, batch: int = 32) -> float:
-    """Mean Chamfer distance (m^2) of reconstructions of ``points``-point subsets of ``clouds``."""
+    """Mean Chamfer distance of reconstructions of ``points``-point subsets of ``clouds``, in the
+    autoencoder's normalised frame (unit sphere by default)."""
     gen = torch.Generator().manual_seed(0)
     total = 0.0
     for i in range(0, len(clouds), batch):
@@ -105,7 +106,7 @@ def mean_chamfer(model: PointCloudAutoencoder, clouds: torch.Tensor, points: int
         idx = torch.stack([torch.randperm(x.shape[1], generator=gen)[:points] for _ in range(len(x))])
         x = torch.gather(x, 1, idx[..., None].expand(-1, -1, 3))
         recon, _ = model(x)
-        total += chamfer_distance(recon, x).sum().item()
+        total += chamfer_distance(recon, model.target(x)).sum().item()
     return total / len(clouds)
 
 
@@ -197,9 +198,9 @@ def train_autoencoder(train: TaskSet, evals: dict[str, TaskSet], cfg: Autoencode
             x = x @ _quat_to_mat(q).transpose(1, 2)
         elif cfg.rotation == "yaw":
             x = x @ _yaw(torch.rand(len(x), generator=gen) * 2 * math.pi - math.pi).transpose(1, 2)
-        noisy = x + torch.randn(x.shape, generator=gen) * cfg.jitter * 0.15
+        noisy = x + torch.randn(x.shape, generator=gen) * cfg.jitter * x.norm(dim=-1).amax(dim=-1)[:, None, None]
         recon, _ = model(noisy)
-        loss = chamfer_distance(recon, x).mean()
+        loss = chamfer_distance(recon, model.target(x)).mean()
         optim.zero_grad()
         loss.backward()
         optim.step()
