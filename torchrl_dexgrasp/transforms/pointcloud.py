@@ -74,9 +74,9 @@ class ScenePointCloud(Transform):
         cameras: names of the scene cameras to use (default the five of the paper).
         seed: seed of the random sub-sampling and the noise.
 
-    The defaults, 5 x 64 x 64 rays at fovy 30 deg, give a typical object (bounding radius
-    6-10 cm) 200-600 points before sampling; at fovy 45 deg, 32 x 32 it would get about 35
-    (``shared/reference/mujoco.md`` section 3). See ``docs/pointcloud.md``.
+    The defaults, 5 x 28 x 28 rays at fovy 36 deg, give a typical object of the benchmark a
+    median of about 280 points before sampling at the start of an episode (mujoco.md section 3
+    saw about 35 for a 4 cm rock at fovy 45, 32 x 32). See ``docs/pointcloud.md``.
 
     Examples:
         >>> from torchrl.envs import TransformedEnv
@@ -87,7 +87,7 @@ class ScenePointCloud(Transform):
         (torch.Size([2, 1024, 3]), torch.Size([2, 1024, 2]))
     """
 
-    def __init__(self, num_points: int = 1024, resolution: int = 32, fovy: float = 40.0,
+    def __init__(self, num_points: int = 1024, resolution: int = 28, fovy: float = 36.0,
                  geoms: Literal["collision", "visual"] = "collision", sampling: Literal["fps", "random"] = "fps",
                  noise_std: float = 0.0, cameras: Sequence[str] = ("cam0", "cam1", "cam2", "cam3", "cam4"),
                  seed: int = 0, out_keys: Sequence = (("pointcloud", "points"), ("pointcloud", "mask"))):  # fmt: skip
@@ -120,15 +120,24 @@ class ScenePointCloud(Transform):
         self._rays = (origins, dirs, groups, label)
 
     def cast(self) -> tuple[np.ndarray, np.ndarray]:
-        """Every ray of every env: hit points ``[N, R, 3]`` and labels ``[N, R]`` (0 none, 1 hand, 2 object)."""
-        if self._rays is None:
-            self._setup()
-        origins, dirs, groups, label = self._rays
+        """Every ray of every env: hit points ``[N, R, 3]`` (0 where nothing was hit) and labels
+        ``[N, R]`` (0 none, 1 hand, 2 object)."""
         physics = _base_env(self).physics
+        if self._rays is None or self._rays[0].shape[0] != physics.nsim:
+            self._setup()
+            origins, dirs, groups, label = self._rays
+            # the batch wants [N, R, 3] contiguous arrays: built once, not at every call
+            shape = (physics.nsim, *origins.shape)
+            self._rays = (np.ascontiguousarray(np.broadcast_to(origins, shape)),
+                          np.ascontiguousarray(np.broadcast_to(dirs, shape)), groups, label)  # fmt: skip
+        origins, dirs, groups, label = self._rays
         # static geoms (table, floor) are left out: their points would be removed anyway
         dist, geom = physics.batch.ray(origins, dirs, geomgroup=groups, flg_static=False)
-        points = origins + dirs * dist[..., None]
-        return points, label[geom]
+        labels = label[geom]
+        points = np.zeros(origins.shape)
+        hit = labels > 0
+        points[hit] = origins[hit] + dirs[hit] * dist[hit][:, None]
+        return points, labels
 
     # ------------------------------------------------------------------ sampling
     def _sample(self, points: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
