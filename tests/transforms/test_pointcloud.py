@@ -123,3 +123,11 @@ def test_geometry_feature(tasks):
     assert not any(p.requires_grad for p in encoder.parameters())
     nxt = env.step(td.set("action", torch.zeros(3, 24)))["next"]
     torch.testing.assert_close(nxt["geometry_feature"], expected)
+    nxt["_reset"] = torch.tensor([[True], [False], [False]])
+    nxt["done"] = nxt["_reset"].clone()
+    out = env.reset(nxt)  # only env 0 gets a new pose, hence a new latent
+    torch.testing.assert_close(out["geometry_feature"][1:], expected[1:])
+    with torch.no_grad():
+        fresh = encoder(out["pointcloud", "object_initial"][:1])[0] * 0.1
+    torch.testing.assert_close(out["geometry_feature"][0], fresh)
+    assert not torch.equal(out["geometry_feature"][0], expected[0])
