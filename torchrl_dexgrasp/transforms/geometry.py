@@ -6,10 +6,11 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 from torchrl.data import Composite, Unbounded
-from torchrl.envs.transforms import Transform
+
+from torchrl_dexgrasp.transforms._episode import EpisodeConstant
 
 
-class GeometryFeature(Transform):
+class GeometryFeature(EpisodeConstant):
     """Encode P_0 with a frozen encoder on every reset; every step carries the episode's latent.
 
     Reads ``in_key`` (default ``("pointcloud", "object_initial")``, from
@@ -34,35 +35,18 @@ class GeometryFeature(Transform):
 
     def __init__(self, encoder: nn.Module, in_key=("pointcloud", "object_initial"), out_key="geometry_feature",
                  scale: float = 1.0):  # fmt: skip
-        super().__init__(in_keys=[in_key], out_keys=[out_key])
+        super().__init__(in_keys=[in_key], out_key=out_key)
         self.encoder = encoder.eval().requires_grad_(False)
         self.scale = float(scale)
-        self._current: torch.Tensor | None = None
         with torch.no_grad():
-            self.latent_dim = int(self.encoder(torch.zeros(1, 1024, 3)).shape[-1])
+            self.value_shape = (int(self.encoder(torch.zeros(1, 1024, 3)).shape[-1]),)
 
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        clouds = tensordict_reset.get(self.in_keys[0])
-        n = clouds.shape[0]
-        if self._current is None or self._current.shape[0] != n:
-            self._current = torch.zeros(n, self.latent_dim)
-            ids = torch.arange(n)
-        else:
-            mask = tensordict.get("_reset", None) if tensordict is not None else None
-            ids = torch.arange(n) if mask is None else mask.reshape(n).nonzero().squeeze(-1).cpu()
-        if len(ids):
-            with torch.no_grad():
-                self._current[ids] = self.encoder(clouds[ids].cpu().float()) * self.scale
-        tensordict_reset.set(self.out_keys[0], self._current.clone().to(tensordict_reset.device))
-        return tensordict_reset
-
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        if self._current is None:
-            raise RuntimeError("GeometryFeature: reset the env before stepping it")
-        next_tensordict.set(self.out_keys[0], self._current.clone().to(next_tensordict.device))
-        return next_tensordict
+    def _compute(self, ids: torch.Tensor, tensordict_reset: TensorDictBase) -> torch.Tensor:
+        clouds = tensordict_reset.get(self.in_keys[0])[ids.to(tensordict_reset.device)]
+        with torch.no_grad():
+            return self.encoder(clouds.cpu().float()) * self.scale
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        observation_spec[self.out_keys[0]] = Unbounded((*observation_spec.shape, self.latent_dim),
+        observation_spec[self.out_keys[0]] = Unbounded((*observation_spec.shape, *self.value_shape),
                                                        dtype=torch.float32, device=observation_spec.device)  # fmt: skip
         return observation_spec

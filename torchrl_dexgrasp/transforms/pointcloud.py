@@ -21,6 +21,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
 from torchrl_dexgrasp.sim.scene import GROUP_OBJECT
+from torchrl_dexgrasp.transforms._episode import EpisodeConstant
 
 #: Geom groups the rays see: the hand's visual meshes (1) as a camera would, or its collision
 #: primitives (4), which are 3-4x cheaper to intersect; the object (2) either way.
@@ -184,7 +185,7 @@ class ScenePointCloud(Transform):
         return observation_spec
 
 
-class ObjectPointCloud(Transform):
+class ObjectPointCloud(EpisodeConstant):
     """P_0: the object's surface cloud in its initial pose, written on every reset.
 
     ``out_key`` (default ``("pointcloud", "object_initial")``), ``[N, 1024, 3]`` float32: the
@@ -200,12 +201,14 @@ class ObjectPointCloud(Transform):
         torch.Size([2, 1024, 3])
     """
 
+    value_shape = (1024, 3)
+
     def __init__(self, out_key=("pointcloud", "object_initial")):
-        super().__init__(in_keys=[], out_keys=[out_key])
+        super().__init__(in_keys=[], out_key=out_key)
         self._clouds: dict[int, np.ndarray] = {}
-        self._current: torch.Tensor | None = None
 
     def _cloud(self, base, task: int) -> np.ndarray:
+        """Task ``task``'s cloud in the object frame (cached)."""
         if task not in self._clouds:
             t = base.tasks[task]
             if t.point_cloud is None:
@@ -216,35 +219,16 @@ class ObjectPointCloud(Transform):
             self._clouds[task] = (t.point_cloud.astype(np.float64) @ rot.reshape(3, 3)).astype(np.float32)
         return self._clouds[task]
 
-    def _initial_clouds(self, ids: np.ndarray) -> np.ndarray:
+    def _compute(self, ids: torch.Tensor, tensordict_reset: TensorDictBase) -> torch.Tensor:
         base = _base_env(self)
-        out = np.empty((len(ids), 1024, 3), np.float32)
-        for j, i in enumerate(ids):
+        out = np.empty((len(ids), *self.value_shape), np.float32)
+        for j, i in enumerate(ids.tolist()):
             rot = np.zeros(9)
             mujoco.mju_quat2Mat(rot, base.initial_object_quat[i])
-            cloud = self._cloud(base, int(base.task_of[i]))
-            out[j] = cloud @ rot.reshape(3, 3).T.astype(np.float32)
-        return out
-
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        base = _base_env(self)
-        n = base.num_envs
-        if self._current is None or self._current.shape[0] != n:
-            self._current = torch.zeros(n, 1024, 3)
-        mask = tensordict.get("_reset", None) if tensordict is not None else None
-        ids = np.arange(n) if mask is None else np.flatnonzero(mask.reshape(n).cpu().numpy())
-        if len(ids):
-            self._current[torch.as_tensor(ids)] = torch.from_numpy(self._initial_clouds(ids))
-        tensordict_reset.set(self.out_keys[0], self._current.clone().to(tensordict_reset.device))
-        return tensordict_reset
-
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        if self._current is None:
-            raise RuntimeError("ObjectPointCloud: reset the env before stepping it")
-        next_tensordict.set(self.out_keys[0], self._current.clone().to(next_tensordict.device))
-        return next_tensordict
+            out[j] = self._cloud(base, int(base.task_of[i])) @ rot.reshape(3, 3).T.astype(np.float32)
+        return torch.from_numpy(out)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        observation_spec[self.out_keys[0]] = Unbounded((*observation_spec.shape, 1024, 3), dtype=torch.float32,
-                                                       device=observation_spec.device)  # fmt: skip
+        observation_spec[self.out_keys[0]] = Unbounded((*observation_spec.shape, *self.value_shape),
+                                                       dtype=torch.float32, device=observation_spec.device)  # fmt: skip
         return observation_spec
