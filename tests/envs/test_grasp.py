@@ -144,3 +144,13 @@ def test_scripted_grasp_lifts_to_target(category):
     assert reached.sum() >= 5, reached
     assert held.sum() >= 5, held
     assert (final["object", "pos"][held, 2] > 0.25).all()
+
+
+def test_state_observation_keeps_the_documented_order():
+    from torchrl_dexgrasp.envs import STATE_KEYS
+
+    env = TransformedEnv(DexGraspEnv(num_envs=2, seed=0, nthread=1), state_observation())
+    td = env.reset()
+    expected = torch.cat([td[key] for key in STATE_KEYS], dim=-1)
+    torch.testing.assert_close(td["observation"], expected)
+    assert td["observation"][:, :22].equal(td["robot", "joint_pos"])  # joint positions come first

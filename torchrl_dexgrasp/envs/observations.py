@@ -54,4 +54,5 @@ def state_observation(in_keys: Sequence = STATE_KEYS, out_key: str = "observatio
         >>> env.reset()["observation"].shape
         torch.Size([2, 218])
     """
-    return Compose(CatTensors(in_keys=list(in_keys), out_key=out_key, del_keys=False))
+    # sort=False: CatTensors sorts its keys by default, which would scramble the documented order
+    return Compose(CatTensors(in_keys=list(in_keys), out_key=out_key, del_keys=False, sort=False))
