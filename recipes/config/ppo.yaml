@@ -1,0 +1,41 @@
+# PPO on DexGraspEnv (UniDexGrasp++ Table B defaults). `preset=paper` for the paper's sizes.
+defaults:
+  - ppo_preset: cpu
+  - _self_
+
+seed: 0
+env:
+  objects: builtin       # builtin | procedural
+  category: box          # built-in object (objects=builtin)
+  scale: 0.06
+  benchmark_preset: small  # objects=procedural
+  split: train
+  num_tasks: 30          # first tasks of the split (objects=procedural)
+  reward: paper          # paper | reference
+loss:
+  gamma: 0.96
+  gae_lambda: 0.95
+  clip_epsilon: 0.2
+  entropy_coeff: 0.0
+  value_coeff: 1.0
+optim:
+  lr: 3.0e-4
+  desired_kl: 0.016
+  max_grad_norm: 1.0
+collector:
+  rollout_steps: 8
+  epochs: 5
+  minibatches: 4
+logger:
+  backend: wandb         # wandb (offline) | csv | none
+  project: torchrl-dexgrasp
+  exp_name: ppo
+checkpoint:
+  every: 50              # updates
+threads: 1
+
+hydra:
+  run:
+    dir: outputs/ppo/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

@@ -1,0 +1,8 @@
+# @package _global_
+# A laptop-CPU preset: fewer envs, smaller networks.
+preset_name: cpu
+num_envs: 256
+total_frames: 2000000
+model:
+  hidden: [256, 256, 128]
+  init_std: 0.8
