@@ -38,6 +38,7 @@ def make_actor_critic(
     ``exp(log_std)^2`` by a quirk (method.md 5.1); here ``scale`` is the std.
 
     Examples:
+        >>> import torch
         >>> actor, critic = make_actor_critic(218, 24, hidden=(64, 64))
         >>> from tensordict import TensorDict
         >>> td = actor(TensorDict({"observation": torch.zeros(3, 218)}, [3]))
