@@ -117,8 +117,7 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
     for data in collector:
         collect_time += time.perf_counter() - t_collect
         t_update = time.perf_counter()
-        data = data.reshape(-1) if data.ndim == 1 else data
-        with torch.no_grad():
+        with torch.no_grad():  # data is [N, T] with its time dim named, as GAE expects
             gae(data)
         flat = data.reshape(-1)
         adv = flat["advantage"]
