@@ -84,8 +84,7 @@ def main(cfg: DictConfig) -> None:
     train_z = encode(random_encoder, initial_clouds(train))
     baselines = {}
     for name, ts in evals.items():
-        baselines[f"{name}/nn_category_acc_untrained_encoder"] = latent_accuracy(random_encoder, train, train_z,
-                                                                                 name, ts)  # fmt: skip
+        baselines[f"{name}/nn_category_acc_untrained_encoder"] = latent_accuracy(random_encoder, train, train_z, ts)
         _, counts = np.unique(ts.task_categories(), return_counts=True)
         baselines[f"{name}/majority_category"] = float(counts.max() / counts.sum())
     plotted = embedding_plot(model.encoder, evals["unseen_object"], out / "embedding.png",

@@ -126,7 +126,7 @@ def leave_one_object_out_accuracy(z, cats, objects) -> float:
     return float(np.mean(np.asarray(cats)[nearest] == np.asarray(cats)))
 
 
-def latent_accuracy(encoder, train: TaskSet, train_z, name: str, tasks: TaskSet) -> float:
+def latent_accuracy(encoder, train: TaskSet, train_z, tasks: TaskSet) -> float:
     """Nearest-neighbour category accuracy of ``tasks``: against ``train`` if their categories were
     seen in training, else leave-one-object-out within ``tasks``."""
     z = encode(encoder, initial_clouds(tasks))
@@ -181,7 +181,7 @@ def train_autoencoder(train: TaskSet, evals: dict[str, TaskSet], cfg: Autoencode
         train_z = encode(model.encoder, train_clouds)
         for name, clouds in eval_clouds.items():
             out[f"{name}/chamfer"] = mean_chamfer(model, clouds, cfg.points)
-            out[f"{name}/nn_category_acc"] = latent_accuracy(model.encoder, train, train_z, name, evals[name])
+            out[f"{name}/nn_category_acc"] = latent_accuracy(model.encoder, train, train_z, evals[name])
         model.train()
         return out
 
