@@ -49,6 +49,7 @@ class PPOConfig:
     seed: int = 0
     checkpoint_every: int = 50  # updates
     log_every: int = 1
+    kl: str = "analytic"  # what drives the adaptive lr: "analytic" Gaussian KL (the reference) or "approx"
 
 
 @dataclasses.dataclass
@@ -108,6 +109,7 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
     optim = torch.optim.Adam(loss_fn.parameters(), lr=cfg.lr)
     schedule = KLAdaptiveLR(optim, target_kl=cfg.desired_kl)
     minibatch = frames_per_batch // cfg.minibatches
+    analytic_kl = cfg.kl == "analytic"
 
     frames, updates, metrics = 0, 0, {}
     start = time.perf_counter()
@@ -130,7 +132,7 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
                 total.backward()
                 torch.nn.utils.clip_grad_norm_(loss_fn.parameters(), cfg.max_grad_norm)
                 optim.step()
-                schedule.step(loss["kl_approx"].detach())
+                schedule.step(_gaussian_kl(actor, flat[idx]) if analytic_kl else loss["kl_approx"].detach())
         update_time += time.perf_counter() - t_update
         frames += data.numel()
         updates += 1
@@ -151,6 +153,16 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
     _save(out_dir, actor, critic, optim, cfg, frames, metrics)
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return PPOResult(actor, critic, metrics)
+
+
+@torch.no_grad()
+def _gaussian_kl(actor, batch: TensorDictBase) -> torch.Tensor:
+    """Mean KL(old || new) between the diagonal Gaussians stored at collection (``loc``, ``scale``)
+    and the current policy's on ``batch``: what the reference's adaptive lr reads."""
+    new = actor.module[0](batch.select(*actor.module[0].in_keys).clone())
+    loc0, scale0, loc1, scale1 = batch["loc"], batch["scale"], new["loc"], new["scale"]
+    kl = torch.log(scale1 / scale0) + (scale0.square() + (loc0 - loc1).square()) / (2 * scale1.square()) - 0.5
+    return kl.sum(-1).mean()
 
 
 def _policy_std(actor) -> float:
