@@ -133,7 +133,7 @@ def test_folder_loader_skips_bad_files(tmp_path, caplog):
 def _unit(mesh):
     from torchrl_dexgrasp.objects.meshes import normalise
 
-    m, _, _ = normalise(mesh)
+    m = normalise(mesh)
     return m.vertices, m.faces
 
 

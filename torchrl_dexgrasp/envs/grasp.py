@@ -16,7 +16,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from torchrl_dexgrasp.envs.observations import GOAL_KEY, OBJECT_KEYS, ROBOT_KEYS
+from torchrl_dexgrasp.envs.observations import GOAL_KEY, OBJECT_KEYS, ROBOT_KEYS, STATE_KEYS
 from torchrl_dexgrasp.envs.rewards import SUCCESS_TOLERANCE, make_reward, object_at_target
 from torchrl_dexgrasp.objects.builtin import builtin_tasks
 from torchrl_dexgrasp.objects.tasks import Task
@@ -322,9 +322,8 @@ class DexGraspEnv(EnvBase):
         np.nan_to_num(flat, copy=False, nan=0.0, posinf=clip, neginf=-clip)
         np.clip(flat, -clip, clip, out=flat)
         views = torch.from_numpy(flat.astype(np.float32)).to(self.device).split(self._obs_dims, dim=1)
-        names = [("robot", k) for k in ROBOT_KEYS] + [("object", k) for k in OBJECT_KEYS] + [GOAL_KEY]
         out = {"robot": {}, "object": {}}
-        for name, view in zip(names, views):
+        for name, view in zip(STATE_KEYS, views):
             if isinstance(name, tuple):
                 out[name[0]][name[1]] = view
             else:

@@ -53,7 +53,7 @@ def builtin_task(category: str, scale: float = 0.10) -> Task:
     if not 0.01 <= scale <= 0.5:
         raise ValueError(f"scale must be a bounding radius in metres in [0.01, 0.5], got {scale}")
     mesh, quats = meshes[category]
-    mesh, _, _ = normalise(mesh)
+    mesh = normalise(mesh)
     mesh.apply_scale(scale)
     parts = ((np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int32)),)
     quats = np.asarray(quats, np.float64)

@@ -14,6 +14,8 @@ from collections.abc import Callable
 import numpy as np
 import trimesh
 
+from torchrl_dexgrasp.objects.meshes import normalise_parts
+
 Parts = list[trimesh.Trimesh]
 
 
@@ -282,20 +284,6 @@ CATEGORIES: dict[str, Callable[[np.random.Generator], Parts]] = {
 
 #: Bumped whenever a generator changes what it builds (part of every cache key).
 GENERATOR_VERSION = 2
-
-
-def normalise_parts(parts: Parts) -> Parts:
-    """Centre the parts on their joint bounding box and scale them into the unit sphere."""
-    verts = np.vstack([p.vertices for p in parts])
-    centre = (verts.min(axis=0) + verts.max(axis=0)) / 2
-    radius = np.linalg.norm(verts - centre, axis=1).max()
-    out = []
-    for p in parts:
-        q = p.copy()
-        q.apply_translation(-centre)
-        q.apply_scale(1.0 / radius)
-        out.append(q)
-    return out
 
 
 def generate(category: str, rng: np.random.Generator) -> Parts:

@@ -82,14 +82,40 @@ def check_mesh(mesh: trimesh.Trimesh, require_watertight: bool = True) -> None:
         raise BadMeshError("degenerate mesh (zero volume)")
 
 
-def normalise(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, np.ndarray, float]:
-    """Centre on the bounding box and scale into the unit sphere; returns (mesh, centre, radius)."""
-    centre = (mesh.vertices.min(axis=0) + mesh.vertices.max(axis=0)) / 2
-    radius = float(np.linalg.norm(mesh.vertices - centre, axis=1).max())
-    out = mesh.copy()
-    out.apply_translation(-centre)
-    out.apply_scale(1.0 / radius)
-    return out, centre, radius
+def normalise_parts(parts: list[trimesh.Trimesh]) -> list[trimesh.Trimesh]:
+    """Centre the parts on their joint bounding box and scale them into the unit sphere (copies)."""
+    verts = np.vstack([p.vertices for p in parts])
+    centre = (verts.min(axis=0) + verts.max(axis=0)) / 2
+    radius = float(np.linalg.norm(verts - centre, axis=1).max())
+    out = []
+    for p in parts:
+        q = p.copy()
+        q.apply_translation(-centre)
+        q.apply_scale(1.0 / radius)
+        out.append(q)
+    return out
+
+
+def normalise(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """One mesh centred on its bounding box and scaled into the unit sphere (a copy)."""
+    return normalise_parts([mesh])[0]
+
+
+def pack_parts(parts: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Variable-size parts ``(vertices, faces)`` as four flat arrays (for ``.npz`` files)."""
+    return {
+        "verts": np.vstack([v for v, _ in parts]),
+        "faces": np.vstack([f for _, f in parts]),
+        "vert_offsets": np.cumsum([0] + [len(v) for v, _ in parts]),
+        "face_offsets": np.cumsum([0] + [len(f) for _, f in parts]),
+    }
+
+
+def unpack_parts(data, start: int = 0, stop: int | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Parts ``start:stop`` of arrays written by :func:`pack_parts` (faces index their own part)."""
+    verts, faces, vo, fo = data["verts"], data["faces"], data["vert_offsets"], data["face_offsets"]
+    stop = len(vo) - 1 if stop is None else stop
+    return [(verts[vo[k]:vo[k + 1]], faces[fo[k]:fo[k + 1]]) for k in range(start, stop)]
 
 
 def union(parts: list[trimesh.Trimesh]) -> trimesh.Trimesh:
@@ -167,18 +193,14 @@ def convex_parts(mesh: trimesh.Trimesh, threshold: float = 0.08, max_parts: int 
     key.update(f"coacd-{coacd.__version__ if hasattr(coacd, '__version__') else ''}-{threshold}-{max_parts}".encode())
     path = (cache or cache_dir() / "coacd") / f"{key.hexdigest()[:24]}.npz"
     if path.is_file():
-        data = np.load(path)
-        verts, faces, vo, fo = data["verts"], data["faces"], data["vert_offsets"], data["face_offsets"]
-        return [trimesh.Trimesh(verts[vo[i]:vo[i + 1]], faces[fo[i]:fo[i + 1]], process=False)
-                for i in range(len(vo) - 1)]  # fmt: skip
+        with np.load(path) as data:
+            return [trimesh.Trimesh(v, f, process=False) for v, f in unpack_parts(dict(data))]
     coacd.set_log_level("error")
     result = coacd.run_coacd(coacd.Mesh(mesh.vertices, mesh.faces), threshold=threshold, max_convex_hull=max_parts,
                              seed=0)  # fmt: skip
     parts = [trimesh.convex.convex_hull(v) for v, _ in result]
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, verts=np.vstack([p.vertices for p in parts]), faces=np.vstack([p.faces for p in parts]),
-             vert_offsets=np.cumsum([0] + [len(p.vertices) for p in parts]),
-             face_offsets=np.cumsum([0] + [len(p.faces) for p in parts]))  # fmt: skip
+    np.savez(tmp, **pack_parts([(p.vertices, p.faces) for p in parts]))
     os.replace(tmp, path)
     return parts

@@ -35,6 +35,9 @@ from torchrl_dexgrasp.objects.meshes import (
     convex_parts,
     make_record,
     normalise,
+    normalise_parts,
+    pack_parts,
+    unpack_parts,
 )
 
 logger = logging.getLogger(__name__)
@@ -172,13 +175,8 @@ class TaskSet:
     def save(self, path: Path) -> None:
         """Write the set to one ``.npz`` file, atomically."""
         objs = self.objects
-        part_verts = [v for o in objs for v, _ in o.parts]
-        part_faces = [f for o in objs for _, f in o.parts]
         arrays = {
-            "verts": np.vstack(part_verts),
-            "faces": np.vstack(part_faces),
-            "vert_offsets": np.cumsum([0] + [len(v) for v in part_verts]),
-            "face_offsets": np.cumsum([0] + [len(f) for f in part_faces]),
+            **pack_parts([part for o in objs for part in o.parts]),
             "part_offsets": np.cumsum([0] + [len(o.parts) for o in objs]),
             "quats": np.vstack([o.rest_quats for o in objs]),
             "probs": np.concatenate([o.rest_probs for o in objs]),
@@ -198,12 +196,13 @@ class TaskSet:
 
     @classmethod
     def load(cls, path: Path) -> TaskSet:
-        d = np.load(path, allow_pickle=False)
-        vo, fo, po, qo = d["vert_offsets"], d["face_offsets"], d["part_offsets"], d["pose_offsets"]
-        verts, faces, quats, probs, clouds = d["verts"], d["faces"], d["quats"], d["probs"], d["clouds"]
+        with np.load(path, allow_pickle=False) as npz:
+            d = dict(npz)  # each read of an npz entry decompresses it again: read each once
+        po, qo = d["part_offsets"], d["pose_offsets"]
+        quats, probs, clouds = d["quats"], d["probs"], d["clouds"]
         objects = []
         for i, (name, cat) in enumerate(zip(d["names"].tolist(), d["cats"].tolist())):
-            parts = [(verts[vo[k]:vo[k + 1]], faces[fo[k]:fo[k + 1]]) for k in range(po[i], po[i + 1])]
+            parts = unpack_parts(d, po[i], po[i + 1])
             objects.append(ObjectRecord(name, cat, parts, quats[qo[i]:qo[i + 1]], probs[qo[i]:qo[i + 1]], clouds[i]))
         return cls(objects, d["task_object"], d["task_scale"], d["task_split"].astype(object),
                    json.loads(str(d["meta"])))  # fmt: skip
@@ -334,7 +333,7 @@ def load_mesh_folder(root: str | Path, scales: Sequence[float] = (0.06, 0.08, 0.
         try:
             mesh = _load_mesh(path)
             check_mesh(mesh)
-            mesh, _, _ = normalise(mesh)
+            mesh = normalise(mesh)
             parts = convex_parts(mesh, threshold=coacd_threshold)
             objects.append(make_record(f"{path.parent.name}/{path.stem}", path.parent.name, parts, seed + k))
         except BadMeshError as err:
@@ -424,11 +423,5 @@ def _unidexgrasp_object(code: str, folder: Path, seed: int) -> ObjectRecord:
     pieces = [p for p in mesh.split(only_watertight=False) if len(p.faces) >= 4]
     if not pieces:
         raise BadMeshError(f"{path}: no convex piece")
-    parts = [trimesh.convex.convex_hull(p.vertices / scale) for p in pieces]
-    verts = np.vstack([p.vertices for p in parts])
-    centre = (verts.min(axis=0) + verts.max(axis=0)) / 2
-    radius = np.linalg.norm(verts - centre, axis=1).max()
-    for p in parts:
-        p.apply_translation(-centre)
-        p.apply_scale(1.0 / radius)
+    parts = normalise_parts([trimesh.convex.convex_hull(p.vertices / scale) for p in pieces])
     return make_record(code, _category_of(code), parts, seed)
