@@ -5,11 +5,12 @@ trained with the Chamfer distance (UniDexGrasp++ supplementary B.2, method.md 5.
 from __future__ import annotations
 
 import dataclasses
-import os
 from pathlib import Path
 
 import torch
 from torch import nn
+
+from torchrl_dexgrasp.utils.checkpoint import atomic_save
 
 #: With ``normalize="fixed"`` clouds are divided by this, so that every object of the reference
 #: scales (bounding radius <= 0.15 m) fits the unit sphere while its size shows in the latent.
@@ -123,11 +124,7 @@ class PointCloudAutoencoder(nn.Module):
 
 def save_encoder(encoder: PointNetEncoder, path: str | Path, **extra) -> None:
     """Write the encoder's config and weights (plus ``extra`` metadata), atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    torch.save({"config": dataclasses.asdict(encoder.config), "state_dict": encoder.state_dict(), **extra}, tmp)
-    os.replace(tmp, path)
+    atomic_save({"config": dataclasses.asdict(encoder.config), "state_dict": encoder.state_dict(), **extra}, path)
 
 
 def load_encoder(path: str | Path, frozen: bool = True) -> PointNetEncoder:

@@ -64,11 +64,10 @@ class PoseSampler:
 
     def __init__(self, tasks: TaskSet, num_samples: int, seed: int):
         self.tasks = tasks
-        clouds, quats = [], []
+        clouds = []
         for i in range(len(tasks)):
             obj = tasks.objects[int(tasks.task_object[i])]
             clouds.append(obj.cloud * np.float32(tasks.task_scale[i]))
-            quats.append(obj.rest_quats)
         self.clouds = torch.from_numpy(np.stack(clouds))  # [T, 1024, 3], object frame, metres
         rng = np.random.default_rng(seed)
         self.task = rng.integers(len(tasks), size=num_samples)
