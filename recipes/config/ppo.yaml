@@ -7,7 +7,7 @@ seed: 0
 env:
   objects: builtin       # builtin | procedural
   category: box          # built-in object (objects=builtin)
-  scale: 0.06
+  scale: 0.10
   benchmark_preset: small  # objects=procedural
   split: train
   num_tasks: 30          # first tasks of the split (objects=procedural)
@@ -30,9 +30,12 @@ logger:
   backend: wandb         # wandb (offline) | csv | none
   project: torchrl-dexgrasp
   exp_name: ppo
+model:
+  obs_norm: true         # running observation normalisation (the reference has none)
 checkpoint:
   every: 50              # updates
-threads: 1
+threads: 0              # torch threads (0: all CPUs); MuJoCo uses all CPUs either way
+resume: false          # continue the run in hydra.run.dir from its checkpoint.pt
 
 hydra:
   run:

@@ -4,6 +4,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.envs import TransformedEnv
@@ -11,6 +12,8 @@ from torchrl.objectives import ClipPPOLoss
 
 from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
 from torchrl_dexgrasp.modules.mlp import make_actor_critic
+from torchrl_dexgrasp.objects.builtin import builtin_task
+from torchrl_dexgrasp.stages.ppo import PPOConfig, train_ppo
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -41,4 +44,35 @@ def test_ppo_recipe_smoke(tmp_path):
     result = json.loads((run / "result.json").read_text())
     assert result["final"]["frames"] == 256 and result["preset"] == "cpu"
     state = torch.load(run / "checkpoint.pt", weights_only=False)
-    assert {"actor", "critic", "optim", "lr", "config", "frames"} <= set(state)
+    assert {"actor", "critic", "optim", "schedule", "config", "frames", "env_state", "carrier", "torch_rng"} <= set(state)
+    assert state["actor"]["module.0.module.0.count"] == 256  # the observation statistics travel with the weights
+
+
+def _tiny(total_frames: int) -> PPOConfig:
+    return PPOConfig(total_frames=total_frames, rollout_steps=4, epochs=2, minibatches=2, hidden=(16, 16),
+                     checkpoint_every=100)  # fmt: skip
+
+
+def _env():
+    return TransformedEnv(DexGraspEnv([builtin_task("box", 0.06)], num_envs=8, seed=0, nthread=1,
+                                      episode_length=10), state_observation())  # fmt: skip
+
+
+def test_resume_reaches_the_same_result(tmp_path):
+    """Six updates in one go == three updates, a new process state, then three more resumed."""
+    whole = train_ppo(_env, _tiny(8 * 4 * 6), tmp_path / "whole", progress=False)
+    train_ppo(_env, _tiny(8 * 4 * 3), tmp_path / "split", progress=False)  # "killed" after its checkpoint
+    torch.manual_seed(1234)  # whatever happened in between must not matter
+    resumed = train_ppo(_env, _tiny(8 * 4 * 6), tmp_path / "split", progress=False, resume=True)
+    for a, b in ((whole.actor, resumed.actor), (whole.critic, resumed.critic)):
+        sa, sb = a.state_dict(), b.state_dict()
+        assert sa.keys() == sb.keys()
+        for k in sa:
+            assert torch.equal(sa[k], sb[k]), k
+    for key in ("frames", "updates", "train/reward", "train/kl", "train/lr"):
+        assert whole.metrics[key] == resumed.metrics[key], key
+
+
+def test_resume_without_checkpoint_says_so(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        train_ppo(_env, _tiny(64), tmp_path / "none", progress=False, resume=True)

@@ -216,6 +216,38 @@ class DexGraspEnv(EnvBase):
         root = np.random.SeedSequence(seed)
         self._generators = [np.random.default_rng(s) for s in root.spawn(self.num_envs)]
 
+    # ------------------------------------------------------------------ checkpointing
+    def get_env_state(self) -> dict:
+        """Everything that determines this env's future: simulation states, objects, step
+        counters, episode flags, task sampler and the per-env generators (a picklable dict).
+
+        With :meth:`set_env_state` on an env built with the same tasks and ``num_envs``, and
+        the same actions, the restored env steps bit-identically (``tests/envs``). The last
+        observation is not part of it: keep the tensordict the policy reads next (the PPO
+        stage stores the collector's).
+        """
+        return {
+            "physics": self.physics.get_state(), "task_of": self.task_of.copy(),
+            "step_count": self.step_count.copy(), "prev_action": self.prev_action.copy(),
+            "success": self.success.copy(), "initial_object_quat": self.initial_object_quat.copy(),
+            "num_unstable": self.num_unstable, "num_bad_actions": self.num_bad_actions,
+            "task_sampler": self.task_sampler, "generators": [g.bit_generator.state for g in self._generators],
+            "num_envs": self.num_envs, "num_tasks": len(self.tasks),
+        }  # fmt: skip
+
+    def set_env_state(self, state: dict) -> None:
+        """Restore :meth:`get_env_state`'s output."""
+        if state["num_envs"] != self.num_envs or state["num_tasks"] != len(self.tasks):
+            raise ValueError(f"env state is for {state['num_envs']} envs and {state['num_tasks']} tasks; this env "
+                             f"has {self.num_envs} envs and {len(self.tasks)} tasks")  # fmt: skip
+        self.physics.set_state(state["physics"])
+        for name in ("task_of", "step_count", "prev_action", "success", "initial_object_quat"):
+            getattr(self, name)[...] = state[name]
+        self.num_unstable, self.num_bad_actions = state["num_unstable"], state["num_bad_actions"]
+        self.task_sampler = state["task_sampler"]
+        for gen, gstate in zip(self._generators, state["generators"]):
+            gen.bit_generator.state = gstate
+
     # ------------------------------------------------------------------ reset
     def _spawn_height(self, task: int, pose: int, quat: np.ndarray) -> float:
         key = (task, pose)

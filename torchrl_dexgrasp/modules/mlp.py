@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import torch
 from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
 from torch import nn
 from torchrl.envs.utils import ExplorationType
@@ -26,9 +27,55 @@ def mlp(in_dim: int, out_dim: int, hidden: Sequence[int], activation=nn.ELU, out
     return nn.Sequential(*layers)
 
 
+class RunningNorm(nn.Module):
+    """Observation normaliser with running mean and variance (Chan et al.'s parallel update).
+
+    ``forward`` maps ``x`` to ``clamp((x - mean) / sqrt(var + eps), -clip, clip)`` and never
+    changes the statistics; :meth:`update` folds in a batch. Training calls ``update`` once per
+    collected batch, after the PPO epochs, so the policy that collected a batch is the one the
+    loss sees. The statistics are buffers: they travel in ``state_dict`` with the weights.
+
+    Examples:
+        >>> norm = RunningNorm(2)
+        >>> norm.update(torch.tensor([[0.0, 10.0], [2.0, 30.0]]))
+        >>> norm.mean.tolist(), norm(torch.tensor([[1.0, 20.0]])).abs().max().item() < 1e-3
+        ([1.0, 20.0], True)
+    """
+
+    def __init__(self, dim: int, clip: float = 5.0, eps: float = 1e-5):
+        super().__init__()
+        self.clip, self.eps = clip, eps
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("var", torch.ones(dim))
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return ((x - self.mean) / torch.sqrt(self.var + self.eps)).clamp(-self.clip, self.clip)
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        x = x.reshape(-1, x.shape[-1]).double()
+        n, mean, var = x.shape[0], x.mean(0), x.var(0, unbiased=False)
+        if self.count == 0:
+            new_mean, new_var = mean, var
+        else:
+            total = self.count + n
+            delta = mean - self.mean.double()
+            new_mean = self.mean.double() + delta * n / total
+            new_var = (self.var.double() * self.count + var * n + delta.square() * self.count * n / total) / total
+        self.mean.copy_(new_mean)
+        self.var.copy_(new_var)
+        self.count += n
+
+
+def find_norm(module: nn.Module) -> RunningNorm | None:
+    """The (first) :class:`RunningNorm` inside ``module``, or None."""
+    return next((m for m in module.modules() if isinstance(m, RunningNorm)), None)
+
+
 def make_actor_critic(
     obs_dim: int, action_dim: int, hidden: Sequence[int] = (1024, 1024, 512, 512), init_std: float = 0.8,
-    obs_key: str = "observation",
+    obs_key: str = "observation", obs_norm: bool = True,
 ) -> tuple[ProbabilisticActor, ValueOperator]:
     """A Gaussian actor with a state-independent std (initially ``init_std``) and a critic.
 
@@ -36,6 +83,9 @@ def make_actor_critic(
     writes ``"action"`` and ``"action_log_prob"``, and is deterministic (its mean) under
     ``set_exploration_type(ExplorationType.DETERMINISTIC)``. The reference's std is
     ``exp(log_std)^2`` by a quirk (method.md 5.1); here ``scale`` is the std.
+
+    With ``obs_norm`` both networks start with one shared :class:`RunningNorm` (the reference
+    feeds raw observations; see docs/ppo.md for why we normalise).
 
     Examples:
         >>> import torch
@@ -45,10 +95,11 @@ def make_actor_critic(
         >>> td["action"].shape, critic(td)["state_value"].shape
         (torch.Size([3, 24]), torch.Size([3, 1]))
     """
+    norm = [RunningNorm(obs_dim)] if obs_norm else []
     body = mlp(obs_dim, action_dim, hidden, out_gain=0.01)
     scale = AddStateIndependentNormalScale(action_dim, scale_mapping="exp", init_value=math.log(init_std))
-    module = TensorDictModule(nn.Sequential(body, scale), in_keys=[obs_key], out_keys=["loc", "scale"])
+    module = TensorDictModule(nn.Sequential(*norm, body, scale), in_keys=[obs_key], out_keys=["loc", "scale"])
     actor = ProbabilisticActor(module, in_keys=["loc", "scale"], distribution_class=IndependentNormal,
                                return_log_prob=True, default_interaction_type=ExplorationType.RANDOM)  # fmt: skip
-    critic = ValueOperator(mlp(obs_dim, 1, hidden, out_gain=1.0), in_keys=[obs_key])
+    critic = ValueOperator(nn.Sequential(*norm, mlp(obs_dim, 1, hidden, out_gain=1.0)), in_keys=[obs_key])
     return actor, critic

@@ -151,6 +151,26 @@ class BatchedPhysics:
         failed |= ~(np.abs(self.qvel) < MAX_QVEL).all(axis=1)  # also catches NaN
         return failed
 
+    # ---------------------------------------------------------------- state
+    #: What determines every future step: MuJoCo's integration state plus the solver's
+    #: warm start (without it a restored simulation drifts off in the last bits).
+    STATE_FIELDS = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart", "time", "mocap_pos", "mocap_quat")
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        """A copy of every simulation's state, its object and its warning counters."""
+        state = {name: self.batch.bind(name).copy() for name in self.STATE_FIELDS}
+        state["object_of"] = self.object_of.copy()
+        state["warnings_seen"] = self._warnings_seen.copy()
+        return state
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore :meth:`get_state`'s output (objects included), then recompute derived fields."""
+        self.set_objects(np.arange(self.nsim), state["object_of"])
+        for name in self.STATE_FIELDS:
+            self.batch.bind(name)[...] = state[name]
+        self._warnings_seen = np.asarray(state["warnings_seen"], np.int64).copy()
+        self.forward()
+
     # ---------------------------------------------------------------- views
     def get_model(self, sim: int) -> mujoco.MjModel:
         """Simulation ``sim``'s model (with its object), e.g. for rendering."""

@@ -22,7 +22,7 @@ from torchrl.objectives import ClipPPOLoss, KLAdaptiveLR
 from torchrl.objectives.value import GAE
 from tqdm import tqdm
 
-from torchrl_dexgrasp.modules.mlp import make_actor_critic
+from torchrl_dexgrasp.modules.mlp import find_norm, make_actor_critic
 from torchrl_dexgrasp.utils.checkpoint import atomic_save
 
 logger = logging.getLogger(__name__)
@@ -50,6 +50,7 @@ class PPOConfig:
     checkpoint_every: int = 50  # updates
     log_every: int = 1
     kl: str = "analytic"  # what drives the adaptive lr: "analytic" Gaussian KL (the reference) or "approx"
+    obs_norm: bool = True  # running observation normalisation (the reference has none)
 
 
 @dataclasses.dataclass
@@ -59,38 +60,77 @@ class PPOResult:
     metrics: dict
 
 
-def _episode_stats(data: TensorDictBase) -> dict:
-    done = data["next", "done"].squeeze(-1)
-    out = {"train/reward": data["next", "reward"].mean().item()}
-    info = data["next", "info"]
-    for key in info.keys():
-        if key.startswith("r_"):
-            out[f"train/{key}"] = info[key].mean().item()
-    if done.any():
-        out["train/success"] = info["success"].squeeze(-1)[done].float().mean().item()
-        out["train/success_held"] = info["success_held"].squeeze(-1)[done].float().mean().item()
-        out["train/episodes"] = int(done.sum())
-    return out
+class _EpisodeTracker:
+    """Per-env running return and length; reports the mean over episodes that ended in a batch."""
+
+    def __init__(self, num_envs: int):
+        self.ret = torch.zeros(num_envs)
+        self.len = torch.zeros(num_envs)
+
+    def __call__(self, data: TensorDictBase) -> dict:
+        reward = data["next", "reward"].squeeze(-1)
+        done = data["next", "done"].squeeze(-1)
+        info = data["next", "info"]
+        out = {"train/reward": reward.mean().item()}
+        for key in info.keys():
+            if key.startswith("r_"):
+                out[f"train/{key}"] = info[key].mean().item()
+        returns, lengths = [], []
+        for t in range(reward.shape[1]):
+            self.ret += reward[:, t]
+            self.len += 1
+            d = done[:, t]
+            if d.any():
+                returns.append(self.ret[d].clone())
+                lengths.append(self.len[d].clone())
+                self.ret[d] = 0.0
+                self.len[d] = 0.0
+        if returns:
+            out["train/episode_return"] = torch.cat(returns).mean().item()
+            out["train/episode_length"] = torch.cat(lengths).mean().item()
+            out["train/success"] = info["success"].squeeze(-1)[done].float().mean().item()
+            out["train/success_held"] = info["success_held"].squeeze(-1)[done].float().mean().item()
+            out["train/episodes"] = int(done.sum())
+        return out
+
+
+def _base_env(env: EnvBase):
+    while hasattr(env, "base_env"):
+        env = env.base_env
+    return env
 
 
 def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str | Path, *, actor=None, critic=None,
-              log=None, progress: bool = True) -> PPOResult:  # fmt: skip
+              log=None, progress: bool = True, resume: bool = False) -> PPOResult:  # fmt: skip
     """Train a state policy with PPO.
 
     Args:
         env_factory: builds the (transformed) env; it must emit ``"observation"``.
         cfg: hyperparameters.
-        out_dir: where ``checkpoint.pt`` (actor, critic, optimiser, lr, config, step) and
-            ``metrics.json`` go.
+        out_dir: where ``checkpoint.pt`` and ``metrics.json`` go.
         actor, critic: modules to start from (e.g. the previous curriculum stage's); new MLPs
             of ``cfg.hidden`` otherwise.
         log: a torchrl logger, or None.
+        resume: continue from ``out_dir/checkpoint.pt``. The checkpoint holds the networks
+            (observation statistics included), optimiser, lr schedule, frame and update
+            counters, the torch RNG, the env's full state (simulations, counters, generators)
+            and the collector's pending observation, so a resumed run continues exactly where
+            the checkpoint was written: killed and resumed gives the same result as never
+            killed (``tests/recipes/test_ppo.py``).
 
     Returns:
         The trained actor and critic and the last metrics.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out_dir / "checkpoint.pt"
+    ckpt = None
+    if resume:
+        if not ckpt_path.exists():
+            raise FileNotFoundError(f"resume: no checkpoint at {ckpt_path}")
+        ckpt = torch.load(ckpt_path, weights_only=False)
+        if ckpt["config"] != dataclasses.asdict(cfg) | {"total_frames": ckpt["config"]["total_frames"]}:
+            logger.warning("resuming with a config that differs from the checkpoint's (beyond total_frames)")
     torch.manual_seed(cfg.seed)
     env = env_factory()
     env.set_seed(cfg.seed)
@@ -98,25 +138,42 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
     obs_dim = env.observation_spec["observation"].shape[-1]
     act_dim = env.action_spec.shape[-1]
     if actor is None or critic is None:
-        actor, critic = make_actor_critic(obs_dim, act_dim, cfg.hidden, cfg.init_std)
+        actor, critic = make_actor_critic(obs_dim, act_dim, cfg.hidden, cfg.init_std, obs_norm=cfg.obs_norm)
+    norm = find_norm(actor)
     frames_per_batch = num_envs * cfg.rollout_steps
-    collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=cfg.total_frames,
-                          track_traj_ids=False, auto_register_policy_transforms=False)  # fmt: skip
-    gae = GAE(gamma=cfg.gamma, lmbda=cfg.gae_lambda, value_network=critic, average_gae=True)
     loss_fn = ClipPPOLoss(actor, critic, clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff,
                           entropy_bonus=cfg.entropy_coeff > 0, critic_coeff=cfg.value_coeff,
                           loss_critic_type="l2", normalize_advantage=False)  # fmt: skip
     optim = torch.optim.Adam(loss_fn.parameters(), lr=cfg.lr)
     schedule = KLAdaptiveLR(optim, target_kl=cfg.desired_kl)
+    tracker = _EpisodeTracker(num_envs)
+    frames, updates, metrics = 0, 0, {}
+    collect_time = update_time = 0.0
+    if ckpt is not None:
+        actor.load_state_dict(ckpt["actor"])
+        critic.load_state_dict(ckpt["critic"])
+        optim.load_state_dict(ckpt["optim"])
+        schedule.load_state_dict(ckpt["schedule"])
+        frames, updates, metrics = ckpt["frames"], ckpt["updates"], ckpt["metrics"]
+        collect_time, update_time = ckpt["collect_s"], ckpt["update_s"]
+        tracker.ret, tracker.len = ckpt["episode_return"], ckpt["episode_length"]
+    remaining = cfg.total_frames - frames
+    collector = None
+    if remaining > 0:
+        collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=remaining,
+                              track_traj_ids=False, auto_register_policy_transforms=False)  # fmt: skip
+        if ckpt is not None:  # the collector's construction reset the env and drew actions: undo both
+            _base_env(env).set_env_state(ckpt["env_state"])
+            collector._carrier.update(ckpt["carrier"], inplace=True)
+            torch.set_rng_state(ckpt["torch_rng"])
+    gae = GAE(gamma=cfg.gamma, lmbda=cfg.gae_lambda, value_network=critic, average_gae=True)
     minibatch = frames_per_batch // cfg.minibatches
     analytic_kl = cfg.kl == "analytic"
 
-    frames, updates, metrics = 0, 0, {}
-    start = time.perf_counter()
-    collect_time = update_time = 0.0
-    bar = tqdm(total=cfg.total_frames, desc="ppo", unit="frame", disable=not progress)
+    wall0 = time.perf_counter() - collect_time - update_time
+    bar = tqdm(total=cfg.total_frames, initial=frames, desc="ppo", unit="frame", disable=not progress)
     t_collect = time.perf_counter()
-    for data in collector:
+    for data in collector if collector is not None else ():
         collect_time += time.perf_counter() - t_collect
         t_update = time.perf_counter()
         with torch.no_grad():  # data is [N, T] with its time dim named, as GAE expects
@@ -124,6 +181,7 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
         flat = data.reshape(-1)
         adv = flat["advantage"]
         flat["advantage"] = (adv - adv.mean()) / adv.std().clamp_min(1e-8)  # over the whole batch, as the reference
+        kls = []
         for _ in range(cfg.epochs):
             for idx in torch.randperm(len(flat)).split(minibatch):
                 loss = loss_fn(flat[idx])
@@ -132,25 +190,33 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
                 total.backward()
                 torch.nn.utils.clip_grad_norm_(loss_fn.parameters(), cfg.max_grad_norm)
                 optim.step()
-                schedule.step(_gaussian_kl(actor, flat[idx]) if analytic_kl else loss["kl_approx"].detach())
+                kl = _gaussian_kl(actor, flat[idx]) if analytic_kl else loss["kl_approx"].detach()
+                schedule.step(kl)
+                kls.append(float(kl))
+        if norm is not None:  # after the epochs: the loss saw the collecting policy's normalisation
+            norm.update(flat["observation"])
         update_time += time.perf_counter() - t_update
         frames += data.numel()
         updates += 1
         bar.update(data.numel())
-        metrics = {**_episode_stats(data), "train/loss_objective": loss["loss_objective"].item(),
-                   "train/loss_critic": loss["loss_critic"].item(), "train/kl": loss["kl_approx"].item(),
-                   "train/lr": optim.param_groups[0]["lr"], "train/std": _policy_std(actor),
-                   "time/fps": frames / (time.perf_counter() - start), "time/collect_s": collect_time,
-                   "time/update_s": update_time, "frames": frames}  # fmt: skip
-        bar.set_postfix(reward=f"{metrics['train/reward']:.3f}", success=f"{metrics.get('train/success', 0):.2f}")
+        wall = time.perf_counter() - wall0
+        metrics = {**tracker(data), "train/loss_objective": loss["loss_objective"].item(),
+                   "train/loss_critic": loss["loss_critic"].item(), "train/kl": sum(kls) / len(kls),
+                   "train/kl_last": kls[-1], "train/lr": optim.param_groups[0]["lr"],
+                   "train/std": _policy_std(actor), "train/loc_abs": flat["loc"].abs().mean().item(),
+                   "time/fps": frames / wall, "time/collect_s": collect_time, "time/update_s": update_time,
+                   "time/wall_s": wall, "frames": frames, "updates": updates}  # fmt: skip
+        bar.set_postfix(ret=f"{metrics.get('train/episode_return', float('nan')):.1f}",
+                        success=f"{metrics.get('train/success_held', float('nan')):.2f}")  # fmt: skip
         if log is not None and updates % cfg.log_every == 0:
-            log.log_metrics({k: v for k, v in metrics.items() if k != "frames"}, frames)
-        if updates % cfg.checkpoint_every == 0:
-            _save(out_dir, actor, critic, optim, cfg, frames, metrics)
+            log.log_metrics({k: v for k, v in metrics.items() if k not in ("frames", "updates")}, frames)
+        if updates % cfg.checkpoint_every == 0 or frames >= cfg.total_frames:
+            _save(ckpt_path, actor, critic, optim, schedule, cfg, frames, updates, metrics, collect_time,
+                  update_time, tracker, env, collector)  # fmt: skip
         t_collect = time.perf_counter()
     bar.close()
-    collector.shutdown()
-    _save(out_dir, actor, critic, optim, cfg, frames, metrics)
+    if collector is not None:
+        collector.shutdown()
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return PPOResult(actor, critic, metrics)
 
@@ -173,7 +239,11 @@ def _policy_std(actor) -> float:
     return float("nan")
 
 
-def _save(out_dir: Path, actor, critic, optim, cfg: PPOConfig, frames: int, metrics: dict) -> None:
+def _save(path: Path, actor, critic, optim, schedule, cfg: PPOConfig, frames: int, updates: int, metrics: dict,
+          collect_s: float, update_s: float, tracker: _EpisodeTracker, env: EnvBase, collector) -> None:  # fmt: skip
     atomic_save({"actor": actor.state_dict(), "critic": critic.state_dict(), "optim": optim.state_dict(),
-                 "lr": optim.param_groups[0]["lr"], "config": dataclasses.asdict(cfg), "frames": frames,
-                 "metrics": metrics}, out_dir / "checkpoint.pt")  # fmt: skip
+                 "schedule": schedule.state_dict(), "config": dataclasses.asdict(cfg), "frames": frames,
+                 "updates": updates, "metrics": metrics, "collect_s": collect_s, "update_s": update_s,
+                 "episode_return": tracker.ret.clone(), "episode_length": tracker.len.clone(),
+                 "torch_rng": torch.get_rng_state(), "env_state": _base_env(env).get_env_state(),
+                 "carrier": collector._carrier.clone()}, path)  # fmt: skip

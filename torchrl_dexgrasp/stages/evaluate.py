@@ -1,0 +1,205 @@
+"""Stage: evaluate a policy on task splits with deterministic actions.
+
+Every task runs ``episodes_per_task`` full episodes (envs are pinned to tasks, so each task gets
+exactly that many); a result records, per task, both success definitions of the env:
+
+* ``success``: the object reached the target at some step (the reference code's test);
+* ``success_held``: the object is at the target at the episode's last step (the paper's test).
+
+Rates are reported per split as the mean over tasks ("averaged over objects") and per category
+(and the mean over categories). An optional rollout video of the first envs is rendered offscreen
+with ``mujoco.Renderer``; set ``MUJOCO_GL=egl`` (or ``osmesa``) before mujoco is imported. Without
+an offscreen GL context the video is skipped with a warning and the evaluation carries on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from torchrl.envs import EnvBase, Transform, TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+from tqdm import tqdm
+
+from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
+from torchrl_dexgrasp.objects.tasks import Task
+
+logger = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass
+class EvalResult:
+    """Per-task success counts of one evaluation."""
+
+    names: list[str]
+    categories: list[str]
+    splits: list[str]
+    episodes: np.ndarray  # [T] episodes run per task
+    success: np.ndarray  # [T] episodes that reached the target
+    success_held: np.ndarray  # [T] episodes ending at the target
+    video: str | None = None
+
+    def summary(self) -> dict:
+        """Rates per split: mean over tasks, per category, and mean over categories."""
+        out = {}
+        splits = np.array(self.splits, dtype=object)
+        cats = np.array(self.categories, dtype=object)
+        for split in dict.fromkeys(self.splits):
+            m = splits == split
+            rate = self.success[m] / self.episodes[m]
+            held = self.success_held[m] / self.episodes[m]
+            per_cat = {}
+            for cat in dict.fromkeys(cats[m].tolist()):
+                c = cats[m] == cat
+                per_cat[cat] = {"tasks": int(c.sum()), "success": float(rate[c].mean()),
+                                "success_held": float(held[c].mean())}  # fmt: skip
+            out[split] = {
+                "tasks": int(m.sum()), "episodes": int(self.episodes[m].sum()),
+                "success": float(rate.mean()), "success_held": float(held.mean()),
+                "category_mean_success": float(np.mean([v["success"] for v in per_cat.values()])),
+                "category_mean_success_held": float(np.mean([v["success_held"] for v in per_cat.values()])),
+                "per_category": per_cat,
+            }  # fmt: skip
+        return out
+
+    def per_task(self) -> list[dict]:
+        return [{"name": n, "category": c, "split": s, "episodes": int(e), "success": int(a), "success_held": int(b)}
+                for n, c, s, e, a, b in zip(self.names, self.categories, self.splits, self.episodes, self.success,
+                                            self.success_held)]  # fmt: skip
+
+
+def evaluate(
+    policy: Callable,
+    tasks: Sequence[Task],
+    *,
+    episodes_per_task: int = 4,
+    num_envs: int = 256,
+    env_transform: Callable[[], Transform] | None = None,
+    reward: str = "paper",
+    seed: int = 0,
+    video: str | Path | None = None,
+    video_envs: int = 4,
+    progress: bool = True,
+) -> EvalResult:
+    """Run ``episodes_per_task`` deterministic episodes of every task and count successes.
+
+    Args:
+        policy: a TensorDict module writing ``"action"`` (e.g. a trained actor, run with
+            ``ExplorationType.DETERMINISTIC``, i.e. its mean).
+        tasks: the tasks (a TaskSet, a split of one, or a list of tasks).
+        episodes_per_task: episodes per task.
+        num_envs: envs stepped together (at most tasks x episodes).
+        env_transform: builds the transform between DexGraspEnv and the policy;
+            ``state_observation()`` by default.
+        reward: reward preset of the env (success does not depend on it).
+        seed: seed of the env's generators (initial poses).
+        video: path of an animated GIF of the first chunk's first ``video_envs`` envs, or None.
+        progress: tqdm bar over chunks.
+
+    Examples:
+        >>> from torchrl.envs import Compose, StepCounter
+        >>> from torchrl_dexgrasp.modules import ScriptedGraspPolicy
+        >>> from torchrl_dexgrasp.objects.builtin import builtin_task
+        >>> res = evaluate(ScriptedGraspPolicy(), [builtin_task("box", 0.06)], episodes_per_task=2,
+        ...                env_transform=StepCounter, progress=False)
+        >>> res.summary()["train"]["success"]
+        1.0
+    """
+    if episodes_per_task < 1:
+        raise ValueError(f"episodes_per_task must be >= 1, got {episodes_per_task}")
+    tasks = list(tasks)
+    if not tasks:
+        raise ValueError("no tasks to evaluate")
+    schedule = np.repeat(np.arange(len(tasks)), episodes_per_task)
+    n = min(num_envs, len(schedule))
+    base = DexGraspEnv(tasks, num_envs=n, reward=reward, seed=seed)
+    env: EnvBase = TransformedEnv(base, (env_transform or state_observation)())
+    success = np.zeros(len(tasks), np.int64)
+    held = np.zeros(len(tasks), np.int64)
+    chunks = [schedule[i : i + n] for i in range(0, len(schedule), n)]
+    frames: list[np.ndarray] = []
+    renderer = _Recorder(base, video_envs) if video else None
+    for c, chunk in enumerate(tqdm(chunks, desc="evaluate", unit="chunk", disable=not progress)):
+        ids = np.resize(chunk, n)  # a short last chunk repeats tasks; only the first len(chunk) count
+        base.set_tasks(ids, mode="fixed")
+        reached, at_end = _run_chunk(env, base, policy, renderer if c == 0 else None, frames)
+        np.add.at(success, chunk, reached[: len(chunk)])
+        np.add.at(held, chunk, at_end[: len(chunk)])
+    base.close()
+    path = None
+    if renderer is not None:
+        path = renderer.save(frames, Path(video))
+    return EvalResult([t.name for t in tasks], [t.category for t in tasks], [t.split or "train" for t in tasks],
+                      np.full(len(tasks), episodes_per_task), success, held, path)  # fmt: skip
+
+
+@torch.no_grad()
+def _run_chunk(env: EnvBase, base: DexGraspEnv, policy, recorder, frames) -> tuple[np.ndarray, np.ndarray]:
+    """One episode in every env; each env's outcome is frozen at its first done."""
+    n = base.num_envs
+    reached = np.zeros(n, bool)
+    at_end = np.zeros(n, bool)
+    finished = np.zeros(n, bool)
+    td = env.reset()
+    if hasattr(policy, "reset"):
+        policy.reset()
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(base.episode_length):
+            td = policy(td)
+            td = env.step(td)
+            if recorder is not None:
+                frames.append(recorder.frame())
+            nxt = td["next"]
+            done = nxt["done"].reshape(n).numpy() & ~finished
+            reached[done] = nxt["info", "success"].reshape(n).numpy()[done]
+            at_end[done] = nxt["info", "success_held"].reshape(n).numpy()[done]
+            finished |= done
+            if finished.all():
+                break
+            td = step_mdp(td)
+    return reached, at_end
+
+
+class _Recorder:
+    """Renders the overview camera of the first envs into one tiled frame per step."""
+
+    def __init__(self, env: DexGraspEnv, num: int, size: tuple[int, int] = (240, 180)):
+        import mujoco
+
+        self.env, self.num, self.size = env, min(num, env.num_envs), size
+        self.mujoco = mujoco
+        self.ok = True
+        try:
+            self.renderer = mujoco.Renderer(env.physics.get_model(0), size[1], size[0])
+        except Exception as exc:  # no offscreen GL: say so, carry on
+            logger.warning("no offscreen OpenGL context (%s); set MUJOCO_GL=egl or osmesa before importing "
+                           "mujoco to record videos. Carrying on without a video.", exc)  # fmt: skip
+            self.ok = False
+
+    def frame(self) -> np.ndarray | None:
+        if not self.ok:
+            return None
+        tiles = []
+        for i in range(self.num):
+            model, data = self.env.physics.get_model(i), self.env.physics.get_data(i)
+            self.mujoco.mj_forward(model, data)
+            self.renderer._model = model  # each sim shows its own object (same structure)
+            self.renderer.update_scene(data, camera="overview")
+            tiles.append(self.renderer.render())
+        return np.concatenate(tiles, axis=1)
+
+    def save(self, frames: list, path: Path) -> str | None:
+        frames = [f for f in frames if f is not None]
+        if not self.ok or not frames:
+            return None
+        from PIL import Image
+
+        path.parent.mkdir(parents=True, exist_ok=True)
+        images = [Image.fromarray(f) for f in frames[::2]]  # 30 frames/s of the 60 Hz control
+        images[0].save(path, save_all=True, append_images=images[1:], duration=33, loop=0)
+        self.renderer.close()
+        return str(path)
