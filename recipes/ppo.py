@@ -1,6 +1,6 @@
 """PPO on DexGraspEnv: one object or a set of procedural tasks (the PPO stage of the pipeline).
 
-    python recipes/ppo.py                                   # CPU preset, box at s=0.06
+    python recipes/ppo.py                                   # CPU preset, box at s=0.10
     python recipes/ppo.py ppo_preset=paper                  # Table B sizes
     python recipes/ppo.py env.objects=procedural env.num_tasks=30 total_frames=20000000
     python recipes/ppo.py resume=true hydra.run.dir=outputs/ppo/<run>   # continue a killed run exactly
@@ -15,16 +15,19 @@ import json
 import os
 from pathlib import Path
 
-import hydra
-import torch
-from omegaconf import DictConfig, OmegaConf
-from torchrl.envs import TransformedEnv
+os.environ.setdefault("MUJOCO_GL", "egl")  # for the evaluation video, before mujoco is imported
 
-from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
-from torchrl_dexgrasp.objects.builtin import builtin_task
-from torchrl_dexgrasp.objects.tasks import procedural_benchmark
-from torchrl_dexgrasp.stages.ppo import PPOConfig, train_ppo
-from torchrl_dexgrasp.utils.logging import make_logger, run_metadata
+import hydra  # noqa: E402
+import torch  # noqa: E402
+from omegaconf import DictConfig, OmegaConf  # noqa: E402
+from torchrl.envs import TransformedEnv  # noqa: E402
+
+from torchrl_dexgrasp.envs import DexGraspEnv, state_observation  # noqa: E402
+from torchrl_dexgrasp.objects.builtin import builtin_task  # noqa: E402
+from torchrl_dexgrasp.objects.tasks import procedural_benchmark  # noqa: E402
+from torchrl_dexgrasp.stages.evaluate import evaluate, split_tasks  # noqa: E402
+from torchrl_dexgrasp.stages.ppo import PPOConfig, train_ppo  # noqa: E402
+from torchrl_dexgrasp.utils.logging import make_logger, run_metadata  # noqa: E402
 
 
 @hydra.main(config_path="config", config_name="ppo", version_base=None)
@@ -36,9 +39,13 @@ def main(cfg: DictConfig) -> None:
                          f"hydra.run.dir=<that directory> (no checkpoint.pt in {out})")  # fmt: skip
     if cfg.env.objects == "builtin":
         tasks = [builtin_task(cfg.env.category, cfg.env.scale)]
+        eval_sets = {"train": tasks}
     else:
-        split = procedural_benchmark(cfg.env.benchmark_preset, seed=cfg.seed).split(cfg.env.split)
+        bench = procedural_benchmark(cfg.env.benchmark_preset, seed=cfg.seed)
+        split = bench.split(cfg.env.split)
         tasks = split.subset(range(min(cfg.env.num_tasks, len(split))))
+        eval_sets = {"train": list(tasks), **{name: split_tasks(bench, [name], cfg.eval.max_tasks)
+                                              for name in ("unseen_object", "unseen_category")}}  # fmt: skip
 
     def make_env():
         return TransformedEnv(DexGraspEnv(tasks, num_envs=cfg.num_envs, reward=cfg.env.reward, seed=cfg.seed),
@@ -55,8 +62,16 @@ def main(cfg: DictConfig) -> None:
     log = make_logger(cfg.logger.backend, out, cfg.logger.exp_name, cfg.logger.project,
                       OmegaConf.to_container(cfg, resolve=True))  # fmt: skip
     result = train_ppo(make_env, ppo, out, log=log, resume=cfg.resume)
+    evaluation = None
+    if cfg.eval.episodes_per_task > 0:  # deterministic actions on the training tasks and the unseen splits
+        every = [t for ts in eval_sets.values() for t in ts]
+        res = evaluate(result.actor, every, episodes_per_task=cfg.eval.episodes_per_task, num_envs=cfg.num_envs,
+                       reward=cfg.env.reward, seed=cfg.seed + 1, video=out / "rollout.gif" if cfg.eval.video else None)
+        evaluation = {**res.summary(), "video": res.video}
+        print(json.dumps({k: {m: v[m] for m in ("tasks", "success", "success_held")} for k, v in evaluation.items()
+                          if k != "video"}, indent=2))  # fmt: skip
     record = {"recipe": "ppo", **run_metadata(cfg.seed, cfg.preset_name), "final": result.metrics,
-              "config": OmegaConf.to_container(cfg, resolve=True)}  # fmt: skip
+              "eval": evaluation, "config": OmegaConf.to_container(cfg, resolve=True)}  # fmt: skip
     (out / "result.json").write_text(json.dumps(record, indent=2))
     print(json.dumps(result.metrics, indent=2))
     print(f"run directory: {out}")

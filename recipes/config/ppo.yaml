@@ -32,6 +32,10 @@ logger:
   exp_name: ppo
 model:
   obs_norm: true         # running observation normalisation (the reference has none)
+eval:                    # after training: deterministic episodes on the training tasks (+ unseen splits)
+  episodes_per_task: 10  # 0: no evaluation
+  max_tasks: 30          # first tasks of each unseen split (objects=procedural)
+  video: false           # rollout.gif (needs an offscreen GL context)
 checkpoint:
   every: 50              # updates
 threads: 0              # torch threads (0: all CPUs); MuJoCo uses all CPUs either way

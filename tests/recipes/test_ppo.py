@@ -38,13 +38,15 @@ def test_ppo_recipe_smoke(tmp_path):
     run = tmp_path / "run"
     env = {**os.environ, "WANDB_MODE": "offline"}
     cmd = [sys.executable, str(ROOT / "recipes" / "ppo.py"), f"hydra.run.dir={run}", "num_envs=8",
-           "total_frames=256", "model.hidden=[32,32]", "logger.backend=csv"]  # fmt: skip
+           "total_frames=256", "model.hidden=[32,32]", "logger.backend=csv", "eval.episodes_per_task=1"]  # fmt: skip
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads((run / "result.json").read_text())
     assert result["final"]["frames"] == 256 and result["preset"] == "cpu"
+    assert result["eval"]["train"]["episodes"] == 1 and 0 <= result["eval"]["train"]["success_held"] <= 1
     state = torch.load(run / "checkpoint.pt", weights_only=False)
-    assert {"actor", "critic", "optim", "schedule", "config", "frames", "env_state", "carrier", "torch_rng"} <= set(state)
+    keys = {"actor", "critic", "optim", "schedule", "config", "frames", "env_state", "carrier", "torch_rng"}
+    assert keys <= set(state)
     assert state["actor"]["module.0.module.0.count"] == 256  # the observation statistics travel with the weights
 
 

@@ -26,7 +26,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 from tqdm import tqdm
 
 from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
-from torchrl_dexgrasp.objects.tasks import Task
+from torchrl_dexgrasp.objects.tasks import Task, TaskSet
 
 logger = logging.getLogger(__name__)
 
@@ -70,6 +70,16 @@ class EvalResult:
         return [{"name": n, "category": c, "split": s, "episodes": int(e), "success": int(a), "success_held": int(b)}
                 for n, c, s, e, a, b in zip(self.names, self.categories, self.splits, self.episodes, self.success,
                                             self.success_held)]  # fmt: skip
+
+
+def split_tasks(benchmark: TaskSet, splits: Sequence[str], max_tasks: int | None = None) -> list[Task]:
+    """The first ``max_tasks`` tasks (all if None) of each of ``splits``, in that order."""
+    tasks: list[Task] = []
+    for name in splits:
+        split = benchmark.split(name)
+        n = len(split) if max_tasks is None else min(max_tasks, len(split))
+        tasks += list(split.subset(range(n)))
+    return tasks
 
 
 def evaluate(
@@ -148,10 +158,10 @@ def _run_chunk(env: EnvBase, base: DexGraspEnv, policy, recorder, frames) -> tup
     if hasattr(policy, "reset"):
         policy.reset()
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in range(base.episode_length):
+        for t in range(base.episode_length):
             td = policy(td)
             td = env.step(td)
-            if recorder is not None:
+            if recorder is not None and t % 2 == 0:  # 30 frames/s of the 60 Hz control
                 frames.append(recorder.frame())
             nxt = td["next"]
             done = nxt["done"].reshape(n).numpy() & ~finished
@@ -199,7 +209,7 @@ class _Recorder:
         from PIL import Image
 
         path.parent.mkdir(parents=True, exist_ok=True)
-        images = [Image.fromarray(f) for f in frames[::2]]  # 30 frames/s of the 60 Hz control
+        images = [Image.fromarray(f) for f in frames]
         images[0].save(path, save_all=True, append_images=images[1:], duration=33, loop=0)
         self.renderer.close()
         return str(path)

@@ -206,8 +206,8 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
                    "train/std": _policy_std(actor), "train/loc_abs": flat["loc"].abs().mean().item(),
                    "time/fps": frames / wall, "time/collect_s": collect_time, "time/update_s": update_time,
                    "time/wall_s": wall, "frames": frames, "updates": updates}  # fmt: skip
-        bar.set_postfix(ret=f"{metrics.get('train/episode_return', float('nan')):.1f}",
-                        success=f"{metrics.get('train/success_held', float('nan')):.2f}")  # fmt: skip
+        if "train/episode_return" in metrics:  # only batches in which episodes ended have these
+            bar.set_postfix(ret=f"{metrics['train/episode_return']:.1f}", held=f"{metrics['train/success_held']:.2f}")
         if log is not None and updates % cfg.log_every == 0:
             log.log_metrics({k: v for k, v in metrics.items() if k not in ("frames", "updates")}, frames)
         if updates % cfg.checkpoint_every == 0 or frames >= cfg.total_frames:
@@ -247,3 +247,19 @@ def _save(path: Path, actor, critic, optim, schedule, cfg: PPOConfig, frames: in
                  "episode_return": tracker.ret.clone(), "episode_length": tracker.len.clone(),
                  "torch_rng": torch.get_rng_state(), "env_state": _base_env(env).get_env_state(),
                  "carrier": collector._carrier.clone()}, path)  # fmt: skip
+
+
+def load_policy(path: str | Path, obs_dim: int = 218, action_dim: int = 24):
+    """The actor and critic of a :func:`train_ppo` checkpoint (a run directory or its
+    ``checkpoint.pt``), rebuilt from the config stored in it; also returns that config."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "checkpoint.pt"
+    if not path.exists():
+        raise FileNotFoundError(f"no PPO checkpoint at {path}")
+    ckpt = torch.load(path, weights_only=False)
+    cfg = PPOConfig(**{**ckpt["config"], "hidden": tuple(ckpt["config"]["hidden"])})
+    actor, critic = make_actor_critic(obs_dim, action_dim, cfg.hidden, cfg.init_std, obs_norm=cfg.obs_norm)
+    actor.load_state_dict(ckpt["actor"])
+    critic.load_state_dict(ckpt["critic"])
+    return actor, critic, cfg

@@ -1,0 +1,22 @@
+# Evaluate a policy: deterministic actions, a fixed number of episodes per task, both success
+# definitions per split and category (stages/evaluate.py).
+seed: 0
+policy: scripted         # scripted | a PPO run directory or its checkpoint.pt
+tasks:
+  objects: builtin       # builtin | procedural
+  category: box          # objects=builtin
+  scale: 0.10
+  benchmark_preset: small  # objects=procedural
+  splits: [train, unseen_object, unseen_category]
+  max_tasks: 30          # first tasks of each split (null: all)
+episodes_per_task: 10
+num_envs: 256
+video: true              # rollout.gif of the first envs (needs an offscreen GL; skipped with a warning otherwise)
+video_envs: 4
+threads: 0               # torch threads (0: all CPUs)
+
+hydra:
+  run:
+    dir: outputs/evaluate/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

@@ -1,0 +1,63 @@
+"""Evaluate a policy on the train / unseen-object / unseen-category splits.
+
+    python recipes/evaluate.py                                        # the scripted grasp on a box
+    python recipes/evaluate.py policy=outputs/ppo/<run>               # a trained PPO policy
+    python recipes/evaluate.py policy=outputs/ppo/<run> tasks.objects=procedural tasks.max_tasks=null
+
+Writes result.json (rates per split and category, per-task counts, commit, versions, seed) and,
+with an offscreen GL context (MUJOCO_GL=egl, set here by default), rollout.gif.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported
+
+import hydra  # noqa: E402
+import torch  # noqa: E402
+from omegaconf import DictConfig, OmegaConf  # noqa: E402
+from torchrl.envs import StepCounter  # noqa: E402
+
+from torchrl_dexgrasp.envs import state_observation  # noqa: E402
+from torchrl_dexgrasp.modules import ScriptedGraspPolicy  # noqa: E402
+from torchrl_dexgrasp.objects.builtin import builtin_task  # noqa: E402
+from torchrl_dexgrasp.objects.tasks import procedural_benchmark  # noqa: E402
+from torchrl_dexgrasp.stages.evaluate import evaluate, split_tasks  # noqa: E402
+from torchrl_dexgrasp.stages.ppo import load_policy  # noqa: E402
+from torchrl_dexgrasp.utils.logging import run_metadata  # noqa: E402
+
+
+def eval_tasks(cfg: DictConfig, seed: int) -> list:
+    """The tasks a ``tasks:`` config block names (every split's first ``max_tasks``)."""
+    if cfg.objects == "builtin":
+        return [builtin_task(cfg.category, cfg.scale)]
+    return split_tasks(procedural_benchmark(cfg.benchmark_preset, seed=seed), cfg.splits, cfg.max_tasks)
+
+
+@hydra.main(config_path="config", config_name="evaluate", version_base=None)
+def main(cfg: DictConfig) -> None:
+    torch.set_num_threads(cfg.threads or os.cpu_count())
+    out = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
+    if cfg.policy == "scripted":
+        policy, transform, preset = ScriptedGraspPolicy(), StepCounter, "scripted"
+    else:
+        policy, _, _ = load_policy(cfg.policy)
+        transform, preset = state_observation, str(cfg.policy)
+    result = evaluate(policy, eval_tasks(cfg.tasks, cfg.seed), episodes_per_task=cfg.episodes_per_task,
+                      num_envs=cfg.num_envs, env_transform=transform, seed=cfg.seed,
+                      video=out / "rollout.gif" if cfg.video else None, video_envs=cfg.video_envs)  # fmt: skip
+    summary = result.summary()
+    record = {"recipe": "evaluate", **run_metadata(cfg.seed, preset), "summary": summary, "video": result.video,
+              "per_task": result.per_task(), "config": OmegaConf.to_container(cfg, resolve=True)}  # fmt: skip
+    (out / "result.json").write_text(json.dumps(record, indent=2))
+    for split, s in summary.items():
+        print(f"{split:>16}: {s['tasks']} tasks, success {s['success']:.3f}, held {s['success_held']:.3f} "
+              f"(category mean {s['category_mean_success_held']:.3f})")
+    print(f"run directory: {out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,68 @@
+"""stages.evaluate: success counts match a hand-written rollout; splits, categories, chunks, no-GL video."""
+
+import logging
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+from torchrl.envs import StepCounter, TransformedEnv
+
+from torchrl_dexgrasp.envs import DexGraspEnv
+from torchrl_dexgrasp.modules import ScriptedGraspPolicy
+from torchrl_dexgrasp.objects.builtin import builtin_task
+from torchrl_dexgrasp.stages.evaluate import EvalResult, evaluate
+
+
+def test_scripted_policy_gets_its_known_success():
+    task = builtin_task("box", 0.06)
+    res = evaluate(ScriptedGraspPolicy(), [task], episodes_per_task=4, env_transform=StepCounter, progress=False)
+    # the same four episodes by hand: same seed, same envs
+    env = TransformedEnv(DexGraspEnv([task], num_envs=4, seed=0), StepCounter())
+    with torch.no_grad():
+        td = env.rollout(200, ScriptedGraspPolicy(), break_when_any_done=False)
+    reached = int(td["next", "info", "success"][:, -1].sum())
+    held = int(td["next", "info", "success_held"][:, -1].sum())
+    assert (res.success.tolist(), res.success_held.tolist()) == ([reached], [held])
+    assert held >= 3  # the scripted grasp lifts this box (docs/env.md: 15/16 held)
+    s = res.summary()["train"]
+    assert s["episodes"] == 4 and s["success_held"] == held / 4
+
+
+def test_chunks_count_every_episode_once():
+    tasks = [builtin_task("box", 0.06), builtin_task("cylinder", 0.06), builtin_task("box", 0.05)]
+    res = evaluate(ScriptedGraspPolicy(), tasks, episodes_per_task=3, num_envs=4, env_transform=StepCounter,
+                   progress=False)  # fmt: skip
+    assert res.episodes.tolist() == [3, 3, 3]
+    assert (res.success <= 3).all() and (res.success_held <= res.success).all()
+    cats = res.summary()["train"]["per_category"]
+    assert set(cats) == {"box", "cylinder"} and cats["box"]["tasks"] == 2
+
+
+def test_summary_averages_over_objects_and_categories():
+    res = EvalResult(["a", "b", "c", "d"], ["x", "x", "y", "y"], ["train", "train", "train", "unseen_object"],
+                     np.array([4, 4, 4, 2]), np.array([4, 0, 2, 1]), np.array([2, 0, 1, 0]))  # fmt: skip
+    s = res.summary()
+    assert s["train"]["success"] == pytest.approx((1 + 0 + 0.5) / 3)
+    assert s["train"]["category_mean_success"] == pytest.approx((0.5 + 0.5) / 2)
+    assert s["unseen_object"]["success_held"] == 0.0 and s["unseen_object"]["tasks"] == 1
+
+
+def test_video_without_gl_warns_and_carries_on(monkeypatch, caplog, tmp_path):
+    def no_gl(*args, **kwargs):
+        raise mujoco.FatalError("gladLoadGL error")
+
+    monkeypatch.setattr(mujoco, "Renderer", no_gl)
+    with caplog.at_level(logging.WARNING):
+        res = evaluate(ScriptedGraspPolicy(), [builtin_task("box", 0.06)], episodes_per_task=2,
+                       env_transform=StepCounter, video=tmp_path / "v.gif", progress=False)  # fmt: skip
+    assert res.video is None and not (tmp_path / "v.gif").exists()
+    assert "no offscreen OpenGL" in caplog.text
+    assert res.episodes.tolist() == [2]
+
+
+def test_bad_arguments_are_rejected():
+    with pytest.raises(ValueError, match="episodes_per_task"):
+        evaluate(ScriptedGraspPolicy(), [builtin_task("box", 0.06)], episodes_per_task=0)
+    with pytest.raises(ValueError, match="no tasks"):
+        evaluate(ScriptedGraspPolicy(), [])
