@@ -57,6 +57,7 @@ def main(cfg: DictConfig) -> None:
         clip_epsilon=cfg.loss.clip_epsilon, entropy_coeff=cfg.loss.entropy_coeff, value_coeff=cfg.loss.value_coeff,
         lr=cfg.optim.lr, desired_kl=cfg.optim.desired_kl, max_grad_norm=cfg.optim.max_grad_norm,
         init_std=cfg.model.init_std, hidden=tuple(cfg.model.hidden), obs_norm=cfg.model.obs_norm, seed=cfg.seed,
+        precision=cfg.precision,
         checkpoint_every=cfg.checkpoint.every,
     )  # fmt: skip
     log = make_logger(cfg.logger.backend, out, cfg.logger.exp_name, cfg.logger.project,

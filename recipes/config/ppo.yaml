@@ -39,6 +39,7 @@ eval:                    # after training: deterministic episodes on the trainin
 checkpoint:
   every: 50              # updates
 threads: 0              # torch threads (0: all CPUs); MuJoCo uses all CPUs either way
+precision: fp32        # fp32 | bf16 (autocast the update; see benchmarks/train_throughput.py)
 resume: false          # continue the run in hydra.run.dir from its checkpoint.pt
 
 hydra:

@@ -51,6 +51,7 @@ class PPOConfig:
     log_every: int = 1
     kl: str = "analytic"  # what drives the adaptive lr: "analytic" Gaussian KL (the reference) or "approx"
     obs_norm: bool = True  # running observation normalisation (the reference has none)
+    precision: str = "fp32"  # "bf16": autocast the update's forward passes (pays only where bf16 matmul is fast)
 
 
 @dataclasses.dataclass
@@ -169,6 +170,9 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
     gae = GAE(gamma=cfg.gamma, lmbda=cfg.gae_lambda, value_network=critic, average_gae=True)
     minibatch = frames_per_batch // cfg.minibatches
     analytic_kl = cfg.kl == "analytic"
+    if cfg.precision not in ("fp32", "bf16"):
+        raise ValueError(f"precision must be 'fp32' or 'bf16', got {cfg.precision!r}")
+    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.precision == "bf16")
 
     wall0 = time.perf_counter() - collect_time - update_time
     bar = tqdm(total=cfg.total_frames, initial=frames, desc="ppo", unit="frame", disable=not progress)
@@ -181,16 +185,18 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
         flat = data.reshape(-1)
         adv = flat["advantage"]
         flat["advantage"] = (adv - adv.mean()) / adv.std().clamp_min(1e-8)  # over the whole batch, as the reference
-        kls = []
+        kls, lrs = [], []
         for _ in range(cfg.epochs):
             for idx in torch.randperm(len(flat)).split(minibatch):
-                loss = loss_fn(flat[idx])
-                total = loss["loss_objective"] + loss["loss_critic"] + loss.get("loss_entropy", 0.0)
+                with autocast:
+                    loss = loss_fn(flat[idx])
+                    total = loss["loss_objective"] + loss["loss_critic"] + loss.get("loss_entropy", 0.0)
                 optim.zero_grad()
                 total.backward()
                 torch.nn.utils.clip_grad_norm_(loss_fn.parameters(), cfg.max_grad_norm)
                 optim.step()
                 kl = _gaussian_kl(actor, flat[idx]) if analytic_kl else loss["kl_approx"].detach()
+                lrs.append(optim.param_groups[0]["lr"])
                 schedule.step(kl)
                 kls.append(float(kl))
         if norm is not None:  # after the epochs: the loss saw the collecting policy's normalisation
@@ -203,6 +209,7 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
         metrics = {**tracker(data), "train/loss_objective": loss["loss_objective"].item(),
                    "train/loss_critic": loss["loss_critic"].item(), "train/kl": sum(kls) / len(kls),
                    "train/kl_last": kls[-1], "train/lr": optim.param_groups[0]["lr"],
+                   "train/lr_mean": sum(lrs) / len(lrs),
                    "train/std": _policy_std(actor), "train/loc_abs": flat["loc"].abs().mean().item(),
                    "time/fps": frames / wall, "time/collect_s": collect_time, "time/update_s": update_time,
                    "time/wall_s": wall, "frames": frames, "updates": updates}  # fmt: skip

@@ -1,0 +1,166 @@
+"""Frames/s of full PPO training vs env-only stepping, side by side, at the CPU preset's and the
+paper's sizes; plus the learner step in fp32 and bf16 and with 1 or all torch threads.
+
+    python benchmarks/train_throughput.py            # writes results/train_throughput.json
+    python benchmarks/train_throughput.py --quick    # a smoke run, not saved
+
+For each size (envs, hidden widths) one round measures, back to back:
+
+* ``env``: DexGraspEnv stepped with random actions (no policy), the ceiling;
+* ``collect``: the torchrl Collector with the actor (env + policy inference);
+* ``train``: ``train_ppo`` for a few updates (collection + GAE + 5 epochs x 4 minibatches);
+* ``learner``: one PPO minibatch step (loss, backward, clip, Adam, KL) with 1 thread and with all
+  threads, and fp32 vs bf16 autocast on a 256-sample minibatch.
+
+The ratio train/env is the issue's target (>= 0.6 at the paper's sizes). The bound for
+overlapping collection with learning is ``(t_collect + t_update) / max(t_collect, t_update)``
+applied to the measured times: on this 2-core machine both phases already use both cores.
+Rounds are repeated and the median taken, because the machine is shared and noisy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+from _meta import run_metadata
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+from torchrl.envs import TransformedEnv
+from torchrl.objectives import ClipPPOLoss
+
+from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
+from torchrl_dexgrasp.modules.mlp import make_actor_critic
+from torchrl_dexgrasp.objects.builtin import builtin_task
+from torchrl_dexgrasp.stages.ppo import PPOConfig, _gaussian_kl, train_ppo
+
+RESULTS = Path(__file__).parent / "results"
+SIZES = {"cpu": (256, (256, 256, 128)), "paper": (1024, (1024, 1024, 512, 512))}
+
+
+def make_env(num_envs: int):
+    return TransformedEnv(DexGraspEnv([builtin_task("box", 0.10)], num_envs=num_envs, seed=0), state_observation())
+
+
+def bench_env(env, steps: int) -> float:
+    td = env.reset()
+    gen = torch.Generator().manual_seed(0)
+    n = env.batch_size[0]
+    for _ in range(2):
+        _, td = env.step_and_maybe_reset(td.set("action", torch.rand(n, 24, generator=gen) * 2 - 1))
+    start = time.perf_counter()
+    for _ in range(steps):
+        _, td = env.step_and_maybe_reset(td.set("action", torch.rand(n, 24, generator=gen) * 2 - 1))
+    return n * steps / (time.perf_counter() - start)
+
+
+def bench_collect(env, actor, batches: int) -> float:
+    n = env.batch_size[0]
+    col = Collector(env, actor, frames_per_batch=n * 8, total_frames=n * 8 * (batches + 1), track_traj_ids=False,
+                    auto_register_policy_transforms=False)  # fmt: skip
+    it = iter(col)
+    next(it)  # warm up
+    start = time.perf_counter()
+    for _ in range(batches):
+        next(it)
+    fps = n * 8 * batches / (time.perf_counter() - start)
+    col.shutdown(close_env=False)
+    return fps
+
+
+def bench_train(num_envs: int, hidden, updates: int) -> dict:
+    cfg = PPOConfig(total_frames=num_envs * 8 * updates, hidden=hidden, checkpoint_every=10**9)
+    with tempfile.TemporaryDirectory() as tmp:
+        res = train_ppo(lambda: make_env(num_envs), cfg, tmp, progress=False)
+    m = res.metrics
+    return {"fps": m["time/fps"], "collect_s": m["time/collect_s"], "update_s": m["time/update_s"],
+            "wall_s": m["time/wall_s"], "frames": m["frames"]}  # fmt: skip
+
+
+def bench_learner(hidden, minibatch: int, precision: str, steps: int) -> float:
+    """Seconds per PPO minibatch step."""
+    actor, critic = make_actor_critic(218, 24, hidden)
+    td = TensorDict({"observation": torch.randn(minibatch, 218)}, [minibatch])
+    with torch.no_grad():
+        actor(td)
+    td["advantage"] = torch.randn(minibatch, 1)
+    td["value_target"] = torch.randn(minibatch, 1)
+    loss_fn = ClipPPOLoss(actor, critic, critic_coeff=1.0, loss_critic_type="l2", normalize_advantage=False)
+    optim = torch.optim.Adam(loss_fn.parameters(), 3e-4)
+    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
+
+    def step():
+        with autocast:
+            loss = loss_fn(td)
+            total = loss["loss_objective"] + loss["loss_critic"]
+        optim.zero_grad()
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(loss_fn.parameters(), 1.0)
+        optim.step()
+        _gaussian_kl(actor, td)
+
+    step()
+    start = time.perf_counter()
+    for _ in range(steps):
+        step()
+    return (time.perf_counter() - start) / steps
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--rounds", type=int, default=2)
+    args = parser.parse_args()
+    cores = os.cpu_count()
+    sizes = {"cpu": (32, (64, 64))} if args.quick else SIZES
+    rounds = 1 if args.quick else args.rounds
+    out = {"sizes": {}}
+    for name, (num_envs, hidden) in sizes.items():
+        updates = 2 if args.quick else (6 if name == "cpu" else 2)
+        rows = []
+        for r in range(rounds):
+            torch.set_num_threads(cores)
+            env = make_env(num_envs)
+            actor, _ = make_actor_critic(218, 24, hidden)
+            row = {"env_fps": bench_env(env, 20 if args.quick else 100),
+                   "collect_fps": bench_collect(env, actor, 2 if args.quick else 5)}  # fmt: skip
+            env.close()
+            row["train"] = bench_train(num_envs, hidden, updates)
+            row["ratio_train_env"] = row["train"]["fps"] / row["env_fps"]
+            t_c, t_u = row["train"]["collect_s"], row["train"]["update_s"]
+            row["update_over_collect"] = t_u / t_c
+            row["overlap_bound_ratio"] = row["ratio_train_env"] * (t_c + t_u) / max(t_c, t_u)
+            minibatch = num_envs * 8 // 4
+            steps = 1 if args.quick else 3
+            for threads in sorted({1, cores}):
+                torch.set_num_threads(threads)
+                row[f"learner_step_s_fp32_{threads}t"] = bench_learner(hidden, minibatch, "fp32", steps)
+            torch.set_num_threads(cores)
+            # bf16 is emulated (very slow) on CPUs without AVX512-BF16/AMX: compare on a 256-sample minibatch
+            small = {p: bench_learner(hidden, 256, p, steps) for p in ("fp32", "bf16")}
+            row["bf16_speedup_mb256"] = small["fp32"] / small["bf16"]
+            rows.append(row)
+            print(name, f"round {r}", json.dumps(row))
+        med = {k: statistics.median(r[k] for r in rows) for k in rows[0] if not isinstance(rows[0][k], dict)}
+        med["train_fps"] = statistics.median(r["train"]["fps"] for r in rows)
+        out["sizes"][name] = {"num_envs": num_envs, "hidden": list(hidden), "minibatch": num_envs * 8 // 4,
+                              "median": med, "rounds": rows}  # fmt: skip
+    out["meta"] = run_metadata(0, "cpu+paper" if not args.quick else "quick")
+    out["note"] = ("env: DexGraspEnv with random actions; collect: Collector with the actor; train: train_ppo "
+                   "(Table B: 8 steps/env per update, 5 epochs, 4 minibatches); learner_step: one minibatch "
+                   "step, s; bf16_speedup_mb256: fp32 time / bf16 autocast time of a 256-sample minibatch step; "
+                   "overlap_bound_ratio: train/env if collection and update overlapped perfectly")  # fmt: skip
+    print(json.dumps({k: v["median"] for k, v in out["sizes"].items()}, indent=2))
+    if not args.quick:
+        RESULTS.mkdir(exist_ok=True)
+        (RESULTS / "train_throughput.json").write_text(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
