@@ -60,6 +60,7 @@ def main(cfg: DictConfig) -> None:
         precision=cfg.precision,
         checkpoint_every=cfg.checkpoint.every,
     )  # fmt: skip
+    meta = run_metadata(cfg.seed, cfg.preset_name)  # at the start: the code that trains
     log = make_logger(cfg.logger.backend, out, cfg.logger.exp_name, cfg.logger.project,
                       OmegaConf.to_container(cfg, resolve=True))  # fmt: skip
     result = train_ppo(make_env, ppo, out, log=log, resume=cfg.resume)
@@ -71,7 +72,7 @@ def main(cfg: DictConfig) -> None:
         evaluation = {**res.summary(), "video": res.video}
         print(json.dumps({k: {m: v[m] for m in ("tasks", "success", "success_held")} for k, v in evaluation.items()
                           if k != "video"}, indent=2))  # fmt: skip
-    record = {"recipe": "ppo", **run_metadata(cfg.seed, cfg.preset_name), "final": result.metrics,
+    record = {"recipe": "ppo", **meta, "final": result.metrics,
               "eval": evaluation, "config": OmegaConf.to_container(cfg, resolve=True)}  # fmt: skip
     (out / "result.json").write_text(json.dumps(record, indent=2))
     print(json.dumps(result.metrics, indent=2))
