@@ -112,6 +112,25 @@ def bench_learner(hidden, minibatch: int, precision: str, steps: int) -> float:
     return (time.perf_counter() - start) / steps
 
 
+def bench_matmul(dtype: torch.dtype, threads: int, reps: int = 10) -> float:
+    """GFLOP/s of a 2048x1024 @ 1024x1024 matmul (a paper-size layer on one minibatch)."""
+    torch.set_num_threads(threads)
+    a, b = torch.randn(2048, 1024, dtype=dtype), torch.randn(1024, 1024, dtype=dtype)
+    a @ b
+    start = time.perf_counter()
+    for _ in range(reps):
+        a @ b
+    return 2 * 2048 * 1024 * 1024 * reps / (time.perf_counter() - start) / 1e9
+
+
+def cpu_flags() -> list[str]:
+    try:
+        flags = next(line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags"))
+    except (OSError, StopIteration):
+        return []
+    return sorted(f for f in flags.split() if f.startswith(("avx512", "amx", "avx2", "fma")))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true")
@@ -120,7 +139,10 @@ def main() -> None:
     cores = os.cpu_count()
     sizes = {"cpu": (32, (64, 64))} if args.quick else SIZES
     rounds = 1 if args.quick else args.rounds
-    out = {"sizes": {}}
+    out = {"sizes": {}, "cpu_flags": cpu_flags(), "matmul_gflops": {
+        f"{name}_{t}t": bench_matmul(dtype, t, 2 if (args.quick or name == "bf16") else 10)
+        for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)) for t in sorted({1, cores})}}
+    print("matmul GFLOP/s", out["matmul_gflops"], "flags", out["cpu_flags"])
     for name, (num_envs, hidden) in sizes.items():
         updates = 2 if args.quick else (6 if name == "cpu" else 2)
         rows = []
