@@ -2,7 +2,7 @@
 
     python recipes/ppo.py                                   # CPU preset, box at s=0.10
     python recipes/ppo.py ppo_preset=paper                  # Table B sizes
-    python recipes/ppo.py env.objects=procedural env.num_tasks=30 total_frames=20000000
+    python recipes/ppo.py env.objects=procedural env.num_tasks=30 env.num_categories=10 total_frames=20000000
     python recipes/ppo.py resume=true hydra.run.dir=outputs/ppo/<run>   # continue a killed run exactly
 
 Writes checkpoint.pt, metrics.json and result.json (with commit, versions, seed, preset) to the run
@@ -43,7 +43,7 @@ def main(cfg: DictConfig) -> None:
     else:
         bench = procedural_benchmark(cfg.env.benchmark_preset, seed=cfg.seed)
         split = bench.split(cfg.env.split)
-        tasks = split.subset(range(min(cfg.env.num_tasks, len(split))))
+        tasks = split.pick(cfg.env.num_tasks, cfg.env.num_categories)
         eval_sets = {"train": list(tasks), **{name: split_tasks(bench, [name], cfg.eval.max_tasks)
                                               for name in ("unseen_object", "unseen_category")}}  # fmt: skip
 

@@ -11,6 +11,7 @@ env:
   benchmark_preset: small  # objects=procedural
   split: train
   num_tasks: 30          # first tasks of the split (objects=procedural)
+  num_categories: null   # or: num_tasks // num_categories tasks of each of the split's first categories
   reward: paper          # paper | reference
 loss:
   gamma: 0.96

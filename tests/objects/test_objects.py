@@ -94,6 +94,12 @@ def test_benchmark_is_deterministic_and_cached(tmp_path):
     d = procedural_benchmark("tiny", seed=4, progress=False)
     assert not np.array_equal(d.objects[0].cloud, a.objects[0].cloud)
     assert a.split("unseen_category").categories and set(a.split("unseen_category").categories) <= set(HELD_OUT)
+    train = a.split("train")
+    few = train.pick(2, num_categories=2)
+    assert len(few) == 2 and few.categories == train.categories[:2]
+    assert [t.name for t in train.pick(3)] == [t.name for t in train.subset(range(3))]
+    with pytest.raises(ValueError, match="categories"):
+        train.pick(100, num_categories=len(train.categories) + 1)
 
 
 def _write(mesh: trimesh.Trimesh, path):

@@ -161,6 +161,28 @@ class TaskSet:
         return TaskSet([self.objects[i] for i in used], inverse, self.task_scale[ids], self.task_split[ids],
                        {**self.meta, "subset_of": len(self)})  # fmt: skip
 
+    def pick(self, num_tasks: int, num_categories: int | None = None) -> TaskSet:
+        """The first ``num_tasks`` tasks, or, with ``num_categories``, the first
+        ``num_tasks // num_categories`` tasks of each of the first ``num_categories`` categories
+        (all of a category's tasks, with a warning, where it has fewer).
+        """
+        if num_categories is None:
+            return self.subset(range(min(num_tasks, len(self))))
+        cats = self.categories
+        if num_categories > len(cats):
+            raise ValueError(f"asked for {num_categories} categories; this set has {len(cats)}")
+        per = num_tasks // num_categories
+        if per < 1:
+            raise ValueError(f"num_tasks ({num_tasks}) must be >= num_categories ({num_categories})")
+        of = self.task_categories()
+        ids = []
+        for c in cats[:num_categories]:
+            mine = np.flatnonzero(of == c)[:per]
+            if len(mine) < per:
+                logger.warning("category %s has %d tasks, fewer than the %d asked for", c, len(mine), per)
+            ids += mine.tolist()
+        return self.subset(ids)
+
     def split(self, name: str) -> TaskSet:
         """The tasks of split ``name``."""
         if name not in set(self.task_split.tolist()):
