@@ -17,6 +17,8 @@ import json
 from pathlib import Path
 
 import matplotlib
+import yaml
+from _meta import run_metadata
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -88,9 +90,17 @@ def main() -> None:
     parser.add_argument("--name", required=True)
     parser.add_argument("--eval", type=Path, help="result.json of recipes/evaluate.py on this run's policy")
     parser.add_argument("--note", default="")
+    parser.add_argument("--code-commit", help="commit that trained the run, for runs stopped before result.json")
     args = parser.parse_args()
     c = curves(read_scalars(args.run))
     record = {"run": str(args.run), "note": args.note, "curves": c}
+    hydra_cfg = args.run / ".hydra" / "config.yaml"
+    if hydra_cfg.exists():
+        cfg = yaml.safe_load(hydra_cfg.read_text())
+        record["config"] = cfg
+        # what trained it: the commit given (or result.json's), this machine's versions and cores
+        record["meta"] = {**run_metadata(cfg.get("seed", 0), cfg.get("preset_name", "?")),
+                          "commit": args.code_commit or "see result.json", "dirty": None}  # fmt: skip
     for name in ("result.json", "metrics.json"):
         if (args.run / name).exists():
             record[name.removesuffix(".json")] = json.loads((args.run / name).read_text())
