@@ -84,9 +84,33 @@ def plot(c: dict[str, list], title: str, path: Path, window: int = 25) -> None:
     fig.savefig(path, dpi=90)
 
 
+def plot_compare(runs: dict[str, dict], title: str, path: Path, max_frames: float | None) -> None:
+    """Episode return and held success of several runs against frames."""
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    for label, c in runs.items():
+        rows = zip(c["frames"], c.get("train/episode_return", []), c.get("train/success_held", []))
+        pts = [(f / 1e6, r, s) for f, r, s in rows if r is not None and (max_frames is None or f <= max_frames)]
+        f, r, s = zip(*pts)
+        ax[0].plot(f, r, label=label)
+        ax[1].plot(f, s, label=label)
+    ax[0].set_ylabel("episode return")
+    ax[1].set_ylabel("train success (held)")
+    for a in ax:
+        a.set_xlabel("frames (M)")
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("run", type=Path)
+    parser.add_argument("--compare", nargs="*", default=[], metavar="LABEL=RUN",
+                        help="also plot these runs' returns against this one's (first label: --label)")
+    parser.add_argument("--label", default="this run")
+    parser.add_argument("--max-frames", type=float, help="compare up to this many frames")
     parser.add_argument("--name", required=True)
     parser.add_argument("--eval", type=Path, help="result.json of recipes/evaluate.py on this run's policy")
     parser.add_argument("--note", default="")
@@ -94,21 +118,31 @@ def main() -> None:
     args = parser.parse_args()
     c = curves(read_scalars(args.run))
     record = {"run": str(args.run), "note": args.note, "curves": c}
+    for name in ("result.json", "metrics.json"):
+        if (args.run / name).exists():
+            record[name.removesuffix(".json")] = json.loads((args.run / name).read_text())
     hydra_cfg = args.run / ".hydra" / "config.yaml"
     if hydra_cfg.exists():
         cfg = yaml.safe_load(hydra_cfg.read_text())
         record["config"] = cfg
-        # what trained it: the commit given (or result.json's), this machine's versions and cores
-        record["meta"] = {**run_metadata(cfg.get("seed", 0), cfg.get("preset_name", "?")),
-                          "commit": args.code_commit or "see result.json", "dirty": None}  # fmt: skip
-    for name in ("result.json", "metrics.json"):
-        if (args.run / name).exists():
-            record[name.removesuffix(".json")] = json.loads((args.run / name).read_text())
+        # what trained it: result.json's commit (recorded at the start of training), else the one given
+        commit = record.get("result", {}).get("commit") or args.code_commit or "unknown"
+        record["meta"] = {**run_metadata(cfg.get("seed", 0), cfg.get("preset_name", "?")), "commit": commit,
+                          "dirty": record.get("result", {}).get("dirty")}  # fmt: skip
     if args.eval:
         record["evaluation"] = json.loads(args.eval.read_text())
     out = ROOT / "benchmarks" / "results" / f"ppo_{args.name}.json"
     out.write_text(json.dumps(record, indent=1))
     plot(c, args.note or args.name, ROOT / "docs" / "figures" / f"ppo_{args.name}.png")
+    if args.compare:
+        runs = {args.label: c}
+        for item in args.compare:
+            label, run = item.split("=", 1)
+            runs[label] = curves(read_scalars(Path(run)))
+        record["compared_with"] = {label: run for label, run in (i.split("=", 1) for i in args.compare)}
+        out.write_text(json.dumps(record, indent=1))
+        plot_compare(runs, args.note or args.name, ROOT / "docs" / "figures" / f"ppo_{args.name}_compare.png",
+                     args.max_frames)  # fmt: skip
     print("wrote", out, ROOT / "docs" / "figures" / f"ppo_{args.name}.png")
 
 
