@@ -68,7 +68,8 @@ def main(cfg: DictConfig) -> None:
     if cfg.eval.episodes_per_task > 0:  # deterministic actions on the training tasks and the unseen splits
         every = [t for ts in eval_sets.values() for t in ts]
         res = evaluate(result.actor, every, episodes_per_task=cfg.eval.episodes_per_task, num_envs=cfg.num_envs,
-                       reward=cfg.env.reward, seed=cfg.seed + 1, video=out / "rollout.gif" if cfg.eval.video else None)
+                       reward=cfg.env.reward, seed=cfg.seed + 1,  # other initial poses than training's first
+                       video=out / "rollout.gif" if cfg.eval.video else None)
         evaluation = {**res.summary(), "video": res.video}
         print(json.dumps({k: {m: v[m] for m in ("tasks", "success", "success_held")} for k, v in evaluation.items()
                           if k != "video"}, indent=2))  # fmt: skip

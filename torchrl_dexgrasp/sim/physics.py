@@ -152,15 +152,14 @@ class BatchedPhysics:
         return failed
 
     # ---------------------------------------------------------------- state
-    #: What determines every future step: MuJoCo's integration state plus the solver's
-    #: warm start (without it a restored simulation drifts off in the last bits).
+    #: What determines every future step: MuJoCo's integration state, plus the solver's warm
+    #: start (a precaution: the restore test also passes without it).
     STATE_FIELDS = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart", "time", "mocap_pos", "mocap_quat")
 
     def get_state(self) -> dict[str, np.ndarray]:
-        """A copy of every simulation's state, its object and its warning counters."""
+        """A copy of every simulation's state and object."""
         state = {name: self.batch.bind(name).copy() for name in self.STATE_FIELDS}
         state["object_of"] = self.object_of.copy()
-        state["warnings_seen"] = self._warnings_seen.copy()
         return state
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:
@@ -168,8 +167,9 @@ class BatchedPhysics:
         self.set_objects(np.arange(self.nsim), state["object_of"])
         for name in self.STATE_FIELDS:
             self.batch.bind(name)[...] = state[name]
-        self._warnings_seen = np.asarray(state["warnings_seen"], np.int64).copy()
         self.forward()
+        # divergence is read as a change of this batch's own warning counters from here on
+        self._warnings_seen = self.batch.warning[:, _UNSTABLE_WARNINGS, 1].sum(axis=1).astype(np.int64)
 
     # ---------------------------------------------------------------- views
     def get_model(self, sim: int) -> mujoco.MjModel:
