@@ -42,8 +42,8 @@ def curves(scalars: dict[str, dict[int, float]]) -> dict[str, list]:
     frames = sorted(scalars["time/wall_s"])
     keys = [k for k in scalars if k.startswith("train/")] + ["time/wall_s", "time/fps"]
     out = {"frames": frames}
-    for key in keys:
-        out[key] = [scalars[key].get(f) for f in frames]
+    for key in keys:  # 5 significant digits: the curves are for plotting, not for bit-exact checks
+        out[key] = [None if (v := scalars[key].get(f)) is None else float(f"{v:.5g}") for f in frames]
     return out
 
 
@@ -132,7 +132,7 @@ def main() -> None:
     if args.eval:
         record["evaluation"] = json.loads(args.eval.read_text())
     out = ROOT / "benchmarks" / "results" / f"ppo_{args.name}.json"
-    out.write_text(json.dumps(record, indent=1))
+    out.write_text(json.dumps(record, separators=(",", ":")))
     plot(c, args.note or args.name, ROOT / "docs" / "figures" / f"ppo_{args.name}.png")
     if args.compare:
         runs = {args.label: c}
@@ -140,7 +140,7 @@ def main() -> None:
             label, run = item.split("=", 1)
             runs[label] = curves(read_scalars(Path(run)))
         record["compared_with"] = {label: run for label, run in (i.split("=", 1) for i in args.compare)}
-        out.write_text(json.dumps(record, indent=1))
+        out.write_text(json.dumps(record, separators=(",", ":")))
         plot_compare(runs, args.note or args.name, ROOT / "docs" / "figures" / f"ppo_{args.name}_compare.png",
                      args.max_frames)  # fmt: skip
     print("wrote", out, ROOT / "docs" / "figures" / f"ppo_{args.name}.png")
