@@ -111,7 +111,7 @@ def evaluate(
         progress: tqdm bar over chunks.
 
     Examples:
-        >>> from torchrl.envs import Compose, StepCounter
+        >>> from torchrl.envs import StepCounter
         >>> from torchrl_dexgrasp.modules import ScriptedGraspPolicy
         >>> from torchrl_dexgrasp.objects.builtin import builtin_task
         >>> res = evaluate(ScriptedGraspPolicy(), [builtin_task("box", 0.06)], episodes_per_task=2,
@@ -197,7 +197,9 @@ class _Recorder:
         for i in range(self.num):
             model, data = self.env.physics.get_model(i), self.env.physics.get_data(i)
             self.mujoco.mj_forward(model, data)
-            self.renderer._model = model  # each sim shows its own object (same structure)
+            # each sim shows its own object; the models share one structure (every mesh is in the
+            # catalogue), so one GL context serves all. `_model` is mujoco.Renderer's private field.
+            self.renderer._model = model
             self.renderer.update_scene(data, camera="overview")
             tiles.append(self.renderer.render())
         return np.concatenate(tiles, axis=1)
