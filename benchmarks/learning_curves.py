@@ -132,7 +132,6 @@ def main() -> None:
     if args.eval:
         record["evaluation"] = json.loads(args.eval.read_text())
     out = ROOT / "benchmarks" / "results" / f"ppo_{args.name}.json"
-    out.write_text(json.dumps(record, separators=(",", ":")))
     plot(c, args.note or args.name, ROOT / "docs" / "figures" / f"ppo_{args.name}.png")
     if args.compare:
         runs = {args.label: c}
@@ -140,9 +139,9 @@ def main() -> None:
             label, run = item.split("=", 1)
             runs[label] = curves(read_scalars(Path(run)))
         record["compared_with"] = {label: run for label, run in (i.split("=", 1) for i in args.compare)}
-        out.write_text(json.dumps(record, separators=(",", ":")))
         plot_compare(runs, args.note or args.name, ROOT / "docs" / "figures" / f"ppo_{args.name}_compare.png",
                      args.max_frames)  # fmt: skip
+    out.write_text(json.dumps(record, separators=(",", ":")))
     print("wrote", out, ROOT / "docs" / "figures" / f"ppo_{args.name}.png")
 
 

@@ -38,7 +38,7 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
 from torchrl_dexgrasp.modules.mlp import make_actor_critic
 from torchrl_dexgrasp.objects.builtin import builtin_task
-from torchrl_dexgrasp.stages.ppo import PPOConfig, _gaussian_kl, train_ppo
+from torchrl_dexgrasp.stages.ppo import PPOConfig, _gaussian_kl, minibatch_step, train_ppo
 
 RESULTS = Path(__file__).parent / "results"
 SIZES = {"cpu": (256, (256, 256, 128)), "paper": (1024, (1024, 1024, 512, 512))}
@@ -96,13 +96,7 @@ def bench_learner(hidden, minibatch: int, precision: str, steps: int) -> float:
     autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
 
     def step():
-        with autocast:
-            loss = loss_fn(td)
-            total = loss["loss_objective"] + loss["loss_critic"]
-        optim.zero_grad()
-        total.backward()
-        torch.nn.utils.clip_grad_norm_(loss_fn.parameters(), 1.0)
-        optim.step()
+        minibatch_step(loss_fn, optim, td, 1.0, autocast)
         _gaussian_kl(actor, td)
 
     step()

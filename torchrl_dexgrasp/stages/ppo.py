@@ -188,13 +188,7 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
         kls, lrs = [], []
         for _ in range(cfg.epochs):
             for idx in torch.randperm(len(flat)).split(minibatch):
-                with autocast:
-                    loss = loss_fn(flat[idx])
-                    total = loss["loss_objective"] + loss["loss_critic"] + loss.get("loss_entropy", 0.0)
-                optim.zero_grad()
-                total.backward()
-                torch.nn.utils.clip_grad_norm_(loss_fn.parameters(), cfg.max_grad_norm)
-                optim.step()
+                loss = minibatch_step(loss_fn, optim, flat[idx], cfg.max_grad_norm, autocast)
                 kl = _gaussian_kl(actor, flat[idx]) if analytic_kl else loss["kl_approx"].detach()
                 lrs.append(optim.param_groups[0]["lr"])
                 schedule.step(kl)
@@ -226,6 +220,20 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
         collector.shutdown()
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return PPOResult(actor, critic, metrics)
+
+
+def minibatch_step(loss_fn: ClipPPOLoss, optim: torch.optim.Optimizer, batch: TensorDictBase, max_grad_norm: float,
+                   autocast) -> TensorDictBase:  # fmt: skip
+    """One PPO minibatch step: loss (under ``autocast``), backward, grad-norm clip, optimiser step.
+    Returns the loss tensordict."""
+    with autocast:
+        loss = loss_fn(batch)
+        total = loss["loss_objective"] + loss["loss_critic"] + loss.get("loss_entropy", 0.0)
+    optim.zero_grad()
+    total.backward()
+    torch.nn.utils.clip_grad_norm_(loss_fn.parameters(), max_grad_norm)
+    optim.step()
+    return loss
 
 
 @torch.no_grad()
