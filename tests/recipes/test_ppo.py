@@ -78,3 +78,12 @@ def test_resume_reaches_the_same_result(tmp_path):
 def test_resume_without_checkpoint_says_so(tmp_path):
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
         train_ppo(_env, _tiny(64), tmp_path / "none", progress=False, resume=True)
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("kl", "exact", "kl must be"), ("precision", "fp16", "precision must be"), ("minibatches", 0, "minibatches"),
+    ("desired_kl", 0.0, "desired_kl"), ("gamma", 1.5, "gamma"),
+])  # fmt: skip
+def test_config_rejects_bad_values(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        PPOConfig(**{field: value})

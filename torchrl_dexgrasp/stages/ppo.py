@@ -53,6 +53,20 @@ class PPOConfig:
     obs_norm: bool = True  # running observation normalisation (the reference has none)
     precision: str = "fp32"  # "bf16": autocast the update's forward passes (pays only where bf16 matmul is fast)
 
+    def __post_init__(self):
+        for name in ("total_frames", "rollout_steps", "epochs", "minibatches", "checkpoint_every", "log_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"PPOConfig.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("lr", "desired_kl", "init_std", "max_grad_norm", "clip_epsilon"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"PPOConfig.{name} must be > 0, got {getattr(self, name)}")
+        if not (0.0 <= self.gamma <= 1.0 and 0.0 <= self.gae_lambda <= 1.0):
+            raise ValueError(f"gamma and gae_lambda must lie in [0, 1], got {self.gamma}, {self.gae_lambda}")
+        if self.kl not in ("analytic", "approx"):
+            raise ValueError(f"PPOConfig.kl must be 'analytic' or 'approx', got {self.kl!r}")
+        if self.precision not in ("fp32", "bf16"):
+            raise ValueError(f"PPOConfig.precision must be 'fp32' or 'bf16', got {self.precision!r}")
+
 
 @dataclasses.dataclass
 class PPOResult:
@@ -142,6 +156,8 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
         actor, critic = make_actor_critic(obs_dim, act_dim, cfg.hidden, cfg.init_std, obs_norm=cfg.obs_norm)
     norm = find_norm(actor)
     frames_per_batch = num_envs * cfg.rollout_steps
+    if frames_per_batch < cfg.minibatches:
+        raise ValueError(f"{frames_per_batch} frames per update cannot make {cfg.minibatches} minibatches")
     loss_fn = ClipPPOLoss(actor, critic, clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff,
                           entropy_bonus=cfg.entropy_coeff > 0, critic_coeff=cfg.value_coeff,
                           loss_critic_type="l2", normalize_advantage=False)  # fmt: skip
@@ -170,8 +186,6 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
     gae = GAE(gamma=cfg.gamma, lmbda=cfg.gae_lambda, value_network=critic, average_gae=True)
     minibatch = frames_per_batch // cfg.minibatches
     analytic_kl = cfg.kl == "analytic"
-    if cfg.precision not in ("fp32", "bf16"):
-        raise ValueError(f"precision must be 'fp32' or 'bf16', got {cfg.precision!r}")
     autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.precision == "bf16")
 
     wall0 = time.perf_counter() - collect_time - update_time
