@@ -135,10 +135,14 @@ def main() -> None:
     plot(c, args.note or args.name, ROOT / "docs" / "figures" / f"ppo_{args.name}.png")
     if args.compare:
         runs = {args.label: c}
+        record["compared_with"] = {}
         for item in args.compare:
             label, run = item.split("=", 1)
             runs[label] = curves(read_scalars(Path(run)))
-        record["compared_with"] = {label: run for label, run in (i.split("=", 1) for i in args.compare)}
+            overrides = Path(run) / ".hydra" / "overrides.yaml"
+            record["compared_with"][label] = {
+                "run": run, "overrides": yaml.safe_load(overrides.read_text()) if overrides.exists() else None,
+                "curves": runs[label]}  # fmt: skip
         plot_compare(runs, args.note or args.name, ROOT / "docs" / "figures" / f"ppo_{args.name}_compare.png",
                      args.max_frames)  # fmt: skip
     out.write_text(json.dumps(record, separators=(",", ":")))
