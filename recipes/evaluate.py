@@ -3,6 +3,8 @@
     python recipes/evaluate.py                                        # the scripted grasp on a box
     python recipes/evaluate.py policy=outputs/ppo/<run>               # a trained PPO policy
     python recipes/evaluate.py policy=outputs/ppo/<run> tasks.objects=procedural tasks.max_tasks=null
+    python recipes/evaluate.py policy=outputs/ppo/<run> tasks.objects=procedural tasks.num_categories=10
+        # the train tasks a `env.num_tasks=30 env.num_categories=10` PPO run trained on
 
 Writes result.json (rates per split and category, per-task counts, commit, versions, seed) and,
 with an offscreen GL context (MUJOCO_GL=egl, set here by default), rollout.gif.
@@ -34,7 +36,8 @@ def eval_tasks(cfg: DictConfig, seed: int) -> list:
     """The tasks a ``tasks:`` config block names (every split's first ``max_tasks``)."""
     if cfg.objects == "builtin":
         return [builtin_task(cfg.category, cfg.scale)]
-    return split_tasks(procedural_benchmark(cfg.benchmark_preset, seed=seed), cfg.splits, cfg.max_tasks)
+    bench = procedural_benchmark(cfg.benchmark_preset, seed=seed)
+    return split_tasks(bench, cfg.splits, cfg.max_tasks, cfg.get("num_categories"))
 
 
 @hydra.main(config_path="config", config_name="evaluate", version_base=None)

@@ -21,6 +21,7 @@ from torchrl_dexgrasp.objects.tasks import (
     parse_unidexgrasp_split,
     procedural_benchmark,
 )
+from torchrl_dexgrasp.stages.evaluate import split_tasks
 
 
 @pytest.fixture(autouse=True)
@@ -98,6 +99,10 @@ def test_benchmark_is_deterministic_and_cached(tmp_path):
     few = train.pick(2, num_categories=2)
     assert len(few) == 2 and few.categories == train.categories[:2]
     assert [t.name for t in train.pick(3)] == [t.name for t in train.subset(range(3))]
+    # the evaluation's train tasks are the PPO recipe's when given the same num_categories
+    names = [t.name for t in split_tasks(a, ["train", "unseen_object"], 2, num_categories=2)]
+    unseen = a.split("unseen_object")
+    assert names == [t.name for t in few] + [t.name for t in unseen.subset(range(min(2, len(unseen))))]
     with pytest.raises(ValueError, match="categories"):
         train.pick(100, num_categories=len(train.categories) + 1)
 

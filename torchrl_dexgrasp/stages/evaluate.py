@@ -72,13 +72,20 @@ class EvalResult:
                                             self.success_held)]  # fmt: skip
 
 
-def split_tasks(benchmark: TaskSet, splits: Sequence[str], max_tasks: int | None = None) -> list[Task]:
-    """The first ``max_tasks`` tasks (all if None) of each of ``splits``, in that order."""
+def split_tasks(benchmark: TaskSet, splits: Sequence[str], max_tasks: int | None = None,
+                num_categories: int | None = None) -> list[Task]:  # fmt: skip
+    """The first ``max_tasks`` tasks (all if None) of each of ``splits``, in that order; with
+    ``num_categories``, the ``train`` split's tasks are chosen as the PPO recipe chooses its
+    training set (:meth:`TaskSet.pick`: ``max_tasks // num_categories`` of each of the first
+    ``num_categories`` categories)."""
     tasks: list[Task] = []
     for name in splits:
         split = benchmark.split(name)
         n = len(split) if max_tasks is None else min(max_tasks, len(split))
-        tasks += list(split.subset(range(n)))
+        if name == "train" and num_categories is not None:
+            tasks += list(split.pick(n, num_categories))
+        else:
+            tasks += list(split.subset(range(n)))
     return tasks
 
 
