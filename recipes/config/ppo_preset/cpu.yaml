@@ -5,4 +5,4 @@ num_envs: 256
 total_frames: 2000000
 model:
   hidden: [256, 256, 128]
-  init_std: 0.8
+  init_std: 0.5        # Table B: 0.8; 0.5 learns faster on the box (docs/results.md, init-std screen)
