@@ -1,0 +1,76 @@
+"""Where a trained single-object policy keeps the object, step by step (why "reached" > "held").
+
+    python benchmarks/episode_trace.py outputs/<run> --scale 0.10 --name box010_std05_10M
+        -> benchmarks/results/trace_box010_std05_10M.json
+
+Runs ``--episodes`` deterministic episodes of the run's policy (one env each) and reports, per
+step, how many objects are within the 5 cm success tolerance of the target, grasp-ready (the
+reference reward's flag: its move term is non-zero) and lifted (> 5 cm above the table top), and
+after the first arrival at the target, the share of steps spent there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from _meta import run_metadata
+from tensordict.nn import InteractionType, set_interaction_type
+from torchrl.envs import TransformedEnv
+
+from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
+from torchrl_dexgrasp.envs.rewards import SUCCESS_TOLERANCE
+from torchrl_dexgrasp.objects.builtin import builtin_task
+from torchrl_dexgrasp.stages.ppo import load_policy
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("run", type=Path)
+    parser.add_argument("--category", default="box")
+    parser.add_argument("--scale", type=float, default=0.10)
+    parser.add_argument("--episodes", type=int, default=64)
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--name", required=True)
+    args = parser.parse_args()
+    actor, _, _ = load_policy(args.run)
+    base = DexGraspEnv([builtin_task(args.category, args.scale)], num_envs=args.episodes, reward="reference",
+                       seed=args.seed)  # fmt: skip
+    env = TransformedEnv(base, state_observation())
+    with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
+        td = env.rollout(base.episode_length, actor)
+    rel = td["next", "goal_rel_pos"].numpy()  # target - object origin, [E, T, 3]
+    dist = np.linalg.norm(rel, axis=-1)
+    height = base.scene.target[2] - rel[..., 2]
+    at_target = dist <= SUCCESS_TOLERANCE
+    ready = td["next", "info", "r_move"].squeeze(-1).numpy() != 0
+    lifted = height > 0.05
+    first = np.array([int(np.argmax(a)) if a.any() else -1 for a in at_target])
+    arrived = first >= 0
+    after = [at_target[i, f:].mean() for i, f in enumerate(first) if f >= 0]
+    held_up = ready & lifted
+    xy = np.linalg.norm(rel[..., :2], axis=-1)
+    record = {
+        "run": str(args.run), **run_metadata(args.seed, f"trace of {args.run}"),
+        "object": f"{args.category} s={args.scale}", "episodes": args.episodes,
+        "reached": int(arrived.sum()), "held_at_last_step": int(at_target[:, -1].sum()),
+        "first_arrival_step_median": float(np.median(first[arrived])) if arrived.any() else None,
+        "share_of_steps_at_target_after_arrival": float(np.mean(after)) if after else None,
+        "mean_height_when_ready_and_lifted_m": float(height[held_up].mean()) if held_up.any() else None,
+        "mean_xy_offset_when_lifted_m": float(xy[lifted].mean()) if lifted.any() else None,
+        "per_step": {"at_target": at_target.sum(0).tolist(), "ready": ready.sum(0).tolist(),
+                     "lifted": lifted.sum(0).tolist(), "mean_distance_m": dist.mean(0).round(4).tolist()},
+    }  # fmt: skip
+    out = ROOT / "benchmarks" / "results" / f"trace_{args.name}.json"
+    out.write_text(json.dumps(record, indent=1))
+    print(json.dumps({k: v for k, v in record.items() if k not in ("per_step", "versions")}, indent=1))
+    print("wrote", out)
+
+
+if __name__ == "__main__":
+    main()
