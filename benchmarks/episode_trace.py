@@ -50,7 +50,7 @@ def main() -> None:
     at_target = dist <= SUCCESS_TOLERANCE
     ready = td["next", "info", "r_move"].squeeze(-1).numpy() != 0
     lifted = height > 0.05
-    first = np.array([int(np.argmax(a)) if a.any() else -1 for a in at_target])
+    first = np.where(at_target.any(axis=1), at_target.argmax(axis=1), -1)  # first step at the target
     arrived = first >= 0
     after = [at_target[i, f:].mean() for i, f in enumerate(first) if f >= 0]
     held_up = ready & lifted
