@@ -12,6 +12,7 @@ after the first arrival at the target, the share of steps spent there.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
@@ -24,7 +25,8 @@ from torchrl.envs import TransformedEnv
 from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
 from torchrl_dexgrasp.envs.rewards import SUCCESS_TOLERANCE
 from torchrl_dexgrasp.objects.builtin import builtin_task
-from torchrl_dexgrasp.stages.ppo import load_policy
+from torchrl_dexgrasp.sim.scene import SceneConfig
+from torchrl_dexgrasp.stages.ppo import checkpoint_scene, load_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,8 +41,9 @@ def main() -> None:
     parser.add_argument("--name", required=True)
     args = parser.parse_args()
     actor, _, _ = load_policy(args.run)
+    scene = checkpoint_scene(args.run)  # the physics the policy was trained in
     base = DexGraspEnv([builtin_task(args.category, args.scale)], num_envs=args.episodes, reward="reference",
-                       seed=args.seed)  # fmt: skip
+                       seed=args.seed, scene_config=scene)  # fmt: skip
     env = TransformedEnv(base, state_observation())
     with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
         td = env.rollout(base.episode_length, actor)
@@ -58,6 +61,7 @@ def main() -> None:
     record = {
         "run": str(args.run), **run_metadata(args.seed, f"trace of {args.run}"),
         "object": f"{args.category} s={args.scale}", "episodes": args.episodes,
+        "scene": {k: v for k, v in dataclasses.asdict(scene).items() if v != getattr(SceneConfig(), k)},
         "reached": int(arrived.sum()), "held_at_last_step": int(at_target[:, -1].sum()),
         "first_arrival_step_median": float(np.median(first[arrived])) if arrived.any() else None,
         "share_of_steps_at_target_after_arrival": float(np.mean(after)) if after else None,

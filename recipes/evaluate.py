@@ -5,6 +5,7 @@
     python recipes/evaluate.py policy=outputs/ppo/<run> tasks.objects=procedural tasks.max_tasks=null
     python recipes/evaluate.py policy=outputs/ppo/<run> tasks.objects=procedural tasks.num_categories=10
         # the train tasks a `env.num_tasks=30 env.num_categories=10` PPO run trained on
+    python recipes/evaluate.py policy=scripted +scene.root_force=277.8   # other physics (SceneConfig)
 
 Writes result.json (rates per split and category, per-task counts, commit, versions, seed) and,
 with an offscreen GL context (MUJOCO_GL=egl, set here by default), rollout.gif.
@@ -12,6 +13,7 @@ with an offscreen GL context (MUJOCO_GL=egl, set here by default), rollout.gif.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -27,8 +29,9 @@ from torchrl_dexgrasp.envs import state_observation  # noqa: E402
 from torchrl_dexgrasp.modules import ScriptedGraspPolicy  # noqa: E402
 from torchrl_dexgrasp.objects.builtin import builtin_task  # noqa: E402
 from torchrl_dexgrasp.objects.tasks import procedural_benchmark  # noqa: E402
+from torchrl_dexgrasp.sim.scene import SceneConfig  # noqa: E402
 from torchrl_dexgrasp.stages.evaluate import evaluate, split_tasks  # noqa: E402
-from torchrl_dexgrasp.stages.ppo import load_policy  # noqa: E402
+from torchrl_dexgrasp.stages.ppo import checkpoint_scene, load_policy  # noqa: E402
 from torchrl_dexgrasp.utils.logging import run_metadata  # noqa: E402
 
 
@@ -44,6 +47,13 @@ def eval_tasks(cfg: DictConfig, seed: int) -> list:
 def main(cfg: DictConfig) -> None:
     torch.set_num_threads(cfg.threads or os.cpu_count())
     out = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
+    try:
+        if cfg.get("scene") is not None or cfg.policy == "scripted":
+            scene = SceneConfig.from_overrides(cfg.get("scene"))
+        else:  # the physics the policy was trained in
+            scene = checkpoint_scene(cfg.policy)
+    except (TypeError, ValueError) as err:
+        raise SystemExit(f"scene: {err}") from None
     if cfg.policy == "scripted":
         policy, transform, preset = ScriptedGraspPolicy(), StepCounter, "scripted"
     else:
@@ -51,10 +61,12 @@ def main(cfg: DictConfig) -> None:
         transform, preset = state_observation, str(cfg.policy)
     result = evaluate(policy, eval_tasks(cfg.tasks, cfg.seed), episodes_per_task=cfg.episodes_per_task,
                       num_envs=cfg.num_envs, env_transform=transform, seed=cfg.seed,
-                      video=out / "rollout.gif" if cfg.video else None, video_envs=cfg.video_envs)  # fmt: skip
+                      video=out / "rollout.gif" if cfg.video else None, video_envs=cfg.video_envs,
+                      scene_config=scene)  # fmt: skip
     summary = result.summary()
     record = {"recipe": "evaluate", **run_metadata(cfg.seed, preset), "summary": summary, "video": result.video,
-              "per_task": result.per_task(), "config": OmegaConf.to_container(cfg, resolve=True)}  # fmt: skip
+              "per_task": result.per_task(), "scene": dataclasses.asdict(scene),
+              "config": OmegaConf.to_container(cfg, resolve=True)}  # fmt: skip
     (out / "result.json").write_text(json.dumps(record, indent=2))
     for split, s in summary.items():
         print(f"{split:>16}: {s['tasks']} tasks, success {s['success']:.3f}, held {s['success_held']:.3f} "

@@ -3,6 +3,7 @@
     python recipes/ppo.py                                   # CPU preset, box at s=0.10
     python recipes/ppo.py ppo_preset=paper                  # Table B sizes
     python recipes/ppo.py env.objects=procedural env.num_tasks=30 env.num_categories=10 total_frames=20000000
+    python recipes/ppo.py +env.scene.root_force=277.8       # any SceneConfig field (here: a slower root)
     python recipes/ppo.py resume=true hydra.run.dir=outputs/ppo/<run>   # continue a killed run exactly
 
 Writes checkpoint.pt, metrics.json and result.json (with commit, versions, seed, preset) to the run
@@ -25,6 +26,7 @@ from torchrl.envs import TransformedEnv  # noqa: E402
 from torchrl_dexgrasp.envs import DexGraspEnv, state_observation  # noqa: E402
 from torchrl_dexgrasp.objects.builtin import builtin_task  # noqa: E402
 from torchrl_dexgrasp.objects.tasks import procedural_benchmark  # noqa: E402
+from torchrl_dexgrasp.sim.scene import SceneConfig  # noqa: E402
 from torchrl_dexgrasp.stages.evaluate import evaluate, split_tasks  # noqa: E402
 from torchrl_dexgrasp.stages.ppo import PPOConfig, train_ppo  # noqa: E402
 from torchrl_dexgrasp.utils.logging import make_logger, run_metadata  # noqa: E402
@@ -37,6 +39,10 @@ def main(cfg: DictConfig) -> None:
     if cfg.resume and not (out / "checkpoint.pt").exists():
         raise SystemExit(f"resume=true needs the run directory of the run to continue: pass "
                          f"hydra.run.dir=<that directory> (no checkpoint.pt in {out})")  # fmt: skip
+    try:
+        scene = SceneConfig.from_overrides(cfg.env.get("scene"))
+    except (TypeError, ValueError) as err:
+        raise SystemExit(f"env.scene: {err}") from None
     if cfg.env.objects == "builtin":
         tasks = [builtin_task(cfg.env.category, cfg.env.scale)]
         eval_sets = {"train": tasks}
@@ -48,8 +54,8 @@ def main(cfg: DictConfig) -> None:
                                               for name in ("unseen_object", "unseen_category")}}  # fmt: skip
 
     def make_env():
-        return TransformedEnv(DexGraspEnv(tasks, num_envs=cfg.num_envs, reward=cfg.env.reward, seed=cfg.seed),
-                              state_observation())  # fmt: skip
+        return TransformedEnv(DexGraspEnv(tasks, num_envs=cfg.num_envs, reward=cfg.env.reward, seed=cfg.seed,
+                                          scene_config=scene), state_observation())  # fmt: skip
 
     ppo = PPOConfig(
         total_frames=int(cfg.total_frames), rollout_steps=cfg.collector.rollout_steps, epochs=cfg.collector.epochs,
@@ -69,7 +75,7 @@ def main(cfg: DictConfig) -> None:
         every = [t for ts in eval_sets.values() for t in ts]
         res = evaluate(result.actor, every, episodes_per_task=cfg.eval.episodes_per_task, num_envs=cfg.num_envs,
                        reward=cfg.env.reward, seed=cfg.seed + 1,  # other initial poses than training's first
-                       video=out / "rollout.gif" if cfg.eval.video else None)
+                       video=out / "rollout.gif" if cfg.eval.video else None, scene_config=scene)
         evaluation = {**res.summary(), "video": res.video}
         print(json.dumps({k: {m: v[m] for m in ("tasks", "success", "success_held")} for k, v in evaluation.items()
                           if k != "video"}, indent=2))  # fmt: skip

@@ -13,7 +13,8 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
 from torchrl_dexgrasp.modules.mlp import make_actor_critic
 from torchrl_dexgrasp.objects.builtin import builtin_task
-from torchrl_dexgrasp.stages.ppo import PPOConfig, train_ppo
+from torchrl_dexgrasp.sim.scene import SceneConfig
+from torchrl_dexgrasp.stages.ppo import PPOConfig, checkpoint_scene, train_ppo
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -45,7 +46,7 @@ def test_ppo_recipe_smoke(tmp_path):
     assert result["final"]["frames"] == 256 and result["preset"] == "cpu"
     assert result["eval"]["train"]["episodes"] == 1 and 0 <= result["eval"]["train"]["success_held"] <= 1
     state = torch.load(run / "checkpoint.pt", weights_only=False)
-    keys = {"actor", "critic", "optim", "schedule", "config", "frames", "env_state", "carrier", "torch_rng"}
+    keys = {"actor", "critic", "optim", "schedule", "config", "frames", "env_state", "carrier", "torch_rng", "scene"}
     assert keys <= set(state)
     assert state["actor"]["module.0.module.0.count"] == 256  # the observation statistics travel with the weights
 
@@ -73,6 +74,29 @@ def test_resume_reaches_the_same_result(tmp_path):
             assert torch.equal(sa[k], sb[k]), k
     for key in ("frames", "updates", "train/reward", "train/kl", "train/lr"):
         assert whole.metrics[key] == resumed.metrics[key], key
+
+
+def test_checkpoint_records_the_scene(tmp_path, caplog):
+    """A policy trained with other scene constants is evaluated (and resumed) in that scene."""
+    slow = SceneConfig(root_force=300.0)
+
+    def env():
+        return TransformedEnv(DexGraspEnv([builtin_task("box", 0.06)], num_envs=8, seed=0, nthread=1,
+                                          episode_length=10, scene_config=slow), state_observation())  # fmt: skip
+
+    train_ppo(env, _tiny(8 * 4), tmp_path / "slow", progress=False)
+    assert checkpoint_scene(tmp_path / "slow") == slow
+    assert checkpoint_scene(tmp_path / "slow" / "checkpoint.pt").root_force == 300.0
+    with caplog.at_level("WARNING"):
+        train_ppo(_env, _tiny(8 * 4 * 2), tmp_path / "slow", progress=False, resume=True)
+    assert "root_force" in caplog.text  # resuming in the default scene says what differs
+
+
+def test_recipe_rejects_unknown_scene_settings(tmp_path):
+    cmd = [sys.executable, str(ROOT / "recipes" / "ppo.py"), f"hydra.run.dir={tmp_path}", "num_envs=8",
+           "total_frames=256", "+env.scene.root_forc=300"]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode != 0 and "unknown scene setting(s) ['root_forc']" in proc.stderr
 
 
 def test_resume_without_checkpoint_says_so(tmp_path):

@@ -114,3 +114,15 @@ def test_invalid_asset():
         ObjectAsset("bad", ((np.zeros((2, 3)), np.zeros((1, 3), int)),))
     with pytest.raises(ValueError, match="non-finite"):
         ObjectAsset("nan", ((np.full((4, 3), np.nan), np.zeros((1, 3), int)),))
+
+
+def test_scene_config_overrides_and_checks():
+    cfg = SceneConfig.from_overrides({"root_force": 300.0, "target": [0.0, 0.1, 0.3]})
+    assert cfg.root_force == 300.0 and cfg.target == (0.0, 0.1, 0.3) and cfg.root_torque == SceneConfig().root_torque
+    assert SceneConfig.from_overrides(None) == SceneConfig()
+    with pytest.raises(ValueError, match=r"unknown scene setting\(s\) \['root_forc'\]"):
+        SceneConfig.from_overrides({"root_forc": 300.0})
+    for bad, match in (({"root_force": 0.0}, "root_force must be > 0"), ({"substeps": 0}, "substeps"),
+                       ({"friction": -1.0}, "friction"), ({"target": (0.0, 0.3)}, "target must be 3")):  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            SceneConfig.from_overrides(bad)

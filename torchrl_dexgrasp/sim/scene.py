@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import mujoco
 import numpy as np
@@ -124,6 +124,41 @@ class SceneConfig:
     workspace: float = 0.6
     finger_gain: float = 1.0
     finger_force: float = 1.0
+
+    def __post_init__(self):
+        positive = ("timestep", "root_force", "root_torque", "palm_mass", "object_density", "workspace",
+                    "finger_gain", "finger_force")  # fmt: skip
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"SceneConfig.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("root_damping_rate", "friction"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"SceneConfig.{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("substeps", "max_parts"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
+                raise ValueError(f"SceneConfig.{name} must be an integer >= 1, got {getattr(self, name)}")
+        for name in ("hand_start", "target"):
+            if len(getattr(self, name)) != 3:
+                raise ValueError(f"SceneConfig.{name} must be 3 numbers (x, y, z), got {getattr(self, name)}")
+
+    @classmethod
+    def from_overrides(cls, overrides: Mapping | None) -> SceneConfig:
+        """The default config with ``overrides`` (a mapping of field names, e.g. a recipe's
+        ``env.scene`` block) applied; unknown names raise a ``ValueError`` that lists the fields.
+
+        Examples:
+            >>> SceneConfig.from_overrides({"root_force": 300.0}).root_force
+            300.0
+        """
+        overrides = dict(overrides or {})
+        fields = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(overrides) - fields)
+        if unknown:
+            raise ValueError(f"unknown scene setting(s) {unknown}; SceneConfig has {sorted(fields)}")
+        for name in ("hand_start", "target"):
+            if name in overrides:
+                overrides[name] = tuple(float(v) for v in overrides[name])
+        return cls(**overrides)
 
 
 def look_at_quat(pos: Sequence[float], target: Sequence[float]) -> np.ndarray:

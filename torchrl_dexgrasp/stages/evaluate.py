@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
 from torchrl_dexgrasp.objects.tasks import Task, TaskSet
+from torchrl_dexgrasp.sim.scene import SceneConfig
 
 logger = logging.getLogger(__name__)
 
@@ -101,6 +102,7 @@ def evaluate(
     video: str | Path | None = None,
     video_envs: int = 4,
     progress: bool = True,
+    scene_config: SceneConfig | None = None,
 ) -> EvalResult:
     """Run ``episodes_per_task`` deterministic episodes of every task and count successes.
 
@@ -116,6 +118,8 @@ def evaluate(
         seed: seed of the env's generators (initial poses).
         video: path of an animated GIF of the first chunk's first ``video_envs`` envs, or None.
         progress: tqdm bar over chunks.
+        scene_config: physical constants of the scene (evaluate with the ones the policy was
+            trained with); the defaults if None.
 
     Examples:
         >>> from torchrl.envs import StepCounter
@@ -133,7 +137,7 @@ def evaluate(
         raise ValueError("no tasks to evaluate")
     schedule = np.repeat(np.arange(len(tasks)), episodes_per_task)
     n = min(num_envs, len(schedule))
-    base = DexGraspEnv(tasks, num_envs=n, reward=reward, seed=seed)
+    base = DexGraspEnv(tasks, num_envs=n, reward=reward, seed=seed, scene_config=scene_config)
     env: EnvBase = TransformedEnv(base, (env_transform or state_observation)())
     success = np.zeros(len(tasks), np.int64)
     held = np.zeros(len(tasks), np.int64)

@@ -23,6 +23,7 @@ from torchrl.objectives.value import GAE
 from tqdm import tqdm
 
 from torchrl_dexgrasp.modules.mlp import find_norm, make_actor_critic
+from torchrl_dexgrasp.sim.scene import SceneConfig
 from torchrl_dexgrasp.utils.checkpoint import atomic_save
 
 logger = logging.getLogger(__name__)
@@ -115,6 +116,12 @@ def _base_env(env: EnvBase):
     return env
 
 
+def _scene_dict(env: EnvBase) -> dict | None:
+    """The scene constants of a DexGraspEnv (under any transforms) as a dict; None for other envs."""
+    scene = getattr(_base_env(env), "scene", None)
+    return dataclasses.asdict(scene.config) if scene is not None else None
+
+
 def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str | Path, *, actor=None, critic=None,
               log=None, progress: bool = True, resume: bool = False) -> PPOResult:  # fmt: skip
     """Train a state policy with PPO.
@@ -154,6 +161,10 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
     act_dim = env.action_spec.shape[-1]
     if actor is None or critic is None:
         actor, critic = make_actor_critic(obs_dim, act_dim, cfg.hidden, cfg.init_std, obs_norm=cfg.obs_norm)
+    scene = _scene_dict(env)
+    if ckpt is not None and ckpt.get("scene") is not None and scene is not None and ckpt["scene"] != scene:
+        logger.warning("resuming in a scene whose constants differ from the checkpoint's: now %s",
+                       {k: v for k, v in scene.items() if ckpt["scene"].get(k) != v})  # fmt: skip
     norm = find_norm(actor)
     frames_per_batch = num_envs * cfg.rollout_steps
     if frames_per_batch < cfg.minibatches:
@@ -275,7 +286,8 @@ def _save(path: Path, actor, critic, optim, schedule, cfg: PPOConfig, frames: in
                  "updates": updates, "metrics": metrics, "collect_s": collect_s, "update_s": update_s,
                  "episode_return": tracker.ret.clone(), "episode_length": tracker.len.clone(),
                  "torch_rng": torch.get_rng_state(), "env_state": _base_env(env).get_env_state(),
-                 "carrier": collector._carrier.clone()}, path)  # fmt: skip
+                 "carrier": collector._carrier.clone(),
+                 "scene": _scene_dict(env)}, path)  # fmt: skip
 
 
 def load_policy(path: str | Path, obs_dim: int = 218, action_dim: int = 24):
@@ -292,3 +304,15 @@ def load_policy(path: str | Path, obs_dim: int = 218, action_dim: int = 24):
     actor.load_state_dict(ckpt["actor"])
     critic.load_state_dict(ckpt["critic"])
     return actor, critic, cfg
+
+
+def checkpoint_scene(path: str | Path) -> SceneConfig:
+    """The scene constants a :func:`train_ppo` checkpoint (a run directory or its ``checkpoint.pt``)
+    was trained in: evaluate the policy in the same physics. Checkpoints written before the
+    scene was recorded were all trained in the default scene."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "checkpoint.pt"
+    if not path.exists():
+        raise FileNotFoundError(f"no PPO checkpoint at {path}")
+    return SceneConfig.from_overrides(torch.load(path, weights_only=False).get("scene"))
