@@ -38,7 +38,7 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
 from torchrl_dexgrasp.modules.mlp import make_actor_critic
 from torchrl_dexgrasp.objects.builtin import builtin_task
-from torchrl_dexgrasp.stages.ppo import PPOConfig, _gaussian_kl, minibatch_step, train_ppo
+from torchrl_dexgrasp.stages.ppo import PPOConfig, _gaussian_kl, minibatch_step, train_ppo, update_autocast
 
 RESULTS = Path(__file__).parent / "results"
 SIZES = {"cpu": (256, (256, 256, 128)), "paper": (1024, (1024, 1024, 512, 512))}
@@ -93,7 +93,7 @@ def bench_learner(hidden, minibatch: int, precision: str, steps: int) -> float:
     td["value_target"] = torch.randn(minibatch, 1)
     loss_fn = ClipPPOLoss(actor, critic, critic_coeff=1.0, loss_critic_type="l2", normalize_advantage=False)
     optim = torch.optim.Adam(loss_fn.parameters(), 3e-4)
-    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
+    autocast = update_autocast(precision)
 
     def step():
         minibatch_step(loss_fn, optim, td, 1.0, autocast)

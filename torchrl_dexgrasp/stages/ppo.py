@@ -197,7 +197,7 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
     gae = GAE(gamma=cfg.gamma, lmbda=cfg.gae_lambda, value_network=critic, average_gae=True)
     minibatch = frames_per_batch // cfg.minibatches
     analytic_kl = cfg.kl == "analytic"
-    autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.precision == "bf16")
+    autocast = update_autocast(cfg.precision)
 
     wall0 = time.perf_counter() - collect_time - update_time
     bar = tqdm(total=cfg.total_frames, initial=frames, desc="ppo", unit="frame", disable=not progress)
@@ -245,6 +245,13 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
         collector.shutdown()
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return PPOResult(actor, critic, metrics)
+
+
+def update_autocast(precision: str) -> torch.autocast:
+    """The autocast context of the update for ``precision`` ("fp32": disabled, "bf16": CPU bfloat16)."""
+    if precision not in ("fp32", "bf16"):
+        raise ValueError(f"precision must be 'fp32' or 'bf16', got {precision!r}")
+    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
 
 
 def minibatch_step(loss_fn: ClipPPOLoss, optim: torch.optim.Optimizer, batch: TensorDictBase, max_grad_norm: float,
