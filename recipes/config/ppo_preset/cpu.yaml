@@ -6,3 +6,6 @@ total_frames: 2000000
 model:
   hidden: [256, 256, 128]
   init_std: 0.5        # Table B: 0.8; 0.5 learns faster on the box (docs/results.md, init-std screen)
+env:
+  scene:
+    root_force: 277.8  # a root 3x slower per unit action than the reference (833.3 N); docs/results.md
