@@ -126,3 +126,12 @@ def test_scene_config_overrides_and_checks():
                        ({"friction": -1.0}, "friction"), ({"target": (0.0, 0.3)}, "target must be 3")):  # fmt: skip
         with pytest.raises(ValueError, match=match):
             SceneConfig.from_overrides(bad)
+
+
+def test_scene_for_tasks_sizes_max_parts_with_a_given_config(multipart_assets):
+    """A config that only changes physics still fits multi-part objects (max_parts is a capacity)."""
+    from torchrl_dexgrasp.envs.grasp import scene_for_tasks
+
+    scene = scene_for_tasks(multipart_assets, SceneConfig(root_force=300.0))
+    assert scene.config.max_parts == max(len(a.parts) for a in multipart_assets) > 1
+    assert scene.config.root_force == 300.0

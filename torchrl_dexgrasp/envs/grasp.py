@@ -7,6 +7,7 @@ All N simulations run in one process on MuJoCo's C thread pool
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Callable, Sequence
 
@@ -39,8 +40,12 @@ def default_tasks(scale: float = 0.10) -> list[Task]:
 
 
 def scene_for_tasks(tasks: Sequence[Task], config: SceneConfig | None = None) -> GraspScene:
-    """A scene whose object catalogue holds one asset per task."""
-    config = config or SceneConfig(max_parts=max(len(t.parts) for t in tasks))
+    """A scene whose object catalogue holds one asset per task. ``config.max_parts`` is raised to
+    the tasks' largest number of convex parts where it is smaller (it is a capacity, not physics)."""
+    need = max(len(t.parts) for t in tasks)
+    config = config or SceneConfig()
+    if config.max_parts < need:
+        config = dataclasses.replace(config, max_parts=need)
     return GraspScene([ObjectAsset(t.name, t.parts) for t in tasks], config)
 
 

@@ -315,11 +315,14 @@ def load_policy(path: str | Path, obs_dim: int = 218, action_dim: int = 24):
 
 def checkpoint_scene(path: str | Path) -> SceneConfig:
     """The scene constants a :func:`train_ppo` checkpoint (a run directory or its ``checkpoint.pt``)
-    was trained in: evaluate the policy in the same physics. Checkpoints written before the
-    scene was recorded were all trained in the default scene."""
+    was trained in: evaluate the policy in the same physics. ``max_parts`` (a capacity that the
+    env sizes to its tasks) is left at its default. Checkpoints written before the scene was
+    recorded were all trained in the default scene."""
     path = Path(path)
     if path.is_dir():
         path = path / "checkpoint.pt"
     if not path.exists():
         raise FileNotFoundError(f"no PPO checkpoint at {path}")
-    return SceneConfig.from_overrides(torch.load(path, weights_only=False).get("scene"))
+    scene = dict(torch.load(path, weights_only=False).get("scene") or {})
+    scene.pop("max_parts", None)
+    return SceneConfig.from_overrides(scene)
