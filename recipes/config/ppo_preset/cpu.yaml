@@ -1,5 +1,5 @@
 # @package _global_
-# A laptop-CPU preset: fewer envs, smaller networks.
+# A laptop-CPU preset: fewer envs, smaller networks, a lower initial std and a slower root.
 preset_name: cpu
 num_envs: 256
 total_frames: 2000000
