@@ -5,7 +5,7 @@
     python recipes/evaluate.py policy=outputs/ppo/<run> tasks.objects=procedural tasks.max_tasks=null
     python recipes/evaluate.py policy=outputs/ppo/<run> tasks.objects=procedural tasks.num_categories=10
         # the train tasks a `env.num_tasks=30 env.num_categories=10` PPO run trained on
-    python recipes/evaluate.py policy=scripted +scene.root_force=277.8   # other physics (SceneConfig)
+    python recipes/evaluate.py policy=scripted ++scene.root_force=277.8  # other physics (SceneConfig)
 
 Writes result.json (rates per split and category, per-task counts, commit, versions, seed) and,
 with an offscreen GL context (MUJOCO_GL=egl, set here by default), rollout.gif.

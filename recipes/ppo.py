@@ -3,7 +3,7 @@
     python recipes/ppo.py                                   # CPU preset, box at s=0.10
     python recipes/ppo.py ppo_preset=paper                  # Table B sizes
     python recipes/ppo.py env.objects=procedural env.num_tasks=30 env.num_categories=10 total_frames=20000000
-    python recipes/ppo.py +env.scene.root_force=277.8       # any SceneConfig field (here: a slower root)
+    python recipes/ppo.py ++env.scene.root_force=833.3      # any SceneConfig field (here: the reference root)
     python recipes/ppo.py resume=true hydra.run.dir=outputs/ppo/<run>   # continue a killed run exactly
 
 Writes checkpoint.pt, metrics.json and result.json (with commit, versions, seed, preset) to the run

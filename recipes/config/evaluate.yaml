@@ -10,7 +10,7 @@ tasks:
   splits: [train, unseen_object, unseen_category]
   max_tasks: 30          # first tasks of each split (null: all)
   num_categories: null   # train split only: max_tasks // num_categories of each first category (as the PPO recipe's env.num_categories)
-scene: null              # SceneConfig overrides, e.g. +scene.root_force=277.8; null: the scene the policy's checkpoint was trained in
+scene: null              # SceneConfig overrides, e.g. ++scene.root_force=277.8; null: the scene the policy's checkpoint was trained in
 episodes_per_task: 10
 num_envs: 256
 video: true              # rollout.gif of the first envs (needs an offscreen GL; skipped with a warning otherwise)

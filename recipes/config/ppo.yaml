@@ -13,7 +13,7 @@ env:
   num_tasks: 30          # first tasks of the split (objects=procedural)
   num_categories: null   # or: num_tasks // num_categories tasks of each of the split's first categories
   reward: paper          # paper | reference
-  scene: {}              # SceneConfig overrides, e.g. +env.scene.root_force=277.8 (docs/env.md)
+  scene: {}              # SceneConfig overrides (the CPU preset sets root_force), e.g. ++env.scene.root_torque=1.0 (docs/env.md)
 loss:
   gamma: 0.96
   gae_lambda: 0.95
