@@ -57,11 +57,12 @@ def main() -> None:
     arrived = first >= 0
     after = [at_target[i, f:].mean() for i, f in enumerate(first) if f >= 0]
     held_up = ready & lifted
+    default_scene = SceneConfig()
     xy = np.linalg.norm(rel[..., :2], axis=-1)
     record = {
         "run": str(args.run), **run_metadata(args.seed, f"trace of {args.run}"),
         "object": f"{args.category} s={args.scale}", "episodes": args.episodes,
-        "scene": {k: v for k, v in dataclasses.asdict(scene).items() if v != getattr(SceneConfig(), k)},
+        "scene": {k: v for k, v in dataclasses.asdict(scene).items() if v != getattr(default_scene, k)},
         "reached": int(arrived.sum()), "held_at_last_step": int(at_target[:, -1].sum()),
         "first_arrival_step_median": float(np.median(first[arrived])) if arrived.any() else None,
         "share_of_steps_at_target_after_arrival": float(np.mean(after)) if after else None,

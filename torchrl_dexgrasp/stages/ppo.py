@@ -297,15 +297,20 @@ def _save(path: Path, actor, critic, optim, schedule, cfg: PPOConfig, frames: in
                  "scene": _scene_dict(env)}, path)  # fmt: skip
 
 
-def load_policy(path: str | Path, obs_dim: int = 218, action_dim: int = 24):
-    """The actor and critic of a :func:`train_ppo` checkpoint (a run directory or its
-    ``checkpoint.pt``), rebuilt from the config stored in it; also returns that config."""
+def _read_checkpoint(path: str | Path) -> dict:
+    """The contents of a :func:`train_ppo` checkpoint: a run directory or its ``checkpoint.pt``."""
     path = Path(path)
     if path.is_dir():
         path = path / "checkpoint.pt"
     if not path.exists():
         raise FileNotFoundError(f"no PPO checkpoint at {path}")
-    ckpt = torch.load(path, weights_only=False)
+    return torch.load(path, weights_only=False)
+
+
+def load_policy(path: str | Path, obs_dim: int = 218, action_dim: int = 24):
+    """The actor and critic of a :func:`train_ppo` checkpoint (a run directory or its
+    ``checkpoint.pt``), rebuilt from the config stored in it; also returns that config."""
+    ckpt = _read_checkpoint(path)
     cfg = PPOConfig(**{**ckpt["config"], "hidden": tuple(ckpt["config"]["hidden"])})
     actor, critic = make_actor_critic(obs_dim, action_dim, cfg.hidden, cfg.init_std, obs_norm=cfg.obs_norm)
     actor.load_state_dict(ckpt["actor"])
@@ -318,11 +323,6 @@ def checkpoint_scene(path: str | Path) -> SceneConfig:
     was trained in: evaluate the policy in the same physics. ``max_parts`` (a capacity that the
     env sizes to its tasks) is left at its default. Checkpoints written before the scene was
     recorded were all trained in the default scene."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / "checkpoint.pt"
-    if not path.exists():
-        raise FileNotFoundError(f"no PPO checkpoint at {path}")
-    scene = dict(torch.load(path, weights_only=False).get("scene") or {})
+    scene = dict(_read_checkpoint(path).get("scene") or {})
     scene.pop("max_parts", None)
     return SceneConfig.from_overrides(scene)
