@@ -3,6 +3,8 @@ paper's sizes; plus the learner step in fp32 and bf16 and with 1 or all torch th
 
     python benchmarks/train_throughput.py            # writes results/train_throughput.json
     python benchmarks/train_throughput.py --quick    # a smoke run, not saved
+    python benchmarks/train_throughput.py --device cuda --sizes paper   # GPU learner, CPU physics:
+                                                     # writes results/train_throughput_cuda.json
 
 For each size (envs, hidden widths) one round measures, back to back:
 
@@ -38,7 +40,14 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
 from torchrl_dexgrasp.modules.mlp import make_actor_critic
 from torchrl_dexgrasp.objects.builtin import builtin_task
-from torchrl_dexgrasp.stages.ppo import PPOConfig, _gaussian_kl, minibatch_step, train_ppo, update_autocast
+from torchrl_dexgrasp.stages.ppo import (
+    PPOConfig,
+    _gaussian_kl,
+    learner_device,
+    minibatch_step,
+    train_ppo,
+    update_autocast,
+)
 
 RESULTS = Path(__file__).parent / "results"
 SIZES = {"cpu": (256, (256, 256, 128)), "paper": (1024, (1024, 1024, 512, 512))}
@@ -74,8 +83,8 @@ def bench_collect(env, actor, batches: int) -> float:
     return fps
 
 
-def bench_train(num_envs: int, hidden, updates: int) -> dict:
-    cfg = PPOConfig(total_frames=num_envs * 8 * updates, hidden=hidden, checkpoint_every=10**9)
+def bench_train(num_envs: int, hidden, updates: int, device: str = "cpu") -> dict:
+    cfg = PPOConfig(total_frames=num_envs * 8 * updates, hidden=hidden, checkpoint_every=10**9, device=device)
     with tempfile.TemporaryDirectory() as tmp:
         res = train_ppo(lambda: make_env(num_envs), cfg, tmp, progress=False)
     m = res.metrics
@@ -83,21 +92,22 @@ def bench_train(num_envs: int, hidden, updates: int) -> dict:
             "wall_s": m["time/wall_s"], "frames": m["frames"]}  # fmt: skip
 
 
-def bench_learner(hidden, minibatch: int, precision: str, steps: int) -> float:
+def bench_learner(hidden, minibatch: int, precision: str, steps: int, device: str = "cpu") -> float:
     """Seconds per PPO minibatch step."""
-    actor, critic = make_actor_critic(218, 24, hidden)
-    td = TensorDict({"observation": torch.randn(minibatch, 218)}, [minibatch])
+    device = learner_device(device)
+    actor, critic = (m.to(device) for m in make_actor_critic(218, 24, hidden))
+    td = TensorDict({"observation": torch.randn(minibatch, 218)}, [minibatch], device=device)
     with torch.no_grad():
         actor(td)
-    td["advantage"] = torch.randn(minibatch, 1)
-    td["value_target"] = torch.randn(minibatch, 1)
+    td["advantage"] = torch.randn(minibatch, 1, device=device)
+    td["value_target"] = torch.randn(minibatch, 1, device=device)
     loss_fn = ClipPPOLoss(actor, critic, critic_coeff=1.0, loss_critic_type="l2", normalize_advantage=False)
     optim = torch.optim.Adam(loss_fn.parameters(), 3e-4)
-    autocast = update_autocast(precision)
+    autocast = update_autocast(precision, device.type)
 
     def step():
         minibatch_step(loss_fn, optim, td, 1.0, autocast)
-        _gaussian_kl(actor, td)
+        float(_gaussian_kl(actor, td))  # the adaptive lr reads it on the host: a sync, as in training
 
     step()
     start = time.perf_counter()
@@ -129,9 +139,15 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--device", default="cpu", help="the learner's device (cpu | cuda); physics stays on CPU")
+    parser.add_argument("--sizes", nargs="+", choices=sorted(SIZES), default=sorted(SIZES))
     args = parser.parse_args()
+    try:  # fail before any work on a machine without that device
+        learner_device(args.device)
+    except ValueError as err:
+        parser.error(str(err))
     cores = os.cpu_count()
-    sizes = {"cpu": (32, (64, 64))} if args.quick else SIZES
+    sizes = {"cpu": (32, (64, 64))} if args.quick else {k: SIZES[k] for k in args.sizes}
     rounds = 1 if args.quick else args.rounds
     out = {"sizes": {}, "cpu_flags": cpu_flags(), "matmul_gflops": {
         f"{name}_{t}t": bench_matmul(dtype, t, 2 if (args.quick or name == "bf16") else 10)
@@ -147,35 +163,44 @@ def main() -> None:
             row = {"env_fps": bench_env(env, 20 if args.quick else 100),
                    "collect_fps": bench_collect(env, actor, 2 if args.quick else 5)}  # fmt: skip
             env.close()
-            row["train"] = bench_train(num_envs, hidden, updates)
+            row["train"] = bench_train(num_envs, hidden, updates, args.device)
             row["ratio_train_env"] = row["train"]["fps"] / row["env_fps"]
             t_c, t_u = row["train"]["collect_s"], row["train"]["update_s"]
             row["update_over_collect"] = t_u / t_c
             row["overlap_bound_ratio"] = row["ratio_train_env"] * (t_c + t_u) / max(t_c, t_u)
             minibatch = num_envs * 8 // 4
             steps = 1 if args.quick else 3
-            for threads in sorted({1, cores}):
-                torch.set_num_threads(threads)
-                row[f"learner_step_s_fp32_{threads}t"] = bench_learner(hidden, minibatch, "fp32", steps)
-            torch.set_num_threads(cores)
-            # bf16 is emulated (very slow) on CPUs without AVX512-BF16/AMX: compare on a 256-sample minibatch
-            small = {p: bench_learner(hidden, 256, p, steps) for p in ("fp32", "bf16")}
-            row["bf16_speedup_mb256"] = small["fp32"] / small["bf16"]
+            if args.device == "cpu":
+                for threads in sorted({1, cores}):
+                    torch.set_num_threads(threads)
+                    row[f"learner_step_s_fp32_{threads}t"] = bench_learner(hidden, minibatch, "fp32", steps)
+                torch.set_num_threads(cores)
+                # bf16 is emulated (very slow) on CPUs without AVX512-BF16/AMX: compare on a 256-sample minibatch
+                small = {p: bench_learner(hidden, 256, p, steps) for p in ("fp32", "bf16")}
+                row["bf16_speedup_mb256"] = small["fp32"] / small["bf16"]
+            else:
+                for p in ("fp32", "bf16"):
+                    row[f"learner_step_s_{p}_{args.device}"] = bench_learner(hidden, minibatch, p, 10, args.device)
             rows.append(row)
             print(name, f"round {r}", json.dumps(row))
         med = {k: statistics.median(r[k] for r in rows) for k in rows[0] if not isinstance(rows[0][k], dict)}
         med["train_fps"] = statistics.median(r["train"]["fps"] for r in rows)
         out["sizes"][name] = {"num_envs": num_envs, "hidden": list(hidden), "minibatch": num_envs * 8 // 4,
                               "median": med, "rounds": rows}  # fmt: skip
-    out["meta"] = run_metadata(0, "cpu+paper" if not args.quick else "quick")
-    out["note"] = ("env: DexGraspEnv with random actions; collect: Collector with the actor; train: train_ppo "
-                   "(Table B: 8 steps/env per update, 5 epochs, 4 minibatches); learner_step: one minibatch "
-                   "step, s; bf16_speedup_mb256: fp32 time / bf16 autocast time of a 256-sample minibatch step; "
+    out["meta"] = run_metadata(0, "+".join(args.sizes) if not args.quick else "quick")
+    out["learner_device"] = args.device
+    if args.device != "cpu":
+        out["gpu"] = torch.cuda.get_device_name(learner_device(args.device))
+    out["note"] = ("env: DexGraspEnv with random actions; collect: Collector with the actor on CPU; train: train_ppo "
+                   "(Table B: 8 steps/env per update, 5 epochs, 4 minibatches; learner on learner_device); "
+                   "learner_step: one minibatch step, s; bf16_speedup_mb256: fp32 time / bf16 autocast time "
+                   "of a 256-sample minibatch step; "
                    "overlap_bound_ratio: train/env if collection and update overlapped perfectly")  # fmt: skip
     print(json.dumps({k: v["median"] for k, v in out["sizes"].items()}, indent=2))
     if not args.quick:
         RESULTS.mkdir(exist_ok=True)
-        (RESULTS / "train_throughput.json").write_text(json.dumps(out, indent=2))
+        name = "train_throughput.json" if args.device == "cpu" else f"train_throughput_{args.device.split(':')[0]}.json"
+        (RESULTS / name).write_text(json.dumps(out, indent=2))
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@
     python recipes/ppo.py env.objects=procedural env.num_tasks=30 env.num_categories=10 total_frames=20000000
     python recipes/ppo.py ++env.scene.root_force=833.3      # any SceneConfig field (here: the reference root)
     python recipes/ppo.py resume=true hydra.run.dir=outputs/ppo/<run>   # continue a killed run exactly
+    python recipes/ppo.py ppo_preset=paper device=cuda      # learner on a GPU (a CUDA build of torch)
 
 Writes checkpoint.pt, metrics.json and result.json (with commit, versions, seed, preset) to the run
 directory; W&B logs offline unless logger.backend says otherwise.
@@ -28,7 +29,7 @@ from torchrl_dexgrasp.objects.builtin import builtin_task  # noqa: E402
 from torchrl_dexgrasp.objects.tasks import procedural_benchmark  # noqa: E402
 from torchrl_dexgrasp.sim.scene import SceneConfig  # noqa: E402
 from torchrl_dexgrasp.stages.evaluate import evaluate, split_tasks  # noqa: E402
-from torchrl_dexgrasp.stages.ppo import PPOConfig, train_ppo  # noqa: E402
+from torchrl_dexgrasp.stages.ppo import PPOConfig, learner_device, train_ppo  # noqa: E402
 from torchrl_dexgrasp.utils.logging import make_logger, run_metadata  # noqa: E402
 
 
@@ -43,6 +44,19 @@ def main(cfg: DictConfig) -> None:
         scene = SceneConfig.from_overrides(cfg.env.get("scene"))
     except (TypeError, ValueError) as err:
         raise SystemExit(f"env.scene: {err}") from None
+    try:  # a bad value or an unusable device ends the run before any work, in one line
+        ppo = PPOConfig(
+            total_frames=int(cfg.total_frames), rollout_steps=cfg.collector.rollout_steps,
+            epochs=cfg.collector.epochs, minibatches=cfg.collector.minibatches, gamma=cfg.loss.gamma,
+            gae_lambda=cfg.loss.gae_lambda, clip_epsilon=cfg.loss.clip_epsilon, entropy_coeff=cfg.loss.entropy_coeff,
+            value_coeff=cfg.loss.value_coeff, lr=cfg.optim.lr, desired_kl=cfg.optim.desired_kl,
+            max_grad_norm=cfg.optim.max_grad_norm, init_std=cfg.model.init_std, hidden=tuple(cfg.model.hidden),
+            obs_norm=cfg.model.obs_norm, seed=cfg.seed, precision=cfg.precision, device=cfg.device,
+            checkpoint_every=cfg.checkpoint.every,
+        )  # fmt: skip
+        learner_device(ppo.device)
+    except ValueError as err:
+        raise SystemExit(f"ppo: {err}") from None
     if cfg.env.objects == "builtin":
         tasks = [builtin_task(cfg.env.category, cfg.env.scale)]
         eval_sets = {"train": tasks}
@@ -57,15 +71,6 @@ def main(cfg: DictConfig) -> None:
         return TransformedEnv(DexGraspEnv(tasks, num_envs=cfg.num_envs, reward=cfg.env.reward, seed=cfg.seed,
                                           scene_config=scene), state_observation())  # fmt: skip
 
-    ppo = PPOConfig(
-        total_frames=int(cfg.total_frames), rollout_steps=cfg.collector.rollout_steps, epochs=cfg.collector.epochs,
-        minibatches=cfg.collector.minibatches, gamma=cfg.loss.gamma, gae_lambda=cfg.loss.gae_lambda,
-        clip_epsilon=cfg.loss.clip_epsilon, entropy_coeff=cfg.loss.entropy_coeff, value_coeff=cfg.loss.value_coeff,
-        lr=cfg.optim.lr, desired_kl=cfg.optim.desired_kl, max_grad_norm=cfg.optim.max_grad_norm,
-        init_std=cfg.model.init_std, hidden=tuple(cfg.model.hidden), obs_norm=cfg.model.obs_norm, seed=cfg.seed,
-        precision=cfg.precision,
-        checkpoint_every=cfg.checkpoint.every,
-    )  # fmt: skip
     meta = run_metadata(cfg.seed, cfg.preset_name)  # at the start: the code that trains
     log = make_logger(cfg.logger.backend, out, cfg.logger.exp_name, cfg.logger.project,
                       OmegaConf.to_container(cfg, resolve=True))  # fmt: skip

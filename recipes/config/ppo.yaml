@@ -42,6 +42,7 @@ checkpoint:
   every: 50              # updates
 threads: 0              # torch threads (0: all CPUs); MuJoCo uses all CPUs either way
 precision: fp32        # fp32 | bf16 (autocast the update; see benchmarks/train_throughput.py)
+device: cpu            # the learner's (networks, rollout, update): cpu | cuda | cuda:N; physics stays on CPU
 resume: false          # continue the run in hydra.run.dir from its checkpoint.pt
 
 hydra:

@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import os
 import subprocess
@@ -14,7 +15,8 @@ from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
 from torchrl_dexgrasp.modules.mlp import make_actor_critic
 from torchrl_dexgrasp.objects.builtin import builtin_task
 from torchrl_dexgrasp.sim.scene import SceneConfig
-from torchrl_dexgrasp.stages.ppo import PPOConfig, checkpoint_scene, train_ppo
+from torchrl_dexgrasp.stages.evaluate import evaluate
+from torchrl_dexgrasp.stages.ppo import PPOConfig, checkpoint_scene, load_policy, train_ppo
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -106,8 +108,53 @@ def test_resume_without_checkpoint_says_so(tmp_path):
 
 @pytest.mark.parametrize("field, value, match", [
     ("kl", "exact", "kl must be"), ("precision", "fp16", "precision must be"), ("minibatches", 0, "minibatches"),
-    ("desired_kl", 0.0, "desired_kl"), ("gamma", 1.5, "gamma"),
+    ("desired_kl", 0.0, "desired_kl"), ("gamma", 1.5, "gamma"), ("device", "gpu0", "device"),
 ])  # fmt: skip
 def test_config_rejects_bad_values(field, value, match):
     with pytest.raises(ValueError, match=match):
         PPOConfig(**{field: value})
+
+
+def _env_on(device: str):
+    return lambda: TransformedEnv(DexGraspEnv([builtin_task("box", 0.06)], num_envs=8, seed=0, nthread=1,
+                                              episode_length=10, device=device), state_observation())  # fmt: skip
+
+
+def test_learner_on_another_device_than_the_env(tmp_path):
+    """An env on "cpu:0" (a torch device distinct from the learner's "cpu", no GPU needed) takes the
+    collector's cross-device path: policy and storage on the learner's device, actions cast back.
+    It trains bit for bit as the same-device path, so the collector acts with the live weights."""
+    same = train_ppo(_env_on("cpu"), _tiny(8 * 4 * 3), tmp_path / "same", progress=False)
+    cross = train_ppo(_env_on("cpu:0"), _tiny(8 * 4 * 3), tmp_path / "cross", progress=False)
+    for a, b in ((same.actor, cross.actor), (same.critic, cross.critic)):
+        for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values()):
+            assert torch.equal(va, vb), k
+    assert same.metrics["train/reward"] == cross.metrics["train/reward"]
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the message of a machine without CUDA")
+def test_cuda_learner_without_cuda_says_so(tmp_path):
+    with pytest.raises(ValueError, match="sees no CUDA device"):
+        train_ppo(_env, PPOConfig(total_frames=64, device="cuda"), tmp_path / "a", progress=False)
+    cmd = [sys.executable, str(ROOT / "recipes" / "ppo.py"), f"hydra.run.dir={tmp_path / 'b'}", "device=cuda"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode != 0 and "ppo: device 'cuda': this torch" in proc.stderr
+    assert "Traceback" not in proc.stderr and not (tmp_path / "b" / "checkpoint.pt").exists()
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_learner_trains_resumes_and_loads_on_cpu(tmp_path):
+    """GPU learner, CPU physics: the run trains on the GPU, resumes there, its checkpoint loads on
+    CPU, and the GPU actor evaluates directly."""
+    cfg = dataclasses.replace(_tiny(8 * 4 * 4), device="cuda")
+    whole = train_ppo(_env, cfg, tmp_path / "whole", progress=False)
+    assert next(whole.actor.parameters()).device.type == "cuda"
+    train_ppo(_env, dataclasses.replace(cfg, total_frames=8 * 4 * 2), tmp_path / "split", progress=False)
+    resumed = train_ppo(_env, cfg, tmp_path / "split", progress=False, resume=True)
+    assert resumed.metrics["frames"] == whole.metrics["frames"]
+    for (k, va), vb in zip(whole.actor.state_dict().items(), resumed.actor.state_dict().values()):
+        assert torch.allclose(va, vb, atol=1e-5), k  # CUDA kernels need not be bitwise reproducible
+    actor, _, loaded = load_policy(tmp_path / "whole")
+    assert loaded.device == "cuda" and next(actor.parameters()).device.type == "cpu"
+    res = evaluate(whole.actor, [builtin_task("box", 0.06)], episodes_per_task=2, progress=False)
+    assert res.summary()["train"]["episodes"] == 2

@@ -108,7 +108,8 @@ def evaluate(
 
     Args:
         policy: a TensorDict module writing ``"action"`` (e.g. a trained actor, run with
-            ``ExplorationType.DETERMINISTIC``, i.e. its mean).
+            ``ExplorationType.DETERMINISTIC``, i.e. its mean). The env hands its observations to
+            the device of the policy's parameters (CPU for a policy without any).
         tasks: the tasks (a TaskSet, a split of one, or a list of tasks).
         episodes_per_task: episodes per task.
         num_envs: envs stepped together (at most tasks x episodes).
@@ -137,7 +138,8 @@ def evaluate(
         raise ValueError("no tasks to evaluate")
     schedule = np.repeat(np.arange(len(tasks)), episodes_per_task)
     n = min(num_envs, len(schedule))
-    base = DexGraspEnv(tasks, num_envs=n, reward=reward, seed=seed, scene_config=scene_config)
+    base = DexGraspEnv(tasks, num_envs=n, reward=reward, seed=seed, scene_config=scene_config,
+                       device=_policy_device(policy))  # fmt: skip
     env: EnvBase = TransformedEnv(base, (env_transform or state_observation)())
     success = np.zeros(len(tasks), np.int64)
     held = np.zeros(len(tasks), np.int64)
@@ -158,6 +160,12 @@ def evaluate(
                       np.full(len(tasks), episodes_per_task), success, held, path)  # fmt: skip
 
 
+def _policy_device(policy) -> torch.device:
+    """Where ``policy``'s parameters live (CPU for a policy without parameters)."""
+    params = policy.parameters() if isinstance(policy, torch.nn.Module) else iter(())
+    return next(params, torch.empty(0)).device
+
+
 @torch.no_grad()
 def _run_chunk(env: EnvBase, base: DexGraspEnv, policy, recorder, frames) -> tuple[np.ndarray, np.ndarray]:
     """One episode in every env; each env's outcome is frozen at its first done."""
@@ -175,9 +183,9 @@ def _run_chunk(env: EnvBase, base: DexGraspEnv, policy, recorder, frames) -> tup
             if recorder is not None and t % 2 == 0:  # 30 frames/s of the 60 Hz control
                 frames.append(recorder.frame())
             nxt = td["next"]
-            done = nxt["done"].reshape(n).numpy() & ~finished
-            reached[done] = nxt["info", "success"].reshape(n).numpy()[done]
-            at_end[done] = nxt["info", "success_held"].reshape(n).numpy()[done]
+            done = nxt["done"].reshape(n).cpu().numpy() & ~finished
+            reached[done] = nxt["info", "success"].reshape(n).cpu().numpy()[done]
+            at_end[done] = nxt["info", "success_held"].reshape(n).cpu().numpy()[done]
             finished |= done
             if finished.all():
                 break

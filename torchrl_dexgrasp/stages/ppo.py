@@ -53,6 +53,7 @@ class PPOConfig:
     kl: str = "analytic"  # what drives the adaptive lr: "analytic" Gaussian KL (the reference) or "approx"
     obs_norm: bool = True  # running observation normalisation (the reference has none)
     precision: str = "fp32"  # "bf16": autocast the update's forward passes (pays only where bf16 matmul is fast)
+    device: str = "cpu"  # the learner's: networks, rollout storage, GAE and update ("cuda"); physics stays on CPU
 
     def __post_init__(self):
         for name in ("total_frames", "rollout_steps", "epochs", "minibatches", "checkpoint_every", "log_every"):
@@ -67,6 +68,28 @@ class PPOConfig:
             raise ValueError(f"PPOConfig.kl must be 'analytic' or 'approx', got {self.kl!r}")
         if self.precision not in ("fp32", "bf16"):
             raise ValueError(f"PPOConfig.precision must be 'fp32' or 'bf16', got {self.precision!r}")
+        try:
+            torch.device(self.device)
+        except (RuntimeError, TypeError) as err:
+            raise ValueError(f"PPOConfig.device: {err}") from None
+
+
+def learner_device(name: str) -> torch.device:
+    """``name`` as a torch device that this process can use; a clear error where it cannot."""
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {name!r}: this torch ({torch.__version__}) sees no CUDA device; install a CUDA "
+                         f"build of torch on a GPU machine (README), or train with device='cpu'")  # fmt: skip
+    if device.type not in ("cpu", "cuda"):
+        raise ValueError(f"device {name!r}: only 'cpu' and 'cuda' learners are supported")
+    if device.type == "cpu":
+        return torch.device("cpu")
+    # with its index, as parameters report it: the collector copies a policy whose parameters'
+    # device differs from policy_device ("cuda:0" != "cuda"), and a copy would act with stale weights
+    index = torch.cuda.current_device() if device.index is None else device.index
+    if index >= torch.cuda.device_count():
+        raise ValueError(f"device {name!r}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+    return torch.device("cuda", index)
 
 
 @dataclasses.dataclass
@@ -79,9 +102,9 @@ class PPOResult:
 class _EpisodeTracker:
     """Per-env running return and length; reports the mean over episodes that ended in a batch."""
 
-    def __init__(self, num_envs: int):
-        self.ret = torch.zeros(num_envs)
-        self.len = torch.zeros(num_envs)
+    def __init__(self, num_envs: int, device: torch.device | str = "cpu"):
+        self.ret = torch.zeros(num_envs, device=device)
+        self.len = torch.zeros(num_envs, device=device)
 
     def __call__(self, data: TensorDictBase) -> dict:
         reward = data["next", "reward"].squeeze(-1)
@@ -138,7 +161,13 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
             counters, the torch RNG, the env's full state (simulations, counters, generators)
             and the collector's pending observation, so a resumed run continues exactly where
             the checkpoint was written: killed and resumed gives the same result as never
-            killed (``tests/recipes/test_ppo.py``).
+            killed (``tests/recipes/test_ppo.py``). A checkpoint loads on any device: a run may
+            resume on another learner device (then not bit for bit).
+
+    The learner runs on ``cfg.device``: actor and critic are moved there, the collector runs the
+    policy there and stores the rollout there, and GAE and the update follow. The env stays where
+    ``env_factory`` builds it (DexGraspEnv's physics is on CPU either way); the collector moves
+    observations to the policy and actions back.
 
     Returns:
         The trained actor and critic and the last metrics.
@@ -150,9 +179,12 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
     if resume:
         if not ckpt_path.exists():
             raise FileNotFoundError(f"resume: no checkpoint at {ckpt_path}")
-        ckpt = torch.load(ckpt_path, weights_only=False)
-        if ckpt["config"] != dataclasses.asdict(cfg) | {"total_frames": ckpt["config"]["total_frames"]}:
-            logger.warning("resuming with a config that differs from the checkpoint's (beyond total_frames)")
+        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        free = ("total_frames", "device")  # what a resumed run may change
+        if {k: v for k, v in ckpt["config"].items() if k not in free} != {
+                k: v for k, v in dataclasses.asdict(cfg).items() if k not in free}:  # fmt: skip
+            logger.warning("resuming with a config that differs from the checkpoint's (beyond total_frames, device)")
+    device = learner_device(cfg.device)
     torch.manual_seed(cfg.seed)
     env = env_factory()
     env.set_seed(cfg.seed)
@@ -161,6 +193,7 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
     act_dim = env.action_spec.shape[-1]
     if actor is None or critic is None:
         actor, critic = make_actor_critic(obs_dim, act_dim, cfg.hidden, cfg.init_std, obs_norm=cfg.obs_norm)
+    actor, critic = actor.to(device), critic.to(device)
     scene = _scene_dict(env)
     if ckpt is not None and ckpt.get("scene") is not None and scene is not None and ckpt["scene"] != scene:
         logger.warning("resuming in a scene whose constants differ from the checkpoint's: now %s",
@@ -174,7 +207,7 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
                           loss_critic_type="l2", normalize_advantage=False)  # fmt: skip
     optim = torch.optim.Adam(loss_fn.parameters(), lr=cfg.lr)
     schedule = KLAdaptiveLR(optim, target_kl=cfg.desired_kl)
-    tracker = _EpisodeTracker(num_envs)
+    tracker = _EpisodeTracker(num_envs, device)
     frames, updates, metrics = 0, 0, {}
     collect_time = update_time = 0.0
     if ckpt is not None:
@@ -184,20 +217,27 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
         schedule.load_state_dict(ckpt["schedule"])
         frames, updates, metrics = ckpt["frames"], ckpt["updates"], ckpt["metrics"]
         collect_time, update_time = ckpt["collect_s"], ckpt["update_s"]
-        tracker.ret, tracker.len = ckpt["episode_return"], ckpt["episode_length"]
+        tracker.ret, tracker.len = ckpt["episode_return"].to(device), ckpt["episode_length"].to(device)
     remaining = cfg.total_frames - frames
     collector = None
     if remaining > 0:
+        # a learner on another device than the env: the collector runs the policy and stores there
+        devices = {} if env.device == device else {"policy_device": device, "storing_device": device,
+                                                   "env_device": env.device}  # fmt: skip
         collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=remaining,
-                              track_traj_ids=False, auto_register_policy_transforms=False)  # fmt: skip
+                              track_traj_ids=False, auto_register_policy_transforms=False, **devices)  # fmt: skip
+        if getattr(collector, "get_weights_fn", None) is not None:
+            raise RuntimeError(f"the collector copied the policy to {device}: it would collect with stale weights")
         if ckpt is not None:  # the collector's construction reset the env and drew actions: undo both
             _base_env(env).set_env_state(ckpt["env_state"])
             collector._carrier.update(ckpt["carrier"], inplace=True)
             torch.set_rng_state(ckpt["torch_rng"])
+            if device.type == "cuda" and ckpt.get("cuda_rng") is not None:  # the policy samples there
+                torch.cuda.set_rng_state(ckpt["cuda_rng"], device)
     gae = GAE(gamma=cfg.gamma, lmbda=cfg.gae_lambda, value_network=critic, average_gae=True)
     minibatch = frames_per_batch // cfg.minibatches
     analytic_kl = cfg.kl == "analytic"
-    autocast = update_autocast(cfg.precision)
+    autocast = update_autocast(cfg.precision, device.type)
 
     wall0 = time.perf_counter() - collect_time - update_time
     bar = tqdm(total=cfg.total_frames, initial=frames, desc="ppo", unit="frame", disable=not progress)
@@ -212,7 +252,7 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
         flat["advantage"] = (adv - adv.mean()) / adv.std().clamp_min(1e-8)  # over the whole batch, as the reference
         kls, lrs = [], []
         for _ in range(cfg.epochs):
-            for idx in torch.randperm(len(flat)).split(minibatch):
+            for idx in torch.randperm(len(flat)).to(device).split(minibatch):  # CPU draws: the same on any device
                 loss = minibatch_step(loss_fn, optim, flat[idx], cfg.max_grad_norm, autocast)
                 kl = _gaussian_kl(actor, flat[idx]) if analytic_kl else loss["kl_approx"].detach()
                 lrs.append(optim.param_groups[0]["lr"])
@@ -247,11 +287,12 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
     return PPOResult(actor, critic, metrics)
 
 
-def update_autocast(precision: str) -> torch.autocast:
-    """The autocast context of the update for ``precision`` ("fp32": disabled, "bf16": CPU bfloat16)."""
+def update_autocast(precision: str, device_type: str = "cpu") -> torch.autocast:
+    """The autocast context of the update for ``precision`` ("fp32": disabled, "bf16": bfloat16)
+    on ``device_type`` ("cpu" or "cuda")."""
     if precision not in ("fp32", "bf16"):
         raise ValueError(f"precision must be 'fp32' or 'bf16', got {precision!r}")
-    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
+    return torch.autocast(device_type, dtype=torch.bfloat16, enabled=precision == "bf16")
 
 
 def minibatch_step(loss_fn: ClipPPOLoss, optim: torch.optim.Optimizer, batch: TensorDictBase, max_grad_norm: float,
@@ -292,9 +333,16 @@ def _save(path: Path, actor, critic, optim, schedule, cfg: PPOConfig, frames: in
                  "schedule": schedule.state_dict(), "config": dataclasses.asdict(cfg), "frames": frames,
                  "updates": updates, "metrics": metrics, "collect_s": collect_s, "update_s": update_s,
                  "episode_return": tracker.ret.clone(), "episode_length": tracker.len.clone(),
-                 "torch_rng": torch.get_rng_state(), "env_state": _base_env(env).get_env_state(),
+                 "torch_rng": torch.get_rng_state(), "cuda_rng": _cuda_rng(actor),
+                 "env_state": _base_env(env).get_env_state(),
                  "carrier": collector._carrier.clone(),
                  "scene": _scene_dict(env)}, path)  # fmt: skip
+
+
+def _cuda_rng(module: torch.nn.Module) -> torch.Tensor | None:
+    """The CUDA RNG state of the device ``module`` lives on; None for a CPU module."""
+    device = next(module.parameters()).device
+    return torch.cuda.get_rng_state(device) if device.type == "cuda" else None
 
 
 def _read_checkpoint(path: str | Path) -> dict:
@@ -304,12 +352,12 @@ def _read_checkpoint(path: str | Path) -> dict:
         path = path / "checkpoint.pt"
     if not path.exists():
         raise FileNotFoundError(f"no PPO checkpoint at {path}")
-    return torch.load(path, weights_only=False)
+    return torch.load(path, map_location="cpu", weights_only=False)  # a GPU run's checkpoint loads anywhere
 
 
 def load_policy(path: str | Path, obs_dim: int = 218, action_dim: int = 24):
     """The actor and critic of a :func:`train_ppo` checkpoint (a run directory or its
-    ``checkpoint.pt``), rebuilt from the config stored in it; also returns that config."""
+    ``checkpoint.pt``), rebuilt on CPU from the config stored in it; also returns that config."""
     ckpt = _read_checkpoint(path)
     cfg = PPOConfig(**{**ckpt["config"], "hidden": tuple(ckpt["config"]["hidden"])})
     actor, critic = make_actor_critic(obs_dim, action_dim, cfg.hidden, cfg.init_std, obs_norm=cfg.obs_norm)
