@@ -141,6 +141,8 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--device", default="cpu", help="the learner's device (cpu | cuda); physics stays on CPU")
     parser.add_argument("--sizes", nargs="+", choices=sorted(SIZES), default=sorted(SIZES))
+    parser.add_argument("--out", type=Path, default=None,
+                        help="result file (default: results/train_throughput.json, _cuda.json for --device cuda)")
     args = parser.parse_args()
     try:  # fail before any work on a machine without that device
         learner_device(args.device)
@@ -155,6 +157,8 @@ def main() -> None:
     print("matmul GFLOP/s", out["matmul_gflops"], "flags", out["cpu_flags"])
     for name, (num_envs, hidden) in sizes.items():
         updates = 2 if args.quick else (6 if name == "cpu" else 2)
+        if args.device != "cpu" and not args.quick:
+            updates = 12  # a GPU update takes milliseconds: amortise CUDA's start-up (context, cuBLAS)
         rows = []
         for r in range(rounds):
             torch.set_num_threads(cores)
@@ -198,9 +202,11 @@ def main() -> None:
                    "overlap_bound_ratio: train/env if collection and update overlapped perfectly")  # fmt: skip
     print(json.dumps({k: v["median"] for k, v in out["sizes"].items()}, indent=2))
     if not args.quick:
-        RESULTS.mkdir(exist_ok=True)
         name = "train_throughput.json" if args.device == "cpu" else f"train_throughput_{args.device.split(':')[0]}.json"
-        (RESULTS / name).write_text(json.dumps(out, indent=2))
+        path = args.out or RESULTS / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(out, indent=2))
+        print(f"wrote {path}")
 
 
 if __name__ == "__main__":
