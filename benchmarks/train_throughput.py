@@ -145,7 +145,7 @@ def main() -> None:
                         help="result file (default: results/train_throughput.json, _cuda.json for --device cuda)")
     args = parser.parse_args()
     try:  # fail before any work on a machine without that device
-        learner_device(args.device)
+        device = learner_device(args.device)
     except ValueError as err:
         parser.error(str(err))
     cores = os.cpu_count()
@@ -157,7 +157,7 @@ def main() -> None:
     print("matmul GFLOP/s", out["matmul_gflops"], "flags", out["cpu_flags"])
     for name, (num_envs, hidden) in sizes.items():
         updates = 2 if args.quick else (6 if name == "cpu" else 2)
-        if args.device != "cpu" and not args.quick:
+        if device.type != "cpu" and not args.quick:
             updates = 12  # a GPU update takes milliseconds: amortise CUDA's start-up (context, cuBLAS)
         rows = []
         for r in range(rounds):
@@ -174,7 +174,7 @@ def main() -> None:
             row["overlap_bound_ratio"] = row["ratio_train_env"] * (t_c + t_u) / max(t_c, t_u)
             minibatch = num_envs * 8 // 4
             steps = 1 if args.quick else 3
-            if args.device == "cpu":
+            if device.type == "cpu":
                 for threads in sorted({1, cores}):
                     torch.set_num_threads(threads)
                     row[f"learner_step_s_fp32_{threads}t"] = bench_learner(hidden, minibatch, "fp32", steps)
@@ -193,8 +193,8 @@ def main() -> None:
                               "median": med, "rounds": rows}  # fmt: skip
     out["meta"] = run_metadata(0, "+".join(args.sizes) if not args.quick else "quick")
     out["learner_device"] = args.device
-    if args.device != "cpu":
-        out["gpu"] = torch.cuda.get_device_name(learner_device(args.device))
+    if device.type == "cuda":
+        out["gpu"] = torch.cuda.get_device_name(device)
     out["note"] = ("env: DexGraspEnv with random actions; collect: Collector with the actor on CPU; train: train_ppo "
                    "(Table B: 8 steps/env per update, 5 epochs, 4 minibatches; learner on learner_device); "
                    "learner_step: one minibatch step, s; bf16_speedup_mb256: fp32 time / bf16 autocast time "
@@ -202,7 +202,7 @@ def main() -> None:
                    "overlap_bound_ratio: train/env if collection and update overlapped perfectly")  # fmt: skip
     print(json.dumps({k: v["median"] for k, v in out["sizes"].items()}, indent=2))
     if not args.quick:
-        name = "train_throughput.json" if args.device == "cpu" else f"train_throughput_{args.device.split(':')[0]}.json"
+        name = "train_throughput.json" if device.type == "cpu" else f"train_throughput_{device.type}.json"
         path = args.out or RESULTS / name
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(out, indent=2))

@@ -175,16 +175,16 @@ def train_ppo(env_factory: Callable[[], EnvBase], cfg: PPOConfig, out_dir: str |
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path = out_dir / "checkpoint.pt"
+    device = learner_device(cfg.device)
     ckpt = None
     if resume:
         if not ckpt_path.exists():
             raise FileNotFoundError(f"resume: no checkpoint at {ckpt_path}")
-        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        ckpt = _read_checkpoint(ckpt_path)
         free = ("total_frames", "device")  # what a resumed run may change
         if {k: v for k, v in ckpt["config"].items() if k not in free} != {
                 k: v for k, v in dataclasses.asdict(cfg).items() if k not in free}:  # fmt: skip
             logger.warning("resuming with a config that differs from the checkpoint's (beyond total_frames, device)")
-    device = learner_device(cfg.device)
     torch.manual_seed(cfg.seed)
     env = env_factory()
     env.set_seed(cfg.seed)
