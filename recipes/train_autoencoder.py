@@ -58,7 +58,7 @@ def embedding_plot(encoder, tasks, path: Path, title: str) -> bool:
     return True
 
 
-@hydra.main(config_path="config", config_name="autoencoder", version_base=None)
+@hydra.main(config_path="config/autoencoder", config_name="autoencoder", version_base=None)
 def main(cfg: DictConfig) -> None:
     torch.set_num_threads(cfg.threads)
     out = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)

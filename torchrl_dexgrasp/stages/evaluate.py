@@ -43,34 +43,42 @@ class EvalResult:
     success: np.ndarray  # [T] episodes that reached the target
     success_held: np.ndarray  # [T] episodes ending at the target
     video: str | None = None
+    scales: list[float] | None = None  # [T] object scale of each task
 
     def summary(self) -> dict:
-        """Rates per split: mean over tasks, per category, and mean over categories."""
+        """Rates per split: mean over tasks, per category, mean over categories, and per scale."""
         out = {}
         splits = np.array(self.splits, dtype=object)
         cats = np.array(self.categories, dtype=object)
+        scales = np.array(self.scales if self.scales is not None else [np.nan] * len(self.names), dtype=float)
         for split in dict.fromkeys(self.splits):
             m = splits == split
             rate = self.success[m] / self.episodes[m]
             held = self.success_held[m] / self.episodes[m]
-            per_cat = {}
-            for cat in dict.fromkeys(cats[m].tolist()):
-                c = cats[m] == cat
-                per_cat[cat] = {"tasks": int(c.sum()), "success": float(rate[c].mean()),
-                                "success_held": float(held[c].mean())}  # fmt: skip
+
+            def groups(labels):
+                return {g: {"tasks": int((labels == g).sum()), "success": float(rate[labels == g].mean()),
+                            "success_held": float(held[labels == g].mean())}
+                        for g in dict.fromkeys(labels.tolist())}  # fmt: skip
+
+            per_cat = groups(cats[m])
             out[split] = {
                 "tasks": int(m.sum()), "episodes": int(self.episodes[m].sum()),
                 "success": float(rate.mean()), "success_held": float(held.mean()),
                 "category_mean_success": float(np.mean([v["success"] for v in per_cat.values()])),
                 "category_mean_success_held": float(np.mean([v["success_held"] for v in per_cat.values()])),
                 "per_category": per_cat,
+                "per_scale": {f"{k:.2f}": v for k, v in sorted(groups(scales[m]).items())
+                              if not np.isnan(k)},
             }  # fmt: skip
         return out
 
     def per_task(self) -> list[dict]:
-        return [{"name": n, "category": c, "split": s, "episodes": int(e), "success": int(a), "success_held": int(b)}
-                for n, c, s, e, a, b in zip(self.names, self.categories, self.splits, self.episodes, self.success,
-                                            self.success_held)]  # fmt: skip
+        scales = self.scales if self.scales is not None else [None] * len(self.names)
+        return [{"name": n, "category": c, "split": s, "scale": z, "episodes": int(e), "success": int(a),
+                 "success_held": int(b)}
+                for n, c, s, z, e, a, b in zip(self.names, self.categories, self.splits, scales, self.episodes,
+                                               self.success, self.success_held)]  # fmt: skip
 
 
 def split_tasks(benchmark: TaskSet, splits: Sequence[str], max_tasks: int | None = None,
@@ -78,16 +86,51 @@ def split_tasks(benchmark: TaskSet, splits: Sequence[str], max_tasks: int | None
     """The first ``max_tasks`` tasks (all if None) of each of ``splits``, in that order; with
     ``num_categories``, the ``train`` split's tasks are chosen as the PPO recipe chooses its
     training set (:meth:`TaskSet.pick`: ``max_tasks // num_categories`` of each of the first
-    ``num_categories`` categories)."""
+    ``num_categories`` categories) and the ``unseen_object`` tasks are drawn only from those
+    categories (unseen objects of *trained* categories; an unseen category stays unseen)."""
     tasks: list[Task] = []
+    trained = None
     for name in splits:
         split = benchmark.split(name)
         n = len(split) if max_tasks is None else min(max_tasks, len(split))
         if name == "train" and num_categories is not None:
-            tasks += list(split.pick(n, num_categories))
+            picked = split.pick(n, num_categories)
+            trained = set(picked.categories)
+            tasks += list(picked)
         else:
+            if name == "unseen_object" and num_categories is not None:
+                trained = trained or set(benchmark.split("train").categories[:num_categories])
+                split = _of_categories(split, trained)
+                n = min(n, len(split))
             tasks += list(split.subset(range(n)))
     return tasks
+
+
+def _of_categories(tasks: TaskSet, categories) -> TaskSet:
+    return tasks.subset(np.flatnonzero(np.isin(tasks.task_categories(), sorted(categories))))
+
+
+def training_eval_sets(env_cfg, max_tasks: int, seed: int = 0) -> tuple[list[Task], dict[str, list[Task]]]:
+    """The training tasks an ``env`` config names and the sets to evaluate it on.
+
+    ``env_cfg`` has ``objects`` (``"builtin"``: one object at ``category``/``scale``; ``"procedural"``:
+    ``num_tasks`` tasks of ``split`` of the ``benchmark_preset`` benchmark, ``num_categories`` of its
+    categories). The sets: ``train`` (the training tasks), and for procedural runs ``unseen_object``
+    (the first ``max_tasks`` unseen objects *of the trained categories*) and ``unseen_category``
+    (the first ``max_tasks`` tasks of held-out categories).
+    """
+    from torchrl_dexgrasp.objects.builtin import builtin_task
+    from torchrl_dexgrasp.objects.tasks import procedural_benchmark
+
+    if env_cfg.objects == "builtin":
+        tasks = [builtin_task(env_cfg.category, env_cfg.scale)]
+        return tasks, {"train": tasks}
+    bench = procedural_benchmark(env_cfg.benchmark_preset, seed=seed)
+    train = bench.split(env_cfg.split).pick(env_cfg.num_tasks, env_cfg.num_categories)
+    unseen = _of_categories(bench.split("unseen_object"), train.categories)
+    sets = {"train": list(train), "unseen_object": list(unseen.subset(range(min(max_tasks, len(unseen))))),
+            "unseen_category": split_tasks(bench, ["unseen_category"], max_tasks)}  # fmt: skip
+    return list(train), sets
 
 
 def evaluate(
@@ -157,7 +200,8 @@ def evaluate(
     if renderer is not None:
         path = renderer.save(frames, Path(video))
     return EvalResult([t.name for t in tasks], [t.category for t in tasks], [t.split or "train" for t in tasks],
-                      np.full(len(tasks), episodes_per_task), success, held, path)  # fmt: skip
+                      np.full(len(tasks), episodes_per_task), success, held, path,
+                      [float(t.scale) for t in tasks])  # fmt: skip
 
 
 def _policy_device(policy) -> torch.device:

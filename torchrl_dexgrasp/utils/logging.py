@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.metadata
 import logging
 import os
@@ -10,6 +11,22 @@ import subprocess
 from pathlib import Path
 
 logger = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass
+class LoggerConfig:
+    """Where metrics go (recipe group ``logger``)."""
+
+    backend: str = "wandb"  # wandb (offline) | csv | none
+    project: str = "torchrl-dexgrasp"
+    exp_name: str = "run"
+    every: int = 1  # batches between logged rows
+
+    def __post_init__(self):
+        if self.backend not in ("wandb", "csv", "none"):
+            raise ValueError(f"logger.backend must be 'wandb', 'csv' or 'none', got {self.backend!r}")
+        if self.every < 1:
+            raise ValueError(f"logger.every must be >= 1, got {self.every}")
 
 
 def make_logger(backend: str, out_dir: str | Path, exp_name: str, project: str = "torchrl-dexgrasp",

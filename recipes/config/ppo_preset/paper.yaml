@@ -1,8 +1,0 @@
-# @package _global_
-# Table B of the supplementary: 1024 envs, (1024, 1024, 512, 512) ELU networks.
-preset_name: paper
-num_envs: 1024
-total_frames: 10000000
-model:
-  hidden: [1024, 1024, 512, 512]
-  init_std: 0.8

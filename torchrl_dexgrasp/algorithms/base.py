@@ -1,0 +1,42 @@
+"""The interface every learning algorithm offers the runner (rsl_rl's split: the runner owns the loop,
+the algorithm owns the update)."""
+
+from __future__ import annotations
+
+import abc
+
+from tensordict import TensorDictBase
+from torch import nn
+
+from torchrl_dexgrasp.modules.specs import PolicySpec
+
+
+class Algorithm(abc.ABC):
+    """An algorithm that learns from collected batches.
+
+    The runner collects a batch with :attr:`policy`, calls :meth:`update` on it and saves
+    :meth:`state_dict` (its optimiser, schedules, counters; not the weights of :attr:`modules`,
+    which the runner saves with :attr:`spec` so that a policy loads without the algorithm).
+
+    Attributes:
+        policy: the TensorDict module the collector acts with (e.g. a stochastic actor).
+        modules: the modules it trains, by name (``{"actor": ..., "critic": ...}``); their weights
+            (buffers included, e.g. observation statistics) go into every checkpoint.
+        spec: how to rebuild :attr:`modules` (:class:`~torchrl_dexgrasp.modules.specs.PolicySpec`),
+            or None where they cannot be rebuilt from a spec.
+    """
+
+    policy: nn.Module
+    modules: dict[str, nn.Module]
+    spec: PolicySpec | None = None
+
+    @abc.abstractmethod
+    def update(self, data: TensorDictBase) -> dict[str, float]:
+        """Learn from one collected batch ``[*batch, T]`` (time last); returns ``train/*`` metrics."""
+
+    def state_dict(self) -> dict:
+        """The algorithm's own state (optimisers, schedules), without the modules' weights."""
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict`'s output."""

@@ -1,0 +1,183 @@
+"""PPO as an :class:`~torchrl_dexgrasp.algorithms.base.Algorithm`: torchrl's ClipPPOLoss, GAE and
+KLAdaptiveLR, with the reference code's update (UniDexGrasp++ Table B; method.md 5.1)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import AddStateIndependentNormalScale
+from torch import nn
+from torchrl.objectives import ClipPPOLoss, KLAdaptiveLR
+from torchrl.objectives.value import GAE
+
+from torchrl_dexgrasp.algorithms.base import Algorithm
+from torchrl_dexgrasp.modules.mlp import find_norm
+from torchrl_dexgrasp.modules.specs import PolicySpec
+
+
+@dataclasses.dataclass
+class PPOLossConfig:
+    """The PPO loss and its epochs (recipe group ``loss``); defaults are Table B."""
+
+    gamma: float = 0.96
+    gae_lambda: float = 0.95
+    clip_epsilon: float = 0.2
+    entropy_coeff: float = 0.0
+    value_coeff: float = 1.0  # the reference code's is 2
+    epochs: int = 5
+    minibatches: int = 4
+
+    def __post_init__(self):
+        for name in ("epochs", "minibatches"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
+                raise ValueError(f"loss.{name} must be an integer >= 1, got {getattr(self, name)}")
+        if not (0.0 <= self.gamma <= 1.0 and 0.0 <= self.gae_lambda <= 1.0):
+            raise ValueError(f"loss.gamma and loss.gae_lambda must lie in [0, 1], got {self.gamma}, {self.gae_lambda}")
+        if not self.clip_epsilon > 0:
+            raise ValueError(f"loss.clip_epsilon must be > 0, got {self.clip_epsilon}")
+        if self.entropy_coeff < 0 or self.value_coeff < 0:
+            raise ValueError("loss.entropy_coeff and loss.value_coeff must be >= 0")
+
+
+@dataclasses.dataclass
+class PPOOptimConfig:
+    """Adam, its KL-adaptive learning rate and the update's precision (recipe group ``optim``)."""
+
+    lr: float = 3e-4
+    desired_kl: float = 0.016  # the reference code's; the paper prints 0.16
+    kl: str = "analytic"  # what drives the adaptive lr: the "analytic" Gaussian KL (the reference) or "approx"
+    max_grad_norm: float = 1.0
+    precision: str = "fp32"  # "bf16": autocast the update's forward passes (pays only where bf16 matmul is fast)
+
+    def __post_init__(self):
+        for name in ("lr", "desired_kl", "max_grad_norm"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"optim.{name} must be > 0, got {getattr(self, name)}")
+        if self.kl not in ("analytic", "approx"):
+            raise ValueError(f"optim.kl must be 'analytic' or 'approx', got {self.kl!r}")
+        if self.precision not in ("fp32", "bf16"):
+            raise ValueError(f"optim.precision must be 'fp32' or 'bf16', got {self.precision!r}")
+
+
+def update_autocast(precision: str, device_type: str = "cpu") -> torch.autocast:
+    """The autocast context of the update for ``precision`` ("fp32": disabled, "bf16": bfloat16)
+    on ``device_type`` ("cpu" or "cuda")."""
+    if precision not in ("fp32", "bf16"):
+        raise ValueError(f"precision must be 'fp32' or 'bf16', got {precision!r}")
+    return torch.autocast(device_type, dtype=torch.bfloat16, enabled=precision == "bf16")
+
+
+def minibatch_step(loss_fn: ClipPPOLoss, optim: torch.optim.Optimizer, batch: TensorDictBase, max_grad_norm: float,
+                   autocast) -> TensorDictBase:  # fmt: skip
+    """One PPO minibatch step: loss (under ``autocast``), backward, grad-norm clip, optimiser step.
+    Returns the loss tensordict."""
+    with autocast:
+        loss = loss_fn(batch)
+        total = loss["loss_objective"] + loss["loss_critic"] + loss.get("loss_entropy", 0.0)
+    optim.zero_grad()
+    total.backward()
+    torch.nn.utils.clip_grad_norm_(loss_fn.parameters(), max_grad_norm)
+    optim.step()
+    return loss
+
+
+class PPO(Algorithm):
+    """Clipped PPO with GAE and a KL-adaptive learning rate, as the reference code updates.
+
+    One :meth:`update` on a batch ``[*batch, T]``: GAE (advantages normalised over the whole
+    batch), then ``loss.epochs`` x ``loss.minibatches`` shuffled minibatches of ClipPPOLoss with
+    Adam and grad-norm clipping; after every minibatch :class:`~torchrl.objectives.KLAdaptiveLR`
+    reads the KL between the collection-time Gaussian (``loc``, ``scale`` in the batch) and the
+    current one. An actor with a :class:`~torchrl_dexgrasp.modules.mlp.RunningNorm` has its
+    statistics folded in after the epochs, so the loss saw the collecting policy's normalisation.
+
+    Args:
+        actor: a ProbabilisticActor writing ``loc``, ``scale``, ``action`` and ``action_log_prob``.
+        critic: a ValueOperator writing ``state_value``.
+        loss: loss settings.
+        optim: optimiser settings.
+        device: the learner's device (the modules must already be there).
+        spec: the modules' spec, saved with every checkpoint.
+
+    Examples:
+        >>> from torchrl_dexgrasp.modules.specs import mlp_policy_spec
+        >>> spec = mlp_policy_spec(218, 24, hidden=(32, 32))
+        >>> algo = PPO(**spec.build(), spec=spec)
+        >>> sorted(algo.modules), sorted(algo.state_dict())
+        (['actor', 'critic'], ['optim', 'schedule'])
+    """
+
+    def __init__(self, actor: nn.Module, critic: nn.Module, loss: PPOLossConfig | None = None,
+                 optim: PPOOptimConfig | None = None, device: torch.device | str = "cpu",
+                 spec: PolicySpec | None = None):  # fmt: skip
+        self.cfg_loss = loss or PPOLossConfig()
+        self.cfg_optim = optim or PPOOptimConfig()
+        self.device = torch.device(device)
+        self.actor, self.critic = actor, critic
+        self.policy = actor
+        self.modules = {"actor": actor, "critic": critic}
+        self.spec = spec
+        lc, oc = self.cfg_loss, self.cfg_optim
+        self.loss_fn = ClipPPOLoss(actor, critic, clip_epsilon=lc.clip_epsilon, entropy_coeff=lc.entropy_coeff,
+                                   entropy_bonus=lc.entropy_coeff > 0, critic_coeff=lc.value_coeff,
+                                   loss_critic_type="l2", normalize_advantage=False)  # fmt: skip
+        self.optim = torch.optim.Adam(self.loss_fn.parameters(), lr=oc.lr)
+        self.schedule = KLAdaptiveLR(self.optim, target_kl=oc.desired_kl)
+        self.gae = GAE(gamma=lc.gamma, lmbda=lc.gae_lambda, value_network=critic, average_gae=True)
+        self.norm = find_norm(actor)
+        self.autocast = update_autocast(oc.precision, self.device.type)
+
+    def update(self, data: TensorDictBase) -> dict[str, float]:
+        lc, oc = self.cfg_loss, self.cfg_optim
+        with torch.no_grad():  # data is [*batch, T] with its time dim named, as GAE expects
+            self.gae(data)
+        flat = data.reshape(-1)
+        if len(flat) < lc.minibatches:
+            raise ValueError(f"{len(flat)} frames per update cannot make {lc.minibatches} minibatches")
+        adv = flat["advantage"]
+        flat["advantage"] = (adv - adv.mean()) / adv.std().clamp_min(1e-8)  # over the whole batch, as the reference
+        minibatch = len(flat) // lc.minibatches
+        kls, lrs = [], []
+        for _ in range(lc.epochs):
+            # CPU draws, the same on any device; a remainder of len(flat) % minibatches frames is
+            # one more, smaller minibatch (see docs/ppo.md)
+            for idx in torch.randperm(len(flat)).to(self.device).split(minibatch):
+                loss = minibatch_step(self.loss_fn, self.optim, flat[idx], oc.max_grad_norm, self.autocast)
+                kl = self._gaussian_kl(flat[idx]) if oc.kl == "analytic" else loss["kl_approx"].detach()
+                lrs.append(self.optim.param_groups[0]["lr"])
+                self.schedule.step(kl)
+                kls.append(float(kl))
+        if self.norm is not None:  # after the epochs: the loss saw the collecting policy's normalisation
+            obs_key = self.actor.module[0].in_keys[0]
+            self.norm.update(flat[obs_key])
+        return {"train/loss_objective": loss["loss_objective"].item(), "train/loss_critic": loss["loss_critic"].item(),
+                "train/kl": sum(kls) / len(kls), "train/kl_last": kls[-1], "train/lr": self.optim.param_groups[0]["lr"],
+                "train/lr_mean": sum(lrs) / len(lrs), "train/std": policy_std(self.actor),
+                "train/loc_abs": flat["loc"].abs().mean().item()}  # fmt: skip
+
+    @torch.no_grad()
+    def _gaussian_kl(self, batch: TensorDictBase) -> torch.Tensor:
+        """Mean KL(old || new) between the diagonal Gaussians stored at collection (``loc``, ``scale``)
+        and the current policy's on ``batch``: what the reference's adaptive lr reads."""
+        head = self.actor.module[0]
+        new = head(batch.select(*head.in_keys).clone())
+        loc0, scale0, loc1, scale1 = batch["loc"], batch["scale"], new["loc"], new["scale"]
+        kl = torch.log(scale1 / scale0) + (scale0.square() + (loc0 - loc1).square()) / (2 * scale1.square()) - 0.5
+        return kl.sum(-1).mean()
+
+    def state_dict(self) -> dict:
+        return {"optim": self.optim.state_dict(), "schedule": self.schedule.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.optim.load_state_dict(state["optim"])
+        self.schedule.load_state_dict(state["schedule"])
+
+
+def policy_std(actor: nn.Module) -> float:
+    """Mean std of a state-independent-scale actor (nan for other actors)."""
+    for module in actor.modules():
+        if isinstance(module, AddStateIndependentNormalScale):
+            return max(module.state_independent_scale.detach().exp().mean().item(), module.scale_lb)
+    return float("nan")

@@ -1,0 +1,221 @@
+"""Policy specs: a policy described by its builder, arguments, keys and observation transforms, so
+that any checkpoint rebuilds its policy without knowing how it was trained.
+
+A :class:`PolicySpec` names a registered builder (``"mlp_actor_critic"``, ...), the builder's
+arguments, the keys the actor reads and writes, and the stack of transforms between the env and
+the policy (``"state_observation"``, ...). :func:`save_policy` writes the spec with the modules'
+weights (buffers included: observation statistics travel with them) as plain tensors and
+containers, so the file loads with ``torch.load(weights_only=True)``; :func:`load_policy` reads
+such a file, a run directory or a training checkpoint, and rebuilds the modules on CPU.
+New builders and transforms register with :func:`register_policy` and :func:`register_observation`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import torch
+from torch import nn
+from torchrl.envs.transforms import Compose, Transform
+
+from torchrl_dexgrasp.utils.checkpoint import atomic_save
+
+#: builder name -> function(**kwargs) -> {"actor": ..., other modules ...}
+POLICY_BUILDERS: dict[str, Callable[..., dict[str, nn.Module]]] = {}
+#: transform name -> function(**kwargs) -> Transform
+OBSERVATION_BUILDERS: dict[str, Callable[..., Transform]] = {}
+
+POLICY_FILE = "policy.pt"
+CHECKPOINT_FILE = "checkpoint.pt"
+
+
+def register_policy(name: str):
+    """Register ``fn(**kwargs) -> dict[str, nn.Module]`` (with an ``"actor"``) as builder ``name``."""
+
+    def deco(fn):
+        POLICY_BUILDERS[name] = fn
+        return fn
+
+    return deco
+
+
+def register_observation(name: str):
+    """Register ``fn(**kwargs) -> Transform`` as observation transform ``name``."""
+
+    def deco(fn):
+        OBSERVATION_BUILDERS[name] = fn
+        return fn
+
+    return deco
+
+
+@dataclasses.dataclass
+class PolicySpec:
+    """How to rebuild a policy and what feeds it.
+
+    Args:
+        builder: a name registered with :func:`register_policy`.
+        kwargs: the builder's arguments (plain values: numbers, strings, lists, dicts, tensors).
+        in_keys: the keys the actor reads.
+        out_keys: the keys the actor writes.
+        observation: the transforms between the env and the policy, in order, each
+            ``{"name": <registered with register_observation>, "kwargs": {...}}``.
+
+    Examples:
+        >>> spec = mlp_policy_spec(obs_dim=218, action_dim=24, hidden=(32, 32))
+        >>> sorted(spec.build())
+        ['actor', 'critic']
+        >>> PolicySpec.from_dict(spec.to_dict()) == spec
+        True
+    """
+
+    builder: str
+    kwargs: dict
+    in_keys: list
+    out_keys: list
+    observation: list = dataclasses.field(default_factory=list)
+
+    def build(self) -> dict[str, nn.Module]:
+        """New modules of this spec (weights freshly initialised)."""
+        if self.builder not in POLICY_BUILDERS:
+            raise ValueError(f"unknown policy builder {self.builder!r}; registered: {sorted(POLICY_BUILDERS)}")
+        modules = POLICY_BUILDERS[self.builder](**self.kwargs)
+        if "actor" not in modules:
+            raise ValueError(f"policy builder {self.builder!r} returned no 'actor'")
+        return modules
+
+    def make_transform(self) -> Transform:
+        """The observation transform stack (a ``Compose``) that feeds the policy from the raw env."""
+        stages = []
+        for entry in self.observation:
+            name = entry["name"]
+            if name not in OBSERVATION_BUILDERS:
+                raise ValueError(f"unknown observation transform {name!r}; registered: {sorted(OBSERVATION_BUILDERS)}")
+            stages.append(OBSERVATION_BUILDERS[name](**entry.get("kwargs", {})))
+        return Compose(*stages)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> PolicySpec:
+        missing = {"builder", "kwargs", "in_keys", "out_keys"} - set(d)
+        if missing:
+            raise ValueError(f"not a policy spec: missing {sorted(missing)}")
+        return cls(d["builder"], dict(d["kwargs"]), list(d["in_keys"]), list(d["out_keys"]),
+                   list(d.get("observation", [])))  # fmt: skip
+
+
+@dataclasses.dataclass
+class LoadedPolicy:
+    """A policy rebuilt from its spec: the modules (on CPU, weights loaded) and the spec."""
+
+    spec: PolicySpec
+    modules: dict[str, nn.Module]
+    meta: dict
+
+    @property
+    def actor(self) -> nn.Module:
+        return self.modules["actor"]
+
+    def make_transform(self) -> Transform:
+        return self.spec.make_transform()
+
+
+def policy_record(spec: PolicySpec, modules: dict[str, nn.Module], meta: dict | None = None) -> dict:
+    """The plain dict :func:`save_policy` writes: spec, every module's ``state_dict`` (on CPU), meta."""
+    return {"format": "torchrl_dexgrasp.policy/1", "spec": spec.to_dict(), "meta": dict(meta or {}),
+            "modules": {name: {k: v.detach().cpu().clone() for k, v in m.state_dict().items()}
+                        for name, m in modules.items()}}  # fmt: skip
+
+
+def save_policy(path: str | Path, spec: PolicySpec, modules: dict[str, nn.Module], meta: dict | None = None) -> None:
+    """Write ``spec`` and the modules' weights to ``path`` atomically (loadable with ``weights_only=True``)."""
+    atomic_save(policy_record(spec, modules, meta), path)
+
+
+def _read(path: Path) -> dict:
+    if path.is_dir():
+        for name in (POLICY_FILE, CHECKPOINT_FILE):
+            if (path / name).exists():
+                return _read(path / name)
+        raise FileNotFoundError(f"no {POLICY_FILE} or {CHECKPOINT_FILE} in {path}")
+    if not path.exists():
+        raise FileNotFoundError(f"no policy at {path}")
+    try:  # a policy file holds tensors and plain containers only
+        record = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:  # a training checkpoint also holds generator states and samplers: trusted files only
+        record = torch.load(path, map_location="cpu", weights_only=False)
+    if not isinstance(record, dict):
+        raise ValueError(f"{path} is not a policy or checkpoint file")
+    if "policy" in record:  # a runner checkpoint carries the policy record
+        return record["policy"]
+    if "actor" in record and "config" in record:  # a checkpoint of the PPO stage before the runner
+        return _legacy_record(record)
+    if "spec" not in record or "modules" not in record:
+        raise ValueError(f"{path} holds no policy spec")
+    return record
+
+
+def _legacy_record(ckpt: dict) -> dict:
+    """The policy record of a pre-runner PPO checkpoint (a 218-d state MLP, as all of them were)."""
+    cfg = ckpt["config"]
+    obs_dim = ckpt["actor"]["module.0.module.0.mean"].shape[0] if cfg.get("obs_norm", True) else 218
+    spec = mlp_policy_spec(obs_dim, 24, cfg["hidden"], cfg["init_std"], obs_norm=cfg.get("obs_norm", True))
+    return {"spec": spec.to_dict(), "modules": {"actor": ckpt["actor"], "critic": ckpt["critic"]}, "meta": {}}
+
+
+def load_policy(path: str | Path) -> LoadedPolicy:
+    """The policy saved at ``path`` (a ``policy.pt``, a run directory, or a training checkpoint),
+    rebuilt on CPU from its spec with its weights.
+
+    Examples:
+        >>> import tempfile, os
+        >>> spec = mlp_policy_spec(obs_dim=218, action_dim=24, hidden=(32, 32))
+        >>> path = os.path.join(tempfile.mkdtemp(), "policy.pt")
+        >>> save_policy(path, spec, spec.build())
+        >>> load_policy(path).actor.out_keys[:1]
+        ['loc']
+    """
+    record = _read(Path(path))
+    spec = PolicySpec.from_dict(record["spec"])
+    modules = spec.build()
+    for name, state in record["modules"].items():
+        if name not in modules:
+            raise ValueError(f"{path}: the spec's builder makes no module {name!r}")
+        modules[name].load_state_dict(state)
+    return LoadedPolicy(spec, modules, dict(record.get("meta", {})))
+
+
+# --------------------------------------------------------------------------- built-in entries
+@register_policy("mlp_actor_critic")
+def _mlp_actor_critic(obs_dim: int, action_dim: int, hidden: Sequence[int], init_std: float,
+                      obs_key="observation", obs_norm: bool = True) -> dict[str, nn.Module]:  # fmt: skip
+    from torchrl_dexgrasp.modules.mlp import make_actor_critic
+
+    key = tuple(obs_key) if isinstance(obs_key, list) else obs_key
+    actor, critic = make_actor_critic(obs_dim, action_dim, tuple(hidden), init_std, obs_key=key, obs_norm=obs_norm)
+    return {"actor": actor, "critic": critic}
+
+
+def mlp_policy_spec(obs_dim: int, action_dim: int, hidden: Sequence[int] = (1024, 1024, 512, 512),
+                    init_std: float = 0.8, *, obs_key="observation", obs_norm: bool = True,
+                    observation: Sequence[dict] | None = None) -> PolicySpec:  # fmt: skip
+    """The spec of :func:`~torchrl_dexgrasp.modules.mlp.make_actor_critic`'s Gaussian MLP actor and
+    critic reading ``obs_key``; the observation stack defaults to the state vector."""
+    observation = [{"name": "state_observation", "kwargs": {"out_key": obs_key}}] if observation is None else observation
+    return PolicySpec("mlp_actor_critic", {"obs_dim": int(obs_dim), "action_dim": int(action_dim),
+                                           "hidden": [int(h) for h in hidden], "init_std": float(init_std),
+                                           "obs_key": obs_key, "obs_norm": bool(obs_norm)},
+                      in_keys=[obs_key], out_keys=["loc", "scale", "action", "action_log_prob"],
+                      observation=list(observation))  # fmt: skip
+
+
+@register_observation("state_observation")
+def _state_observation(out_key="observation", in_keys=None) -> Transform:
+    from torchrl_dexgrasp.envs.observations import STATE_KEYS, state_observation
+
+    keys = STATE_KEYS if in_keys is None else [tuple(k) if isinstance(k, list) else k for k in in_keys]
+    return state_observation(keys, out_key)

@@ -1,0 +1,322 @@
+"""The training loop shared by every stage: collector, learner device, episode statistics, hooks,
+logging, periodic evaluation, checkpoints and exact resume.
+
+A :class:`Runner` drives any :class:`~torchrl_dexgrasp.algorithms.base.Algorithm` on any torchrl env
+with a batch dimension: PPO now, distillation and the rest later, without copying this loop.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.collectors import Collector
+from torchrl.envs import EnvBase, RewardSum, StepCounter, TransformedEnv
+from tqdm import tqdm
+
+from torchrl_dexgrasp.algorithms.base import Algorithm
+from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, POLICY_FILE, policy_record
+from torchrl_dexgrasp.runners import _torchrl
+from torchrl_dexgrasp.runners.envstate import base_env, get_env_state, restore_env_state, transforms_of
+from torchrl_dexgrasp.utils.checkpoint import atomic_save
+
+logger = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass
+class CollectorConfig:
+    """How much to collect (recipe group ``collector``)."""
+
+    total_frames: int = 10_000_000
+    rollout_steps: int = 8  # steps per env per batch (per update)
+
+    def __post_init__(self):
+        for name in ("total_frames", "rollout_steps"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
+                raise ValueError(f"collector.{name} must be an integer >= 1, got {getattr(self, name)}")
+
+
+@dataclasses.dataclass
+class CheckpointConfig:
+    """When to write ``checkpoint.pt`` and ``policy.pt`` (recipe group ``checkpoint``); always at the end."""
+
+    every: int = 50  # batches (updates)
+
+    def __post_init__(self):
+        if int(self.every) != self.every or self.every < 1:
+            raise ValueError(f"checkpoint.every must be an integer >= 1, got {self.every}")
+
+
+def learner_device(name: str | torch.device) -> torch.device:
+    """``name`` as a torch device that this process can use; a clear error where it cannot."""
+    try:
+        device = torch.device(name)
+    except (RuntimeError, TypeError) as err:
+        raise ValueError(f"device {name!r}: {err}") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {str(name)!r}: this torch ({torch.__version__}) sees no CUDA device; install a CUDA "
+                         f"build of torch on a GPU machine (README), or train with device='cpu'")  # fmt: skip
+    if device.type not in ("cpu", "cuda"):
+        raise ValueError(f"device {str(name)!r}: only 'cpu' and 'cuda' learners are supported")
+    if device.type == "cpu":
+        return torch.device("cpu")
+    # with its index, as parameters report it: the collector copies a policy whose parameters'
+    # device differs from policy_device ("cuda:0" != "cuda"), and a copy would act with stale weights
+    index = torch.cuda.current_device() if device.index is None else device.index
+    if index >= torch.cuda.device_count():
+        raise ValueError(f"device {str(name)!r}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+    return torch.device("cuda", index)
+
+
+def with_episode_stats(env: EnvBase) -> TransformedEnv:
+    """``env`` with torchrl's :class:`~torchrl.envs.RewardSum` (``episode_reward``) and
+    :class:`~torchrl.envs.StepCounter` (``step_count``) appended where its stack has none."""
+    if not isinstance(env, TransformedEnv):
+        env = TransformedEnv(env)
+    present = {type(t) for t in transforms_of(env)}
+    if RewardSum not in present:
+        env.append_transform(RewardSum())
+    if StepCounter not in present:
+        env.append_transform(StepCounter())
+    return env
+
+
+def batch_stats(data: TensorDictBase) -> dict[str, float]:
+    """``train/*`` statistics of a collected batch: the mean reward and its components, and the
+    return, length and both success rates of the episodes that ended in it."""
+    nxt = data["next"]
+    done = nxt["done"].squeeze(-1)
+    out = {"train/reward": nxt["reward"].mean().item()}
+    info = nxt.get("info", None)
+    if info is not None:
+        for key in info.keys():
+            if isinstance(key, str) and key.startswith("r_"):
+                out[f"train/{key}"] = info[key].mean().item()
+    if done.any():
+        out["train/episode_return"] = nxt["episode_reward"].squeeze(-1)[done].mean().item()
+        out["train/episode_length"] = nxt["step_count"].squeeze(-1)[done].float().mean().item()
+        if info is not None and "success" in info.keys():
+            out["train/success"] = info["success"].squeeze(-1)[done].float().mean().item()
+            out["train/success_held"] = info["success_held"].squeeze(-1)[done].float().mean().item()
+        out["train/episodes"] = int(done.sum())
+    return out
+
+
+@dataclasses.dataclass
+class RunResult:
+    algorithm: Algorithm
+    metrics: dict
+    evals: list
+
+
+def _scene_dict(env: EnvBase) -> dict | None:
+    """The scene constants of a DexGraspEnv (under any transforms) as a dict; None for other envs."""
+    scene = getattr(base_env(env), "scene", None)
+    return dataclasses.asdict(scene.config) if scene is not None else None
+
+
+def read_checkpoint(path: str | Path) -> dict:
+    """The contents of a runner checkpoint (a run directory or its ``checkpoint.pt``), on CPU."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / CHECKPOINT_FILE
+    if not path.exists():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    return torch.load(path, map_location="cpu", weights_only=False)  # a GPU run's checkpoint loads anywhere
+
+
+class Runner:
+    """Collect with the algorithm's policy, update, log, evaluate, checkpoint; resume exactly.
+
+    Args:
+        env_factory: builds the env (any torchrl env with a batch dimension; transforms included).
+        make_algorithm: ``(env, device) -> Algorithm``, called once the env is built and seeded, so
+            that new networks draw their initial weights after the env's seeding, on ``device``.
+        out_dir: where ``checkpoint.pt``, ``policy.pt`` and ``metrics.json`` go.
+        collector: frames to collect and steps per env per batch.
+        checkpoint: how often to write the checkpoint (and ``policy.pt``, the policy alone).
+        seed: torch seed and ``env.set_seed``.
+        device: the learner's (networks, rollout storage, update); the env keeps its own.
+        log: a torchrl logger, or None; ``log_every`` batches between logged rows.
+        evaluator: ``policy -> {name: value}``, run every ``eval_every`` frames (0: never) and logged
+            as ``eval/<name>``; it runs with the torch RNG forked, so it never changes training.
+        hooks: called after every batch as ``hook.on_batch(data, metrics)`` (or ``hook(data,
+            metrics)``): a task sampler or curriculum reads per-task outcomes from ``data`` here
+            and changes what the env samples next. A hook with ``state_dict``/``load_state_dict`` is
+            saved and restored with the checkpoint.
+        config: the run's configuration, recorded in the checkpoint; a resumed run that differs
+            (beyond ``collector.total_frames`` and ``device``) logs a warning.
+        progress: a tqdm bar; ``desc`` names it.
+
+    The checkpoint holds the algorithm's state, the policy (spec and weights), counters and
+    timers, the torch (and CUDA) RNG, the env's state through :mod:`~torchrl_dexgrasp.runners.envstate`
+    and the collector's pending observation (episode statistics included), the hooks' states and
+    the scene constants. A run killed and resumed gives the same result as one never killed,
+    where the env has the state protocol (``tests/runners``).
+
+    Examples:
+        >>> from torchrl.envs import TransformedEnv
+        >>> from torchrl_dexgrasp.algorithms import PPO
+        >>> from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
+        >>> from torchrl_dexgrasp.modules.specs import mlp_policy_spec
+        >>> def make_ppo(env, device):
+        ...     spec = mlp_policy_spec(env.observation_spec["observation"].shape[-1], 24, hidden=(16,))
+        ...     return PPO(**spec.build(), device=device, spec=spec)
+        >>> import tempfile
+        >>> env_factory = lambda: TransformedEnv(DexGraspEnv(num_envs=4, seed=0, episode_length=5), state_observation())
+        >>> res = Runner(env_factory, make_ppo, tempfile.mkdtemp(), collector=CollectorConfig(64, 4),
+        ...              progress=False).run()
+        >>> res.metrics["frames"]
+        64
+    """
+
+    def __init__(self, env_factory: Callable[[], EnvBase], make_algorithm: Callable[[EnvBase, torch.device], Algorithm],
+                 out_dir: str | Path, *, collector: CollectorConfig | None = None,
+                 checkpoint: CheckpointConfig | None = None, seed: int = 0, device: str | torch.device = "cpu",
+                 log=None, log_every: int = 1, evaluator: Callable[[torch.nn.Module], dict] | None = None,
+                 eval_every: int = 0, hooks: Sequence = (), config: dict | None = None, progress: bool = True,
+                 desc: str = "train"):  # fmt: skip
+        if log_every < 1 or eval_every < 0:
+            raise ValueError(f"log_every must be >= 1 and eval_every >= 0, got {log_every}, {eval_every}")
+        if eval_every and evaluator is None:
+            raise ValueError("eval_every is set but no evaluator was given")
+        self.env_factory, self.make_algorithm = env_factory, make_algorithm
+        self.out_dir = Path(out_dir)
+        self.collector_cfg = collector or CollectorConfig()
+        self.checkpoint_cfg = checkpoint or CheckpointConfig()
+        self.seed, self.device = int(seed), learner_device(device)
+        self.log, self.log_every = log, int(log_every)
+        self.evaluator, self.eval_every = evaluator, int(eval_every)
+        self.hooks = list(hooks)
+        self.config = dict(config or {})
+        self.progress, self.desc = progress, desc
+
+    # ------------------------------------------------------------------ helpers
+    def _call_hooks(self, data: TensorDictBase, metrics: dict) -> None:
+        for hook in self.hooks:
+            (hook.on_batch if hasattr(hook, "on_batch") else hook)(data, metrics)
+
+    def _evaluate(self, policy) -> dict:
+        with torch.random.fork_rng(devices=[self.device] if self.device.type == "cuda" else []):
+            result = self.evaluator(policy)
+        return {f"eval/{k}": v for k, v in result.items()}
+
+    def _check_config(self, ckpt: dict) -> None:
+        free = {"total_frames", "device"}
+
+        def strip(d, prefix=""):
+            return {k: strip(v, k) if isinstance(v, dict) else v for k, v in d.items() if k not in free}
+
+        if ckpt.get("config") is not None and strip(ckpt["config"]) != strip(self.config):
+            logger.warning("resuming with a config that differs from the checkpoint's (beyond total_frames, device)")
+
+    # ------------------------------------------------------------------ the loop
+    def run(self, resume: bool = False) -> RunResult:
+        """Train to ``collector.total_frames`` (from the checkpoint in ``out_dir`` with ``resume``)."""
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        ckpt_path = self.out_dir / CHECKPOINT_FILE
+        device = self.device
+        ckpt = None
+        if resume:
+            if not ckpt_path.exists():
+                raise FileNotFoundError(f"resume: no checkpoint at {ckpt_path}")
+            ckpt = read_checkpoint(ckpt_path)
+            self._check_config(ckpt)
+        torch.manual_seed(self.seed)
+        env = self.env_factory()
+        env.set_seed(self.seed)
+        env = with_episode_stats(env)
+        algo = self.make_algorithm(env, device)
+        scene = _scene_dict(env)
+        if ckpt is not None and ckpt.get("scene") is not None and scene is not None and ckpt["scene"] != scene:
+            logger.warning("resuming in a scene whose constants differ from the checkpoint's: now %s",
+                           {k: v for k, v in scene.items() if ckpt["scene"].get(k) != v})  # fmt: skip
+        frames_per_batch = env.batch_size.numel() * self.collector_cfg.rollout_steps
+        total = self.collector_cfg.total_frames
+        frames, updates, metrics, evals = 0, 0, {}, []
+        collect_time = update_time = 0.0
+        if ckpt is not None:
+            for name, state in ckpt["policy"]["modules"].items():
+                algo.modules[name].load_state_dict(state)
+            algo.load_state_dict(ckpt["algorithm"])
+            frames, updates, metrics, evals = ckpt["frames"], ckpt["updates"], ckpt["metrics"], ckpt["evals"]
+            collect_time, update_time = ckpt["collect_s"], ckpt["update_s"]
+            for hook, state in zip(self.hooks, ckpt.get("hooks", [])):
+                if state is not None:
+                    hook.load_state_dict(state)
+        remaining = total - frames
+        collector = None
+        if remaining > 0:
+            # a learner on another device than the env: the collector runs the policy and stores there
+            devices = {} if env.device == device else {"policy_device": device, "storing_device": device,
+                                                       "env_device": env.device}  # fmt: skip
+            collector = Collector(env, algo.policy, frames_per_batch=frames_per_batch, total_frames=remaining,
+                                  track_traj_ids=False, auto_register_policy_transforms=False, **devices)  # fmt: skip
+            if _torchrl.holds_policy_copy(collector):
+                raise RuntimeError(f"the collector copied the policy to {device}: it would collect with stale weights")
+            if ckpt is not None:  # the collector's construction reset the env and drew actions: undo both
+                if restore_env_state(env, ckpt["env_state"]):
+                    _torchrl.restore_pending_observation(collector, ckpt["carrier"])
+                torch.set_rng_state(ckpt["torch_rng"])
+                if device.type == "cuda" and ckpt.get("cuda_rng") is not None:  # the policy samples there
+                    torch.cuda.set_rng_state(ckpt["cuda_rng"], device)
+
+        wall0 = time.perf_counter() - collect_time - update_time
+        bar = tqdm(total=total, initial=frames, desc=self.desc, unit="frame", disable=not self.progress)
+        t_collect = time.perf_counter()
+        for data in collector if collector is not None else ():
+            collect_time += time.perf_counter() - t_collect
+            t_update = time.perf_counter()
+            stats = batch_stats(data)  # before the update, which writes advantages into data
+            algo_metrics = algo.update(data)
+            update_time += time.perf_counter() - t_update
+            frames += data.numel()
+            updates += 1
+            bar.update(data.numel())
+            wall = time.perf_counter() - wall0
+            metrics = {**stats, **algo_metrics, "time/fps": frames / wall, "time/collect_s": collect_time,
+                       "time/update_s": update_time, "time/wall_s": wall, "frames": frames, "updates": updates}  # fmt: skip
+            self._call_hooks(data, metrics)
+            if self.eval_every and frames // self.eval_every > (frames - data.numel()) // self.eval_every:
+                eval_metrics = self._evaluate(algo.policy)
+                evals.append({"frames": frames, **eval_metrics})
+                metrics.update(eval_metrics)
+            if "train/episode_return" in metrics:  # only batches in which episodes ended have these
+                post = {"ret": f"{metrics['train/episode_return']:.1f}"}
+                if "train/success_held" in metrics:
+                    post["held"] = f"{metrics['train/success_held']:.2f}"
+                bar.set_postfix(post)
+            if self.log is not None and (updates % self.log_every == 0 or any(k.startswith("eval/") for k in metrics)):
+                self.log.log_metrics({k: v for k, v in metrics.items() if k not in ("frames", "updates")}, frames)
+            if updates % self.checkpoint_cfg.every == 0 or frames >= total:
+                self._save(algo, env, collector, frames, updates, metrics, evals, collect_time, update_time, scene)
+            t_collect = time.perf_counter()
+        bar.close()
+        if collector is not None:
+            collector.shutdown()
+        (self.out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+        return RunResult(algo, metrics, evals)
+
+    def _save(self, algo: Algorithm, env: EnvBase, collector: Collector, frames: int, updates: int, metrics: dict,
+              evals: list, collect_s: float, update_s: float, scene: dict | None) -> None:  # fmt: skip
+        meta = {"frames": frames, "updates": updates, "config": self.config}
+        if algo.spec is not None:
+            record = policy_record(algo.spec, algo.modules, meta)
+        else:
+            record = {"spec": None, "modules": {n: m.state_dict() for n, m in algo.modules.items()}, "meta": meta}
+        cuda = torch.cuda.get_rng_state(self.device) if self.device.type == "cuda" else None
+        atomic_save({"format": "torchrl_dexgrasp.runner/1", "policy": record, "algorithm": algo.state_dict(),
+                     "config": self.config, "frames": frames, "updates": updates, "metrics": metrics, "evals": evals,
+                     "collect_s": collect_s, "update_s": update_s, "torch_rng": torch.get_rng_state(),
+                     "cuda_rng": cuda, "env_state": get_env_state(env),
+                     "carrier": _torchrl.pending_observation(collector),
+                     "hooks": [h.state_dict() if hasattr(h, "state_dict") else None for h in self.hooks],
+                     "scene": scene}, self.out_dir / CHECKPOINT_FILE)  # fmt: skip
+        if algo.spec is not None:
+            atomic_save(record, self.out_dir / POLICY_FILE)

@@ -1,0 +1,138 @@
+"""The recipes' configs, composed from the dataclasses of the parts they configure.
+
+Each recipe's schema is registered with hydra's ConfigStore (``ppo_schema``, ``evaluate_schema``);
+its YAML file only picks a ``preset`` and sets the run directory. Every field of every part is a
+command-line setting (``loss.epochs=3``, ``optim.kl=approx``, ``env.scene.root_force=300``), typed
+and validated by the part's own dataclass.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig, OmegaConf
+
+from torchrl_dexgrasp.algorithms.ppo import PPOLossConfig, PPOOptimConfig
+from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig
+from torchrl_dexgrasp.sim.scene import SceneConfig
+from torchrl_dexgrasp.stages.ppo import MLPConfig
+from torchrl_dexgrasp.utils.logging import LoggerConfig
+
+#: SceneConfig's fields as optional overrides (None: keep the default, or the policy's scene)
+SceneOverrides = dataclasses.make_dataclass(
+    "SceneOverrides", [(f.name, Optional[Any], None) for f in dataclasses.fields(SceneConfig)])  # noqa: UP007
+
+
+def scene_from(overrides, base: SceneConfig | None = None) -> SceneConfig:
+    """``base`` (default constants if None) with the non-None fields of ``overrides`` applied."""
+    given = {k: v for k, v in dataclasses.asdict(overrides).items() if v is not None} if overrides else {}
+    merged = {**(dataclasses.asdict(base) if base is not None else {}), **given}
+    return SceneConfig.from_overrides(merged)
+
+
+@dataclasses.dataclass
+class EnvConfig:
+    """Which tasks, how many envs, which reward and physics (recipe group ``env``)."""
+
+    objects: str = "builtin"  # builtin | procedural
+    category: str = "box"  # objects=builtin
+    scale: float = 0.10
+    benchmark_preset: str = "small"  # objects=procedural
+    split: str = "train"
+    num_tasks: int = 30  # first tasks of the split (objects=procedural)
+    num_categories: Optional[int] = None  # noqa: UP007  num_tasks // num_categories of each first category
+    reward: str = "reference"  # reference | paper (the learning results use reference; docs/results.md)
+    num_envs: int = 256
+    scene: SceneOverrides = dataclasses.field(default_factory=SceneOverrides)
+
+    def __post_init__(self):
+        if self.objects not in ("builtin", "procedural"):
+            raise ValueError(f"env.objects must be 'builtin' or 'procedural', got {self.objects!r}")
+        if self.reward not in ("paper", "reference"):
+            raise ValueError(f"env.reward must be 'paper' or 'reference', got {self.reward!r}")
+        if int(self.num_envs) != self.num_envs or self.num_envs < 1:
+            raise ValueError(f"env.num_envs must be an integer >= 1, got {self.num_envs}")
+        if self.num_tasks < 1 or not self.scale > 0:
+            raise ValueError("env.num_tasks must be >= 1 and env.scale > 0")
+
+
+@dataclasses.dataclass
+class EvalConfig:
+    """Deterministic evaluation during and after training (recipe group ``eval``)."""
+
+    episodes_per_task: int = 10  # 0: no evaluation
+    max_tasks: int = 30  # first tasks of each unseen split (objects=procedural)
+    every: int = 0  # frames between evaluations during training (0: only at the end)
+    video: bool = False  # rollout.gif at the end (needs an offscreen GL context)
+
+    def __post_init__(self):
+        if self.episodes_per_task < 0 or self.every < 0 or self.max_tasks < 1:
+            raise ValueError("eval.episodes_per_task and eval.every must be >= 0, eval.max_tasks >= 1")
+        if self.every and not self.episodes_per_task:
+            raise ValueError("eval.every needs eval.episodes_per_task >= 1")
+
+
+@dataclasses.dataclass
+class PPORecipeConfig:
+    """``recipes/ppo.py``: every setting of the PPO stage."""
+
+    seed: int = 0
+    preset_name: str = "table_b"
+    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    collector: CollectorConfig = dataclasses.field(default_factory=CollectorConfig)
+    loss: PPOLossConfig = dataclasses.field(default_factory=PPOLossConfig)
+    optim: PPOOptimConfig = dataclasses.field(default_factory=PPOOptimConfig)
+    model: MLPConfig = dataclasses.field(default_factory=MLPConfig)
+    logger: LoggerConfig = dataclasses.field(default_factory=LoggerConfig)
+    checkpoint: CheckpointConfig = dataclasses.field(default_factory=CheckpointConfig)
+    eval: EvalConfig = dataclasses.field(default_factory=EvalConfig)
+    threads: int = 0  # torch threads (0: all CPUs); MuJoCo uses all CPUs either way
+    device: str = "cpu"  # the learner's (networks, rollout, update): cpu | cuda | cuda:N; physics stays on CPU
+    resume: bool = False  # continue the run in hydra.run.dir from its checkpoint.pt
+
+
+@dataclasses.dataclass
+class EvalTasksConfig:
+    """The tasks an evaluation runs (``tasks`` of ``recipes/evaluate.py``)."""
+
+    objects: str = "builtin"  # builtin | procedural
+    category: str = "box"
+    scale: float = 0.10
+    benchmark_preset: str = "small"
+    splits: list = dataclasses.field(default_factory=lambda: ["train", "unseen_object", "unseen_category"])
+    max_tasks: Optional[int] = 30  # noqa: UP007  first tasks of each split (null: all)
+    num_categories: Optional[int] = None  # noqa: UP007  train split: max_tasks // num_categories of each first category
+
+
+@dataclasses.dataclass
+class EvaluateRecipeConfig:
+    """``recipes/evaluate.py``: a policy, the tasks, the episodes."""
+
+    seed: int = 0
+    policy: str = "scripted"  # scripted | a run directory, its policy.pt or checkpoint.pt
+    tasks: EvalTasksConfig = dataclasses.field(default_factory=EvalTasksConfig)
+    scene: SceneOverrides = dataclasses.field(default_factory=SceneOverrides)  # on top of the policy's own scene
+    episodes_per_task: int = 10
+    num_envs: int = 256
+    video: bool = True
+    video_envs: int = 4
+    threads: int = 0
+
+
+def register() -> None:
+    """Register the recipes' schemas with hydra's ConfigStore."""
+    cs = ConfigStore.instance()
+    cs.store(name="ppo_schema", node=PPORecipeConfig)
+    cs.store(name="evaluate_schema", node=EvaluateRecipeConfig)
+
+
+def to_object(cfg: DictConfig, prog: str):
+    """The dataclass instance of a composed config; a bad value ends the recipe in one line."""
+    try:
+        return OmegaConf.to_object(cfg)
+    except (ValueError, TypeError) as err:
+        raise SystemExit(f"{prog}: {err}") from None
+    except Exception as err:  # omegaconf's validation errors carry the full key in their first line
+        raise SystemExit(f"{prog}: {str(err).splitlines()[0]}") from None
