@@ -22,11 +22,12 @@ from _meta import run_metadata
 from tensordict.nn import InteractionType, set_interaction_type
 from torchrl.envs import TransformedEnv
 
-from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
+from torchrl_dexgrasp.envs import DexGraspEnv
 from torchrl_dexgrasp.envs.rewards import SUCCESS_TOLERANCE
+from torchrl_dexgrasp.modules.specs import load_policy
 from torchrl_dexgrasp.objects.builtin import builtin_task
 from torchrl_dexgrasp.sim.scene import SceneConfig
-from torchrl_dexgrasp.stages.ppo import checkpoint_scene, load_policy
+from torchrl_dexgrasp.stages.evaluate import policy_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -40,11 +41,12 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--name", required=True)
     args = parser.parse_args()
-    actor, _, _ = load_policy(args.run)
-    scene = checkpoint_scene(args.run)  # the physics the policy was trained in
+    policy = load_policy(args.run)  # any saved policy, rebuilt from its spec
+    actor = policy.actor
+    scene = policy_scene(args.run)  # the physics the policy was trained in
     base = DexGraspEnv([builtin_task(args.category, args.scale)], num_envs=args.episodes, reward="reference",
                        seed=args.seed, scene_config=scene)  # fmt: skip
-    env = TransformedEnv(base, state_observation())
+    env = TransformedEnv(base, policy.make_transform())
     with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
         td = env.rollout(base.episode_length, actor)
     rel = td["next", "goal_rel_pos"].numpy()  # target - object origin, [E, T, 3]

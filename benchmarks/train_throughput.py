@@ -35,19 +35,13 @@ from _meta import run_metadata
 from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.envs import TransformedEnv
-from torchrl.objectives import ClipPPOLoss
 
+from torchrl_dexgrasp.algorithms.ppo import PPO, minibatch_step, update_autocast
 from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
 from torchrl_dexgrasp.modules.mlp import make_actor_critic
 from torchrl_dexgrasp.objects.builtin import builtin_task
-from torchrl_dexgrasp.stages.ppo import (
-    PPOConfig,
-    _gaussian_kl,
-    learner_device,
-    minibatch_step,
-    train_ppo,
-    update_autocast,
-)
+from torchrl_dexgrasp.runners import CheckpointConfig, CollectorConfig, learner_device
+from torchrl_dexgrasp.stages.ppo import MLPConfig, train_ppo
 
 RESULTS = Path(__file__).parent / "results"
 SIZES = {"cpu": (256, (256, 256, 128)), "paper": (1024, (1024, 1024, 512, 512))}
@@ -84,9 +78,10 @@ def bench_collect(env, actor, batches: int) -> float:
 
 
 def bench_train(num_envs: int, hidden, updates: int, device: str = "cpu") -> dict:
-    cfg = PPOConfig(total_frames=num_envs * 8 * updates, hidden=hidden, checkpoint_every=10**9, device=device)
     with tempfile.TemporaryDirectory() as tmp:
-        res = train_ppo(lambda: make_env(num_envs), cfg, tmp, progress=False)
+        res = train_ppo(lambda: make_env(num_envs), tmp, collector=CollectorConfig(num_envs * 8 * updates),
+                        model=MLPConfig(hidden=hidden), checkpoint=CheckpointConfig(10**9), device=device,
+                        progress=False)  # fmt: skip
     m = res.metrics
     return {"fps": m["time/fps"], "collect_s": m["time/collect_s"], "update_s": m["time/update_s"],
             "wall_s": m["time/wall_s"], "frames": m["frames"]}  # fmt: skip
@@ -101,13 +96,12 @@ def bench_learner(hidden, minibatch: int, precision: str, steps: int, device: st
         actor(td)
     td["advantage"] = torch.randn(minibatch, 1, device=device)
     td["value_target"] = torch.randn(minibatch, 1, device=device)
-    loss_fn = ClipPPOLoss(actor, critic, critic_coeff=1.0, loss_critic_type="l2", normalize_advantage=False)
-    optim = torch.optim.Adam(loss_fn.parameters(), 3e-4)
+    ppo = PPO(actor, critic, device=device)
     autocast = update_autocast(precision, device.type)
 
     def step():
-        minibatch_step(loss_fn, optim, td, 1.0, autocast)
-        float(_gaussian_kl(actor, td))  # the adaptive lr reads it on the host: a sync, as in training
+        minibatch_step(ppo.loss_fn, ppo.optim, td, 1.0, autocast)
+        float(ppo.gaussian_kl(td))  # the adaptive lr reads it on the host: a sync, as in training
 
     step()
     start = time.perf_counter()

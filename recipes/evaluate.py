@@ -1,13 +1,15 @@
 """Evaluate a policy on the train / unseen-object / unseen-category splits.
 
     python recipes/evaluate.py                                        # the scripted grasp on a box
-    python recipes/evaluate.py policy=outputs/ppo/<run>               # a trained PPO policy
+    python recipes/evaluate.py policy=outputs/ppo/<run>               # any saved policy (run dir, policy.pt)
     python recipes/evaluate.py policy=outputs/ppo/<run> tasks.objects=procedural tasks.max_tasks=null
     python recipes/evaluate.py policy=outputs/ppo/<run> tasks.objects=procedural tasks.num_categories=10
         # the train tasks a `env.num_tasks=30 env.num_categories=10` PPO run trained on
-    python recipes/evaluate.py policy=scripted ++scene.root_force=277.8  # other physics (SceneConfig)
+    python recipes/evaluate.py policy=scripted scene.root_force=277.8  # other physics (SceneConfig)
 
-Writes result.json (rates per split and category, per-task counts, commit, versions, seed) and,
+The policy is rebuilt from the spec saved with it (builder, weights, observation transforms) in the
+scene it was trained in; ``scene.<field>=...`` changes single constants of that scene. Writes
+result.json (rates per split, category and scale, per-task counts, commit, versions, seed) and,
 with an offscreen GL context (MUJOCO_GL=egl, set here by default), rollout.gif.
 """
 
@@ -16,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import sys
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported
@@ -25,40 +28,41 @@ import torch  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
 from torchrl.envs import StepCounter  # noqa: E402
 
-from torchrl_dexgrasp.envs import state_observation  # noqa: E402
 from torchrl_dexgrasp.modules import ScriptedGraspPolicy  # noqa: E402
+from torchrl_dexgrasp.modules.specs import load_policy  # noqa: E402
 from torchrl_dexgrasp.objects.builtin import builtin_task  # noqa: E402
 from torchrl_dexgrasp.objects.tasks import procedural_benchmark  # noqa: E402
-from torchrl_dexgrasp.sim.scene import SceneConfig  # noqa: E402
-from torchrl_dexgrasp.stages.evaluate import evaluate, split_tasks  # noqa: E402
-from torchrl_dexgrasp.stages.ppo import checkpoint_scene, load_policy  # noqa: E402
+from torchrl_dexgrasp.stages import configs  # noqa: E402
+from torchrl_dexgrasp.stages.evaluate import evaluate, policy_scene, split_tasks  # noqa: E402
+from torchrl_dexgrasp.utils.config import check_overrides  # noqa: E402
 from torchrl_dexgrasp.utils.logging import run_metadata  # noqa: E402
 
+configs.register()
 
-def eval_tasks(cfg: DictConfig, seed: int) -> list:
+
+def eval_tasks(cfg: configs.EvalTasksConfig, seed: int) -> list:
     """The tasks a ``tasks:`` config block names (every split's first ``max_tasks``)."""
     if cfg.objects == "builtin":
         return [builtin_task(cfg.category, cfg.scale)]
     bench = procedural_benchmark(cfg.benchmark_preset, seed=seed)
-    return split_tasks(bench, cfg.splits, cfg.max_tasks, cfg.get("num_categories"))
+    return split_tasks(bench, cfg.splits, cfg.max_tasks, cfg.num_categories)
 
 
-@hydra.main(config_path="config", config_name="evaluate", version_base=None)
-def main(cfg: DictConfig) -> None:
+@hydra.main(config_path="config/evaluate", config_name="evaluate", version_base=None)
+def main(raw: DictConfig) -> None:
+    cfg: configs.EvaluateRecipeConfig = configs.to_object(raw, "evaluate")
     torch.set_num_threads(cfg.threads or os.cpu_count())
     out = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
     try:
-        if cfg.get("scene") is not None or cfg.policy == "scripted":
-            scene = SceneConfig.from_overrides(cfg.get("scene"))
-        else:  # the physics the policy was trained in
-            scene = checkpoint_scene(cfg.policy)
-    except (TypeError, ValueError) as err:
-        raise SystemExit(f"scene: {err}") from None
-    if cfg.policy == "scripted":
-        policy, transform, preset = ScriptedGraspPolicy(), StepCounter, "scripted"
-    else:
-        policy, _, _ = load_policy(cfg.policy)
-        transform, preset = state_observation, str(cfg.policy)
+        if cfg.policy == "scripted":
+            policy, transform, preset, trained = ScriptedGraspPolicy(), StepCounter, "scripted", None
+        else:
+            loaded = load_policy(cfg.policy)
+            policy, transform, preset = loaded.actor, loaded.make_transform, str(cfg.policy)
+            trained = policy_scene(cfg.policy)
+        scene = configs.scene_from(cfg.scene, trained)
+    except (TypeError, ValueError, FileNotFoundError) as err:
+        raise SystemExit(f"evaluate: {err}") from None
     result = evaluate(policy, eval_tasks(cfg.tasks, cfg.seed), episodes_per_task=cfg.episodes_per_task,
                       num_envs=cfg.num_envs, env_transform=transform, seed=cfg.seed,
                       video=out / "rollout.gif" if cfg.video else None, video_envs=cfg.video_envs,
@@ -66,7 +70,7 @@ def main(cfg: DictConfig) -> None:
     summary = result.summary()
     record = {"recipe": "evaluate", **run_metadata(cfg.seed, preset), "summary": summary, "video": result.video,
               "per_task": result.per_task(), "scene": dataclasses.asdict(scene),
-              "config": OmegaConf.to_container(cfg, resolve=True)}  # fmt: skip
+              "config": OmegaConf.to_container(raw, resolve=True)}  # fmt: skip
     (out / "result.json").write_text(json.dumps(record, indent=2))
     for split, s in summary.items():
         print(f"{split:>16}: {s['tasks']} tasks, success {s['success']:.3f}, held {s['success_held']:.3f} "
@@ -75,4 +79,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    check_overrides(configs.EvaluateRecipeConfig, sys.argv[1:], "evaluate")
     main()

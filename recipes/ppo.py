@@ -6,6 +6,7 @@
     python recipes/ppo.py env.scene.root_force=833.3        # any SceneConfig field (here: the reference root)
     python recipes/ppo.py optim.kl=approx loss.epochs=3     # any field of PPORecipeConfig (stages/configs.py)
     python recipes/ppo.py eval.every=1000000                # eval/* every 1M frames
+    python recipes/ppo.py env.latent=<autoencoder run>/encoder.pt   # the geometry latent z = E(P_0) in the state
     python recipes/ppo.py resume=true hydra.run.dir=outputs/ppo/<run>   # continue a killed run exactly
     python recipes/ppo.py preset=paper device=cuda          # learner on a GPU (a CUDA build of torch)
 
@@ -29,7 +30,13 @@ import torch  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
 from torchrl.envs import TransformedEnv  # noqa: E402
 
-from torchrl_dexgrasp.envs import DexGraspEnv, state_observation  # noqa: E402
+from torchrl_dexgrasp.envs import DexGraspEnv  # noqa: E402
+from torchrl_dexgrasp.modules.pointnet import load_encoder  # noqa: E402
+from torchrl_dexgrasp.modules.specs import (  # noqa: E402
+    build_observation,
+    latent_state_observation,
+    state_observation_stack,
+)
 from torchrl_dexgrasp.runners import learner_device  # noqa: E402
 from torchrl_dexgrasp.stages import configs  # noqa: E402
 from torchrl_dexgrasp.stages.evaluate import evaluate, training_eval_sets  # noqa: E402
@@ -55,15 +62,23 @@ def main(raw: DictConfig) -> None:
         raise SystemExit(f"ppo: {err}") from None
     tasks, eval_sets = training_eval_sets(cfg.env, cfg.eval.max_tasks, seed=cfg.seed)
     env_kwargs = {"reward": cfg.env.reward, "scene_config": scene}
+    observation = state_observation_stack(cfg.model.obs_key)  # the paper's S^S = (R_t, O_t, z) with env.latent:
+    if cfg.env.latent:
+        try:
+            encoder = load_encoder(cfg.env.latent)
+        except (OSError, KeyError, RuntimeError) as err:
+            raise SystemExit(f"ppo: env.latent: cannot load an encoder from {cfg.env.latent!r} ({err})") from None
+        observation = latent_state_observation(encoder, append_scale=cfg.env.latent_size, out_key=cfg.model.obs_key)
 
     def make_env():
         return TransformedEnv(DexGraspEnv(tasks, num_envs=cfg.env.num_envs, seed=cfg.seed, **env_kwargs),
-                              state_observation())  # fmt: skip
+                              build_observation(observation))  # fmt: skip
 
     def run_eval(policy, sets=eval_sets, video=None) -> dict:
         every = [t for ts in sets.values() for t in ts]
         res = evaluate(policy, every, episodes_per_task=cfg.eval.episodes_per_task, num_envs=cfg.env.num_envs,
-                       seed=cfg.seed + 1, video=video, progress=False, **env_kwargs)  # other poses than training's
+                       env_transform=lambda: build_observation(observation), seed=cfg.seed + 1,
+                       video=video, progress=False, **env_kwargs)  # other initial poses than training's
         return res
 
     def periodic(policy) -> dict:
@@ -76,7 +91,8 @@ def main(raw: DictConfig) -> None:
     result = train_ppo(make_env, out, collector=cfg.collector, loss=cfg.loss, optim=cfg.optim, model=cfg.model,
                        checkpoint=cfg.checkpoint, seed=cfg.seed, device=cfg.device, log=log,
                        log_every=cfg.logger.every, evaluator=periodic if cfg.eval.every else None,
-                       eval_every=cfg.eval.every, config=config, resume=cfg.resume)  # fmt: skip
+                       eval_every=cfg.eval.every, observation=observation, config=config,
+                       resume=cfg.resume)  # fmt: skip
     evaluation = None
     if cfg.eval.episodes_per_task > 0:  # deterministic actions on the training tasks and the unseen splits
         res = run_eval(result.algorithm.policy, video=out / "rollout.gif" if cfg.eval.video else None)

@@ -154,3 +154,24 @@ def test_state_observation_keeps_the_documented_order():
     expected = torch.cat([td[key] for key in STATE_KEYS], dim=-1)
     torch.testing.assert_close(td["observation"], expected)
     assert td["observation"][:, :22].equal(td["robot", "joint_pos"])  # joint positions come first
+
+
+def test_pose_level_tasks_set_the_initial_pose_and_yaw():
+    """A sampler may assign (task, resting pose, yaw): the object spawns exactly in that orientation."""
+    from torchrl_dexgrasp.envs import PoseTaskSampler, TaskDraw, initial_quat
+
+    env = DexGraspEnv(num_envs=3, seed=0, nthread=1)
+    env.task_sampler = PoseTaskSampler([0, 2, 2], poses=[0, 1, 0], yaws=[0.0, 0.5, -1.0], mode="fixed")
+    env.reset()
+    assert env.task_of.tolist() == [0, 2, 2] and env.initial_pose.tolist() == [0, 1, 0]
+    for i, (task, pose, yaw) in enumerate([(0, 0, 0.0), (2, 1, 0.5), (2, 0, -1.0)]):
+        expected = initial_quat(env.tasks[task].rest_quats[pose], yaw)
+        assert np.allclose(env.initial_object_quat[i], expected)
+    # a plain task-level sampler draws pose and yaw as before; -1 / NaN ask the env to draw them
+    env.task_sampler = lambda ids, gens: TaskDraw(np.zeros(len(ids), np.int64), np.full(len(ids), -1),
+                                                  np.full(len(ids), np.nan))  # fmt: skip
+    env.reset()
+    assert len({tuple(q.round(6)) for q in env.initial_object_quat}) == 3  # three random yaws
+    env.task_sampler = lambda ids, gens: np.full(len(ids), 99)
+    with pytest.raises(ValueError, match="task sampler must return"):
+        env.reset()

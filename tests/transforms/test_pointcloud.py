@@ -131,3 +131,20 @@ def test_geometry_feature(tasks):
         fresh = encoder(out["pointcloud", "object_initial"][:1])[0] * 0.1
     torch.testing.assert_close(out["geometry_feature"][0], fresh)
     assert not torch.equal(out["geometry_feature"][0], expected[0])
+
+
+def test_geometry_feature_can_append_the_object_size():
+    """The unit-sphere latent cannot tell a small box from a large one; the appended size can."""
+    from torchrl_dexgrasp.modules.pointnet import PointNetEncoder
+    from torchrl_dexgrasp.objects.builtin import builtin_task
+    from torchrl_dexgrasp.transforms import GeometryFeature, ObjectPointCloud
+    from torchrl_dexgrasp.transforms.geometry import SIZE_UNIT
+
+    tasks = [builtin_task("box", 0.06), builtin_task("box", 0.12)]
+    torch.manual_seed(0)
+    stack = Compose(ObjectPointCloud(), GeometryFeature(PointNetEncoder(), append_scale=True))
+    env = TransformedEnv(DexGraspEnv(tasks, num_envs=2, seed=0, nthread=1), stack)
+    env.set_tasks([0, 1], mode="fixed")
+    z = env.reset()["geometry_feature"]
+    assert z.shape == (2, 65)
+    assert z[:, -1].tolist() == pytest.approx([0.06 / SIZE_UNIT, 0.12 / SIZE_UNIT], rel=0.05)

@@ -38,5 +38,5 @@ class Algorithm(abc.ABC):
         """The algorithm's own state (optimisers, schedules), without the modules' weights."""
         return {}
 
-    def load_state_dict(self, state: dict) -> None:
+    def load_state_dict(self, state: dict) -> None:  # noqa: B027 (optional: stateless algorithms keep it)
         """Restore :meth:`state_dict`'s output."""

@@ -145,7 +145,7 @@ class PPO(Algorithm):
             # one more, smaller minibatch (see docs/ppo.md)
             for idx in torch.randperm(len(flat)).to(self.device).split(minibatch):
                 loss = minibatch_step(self.loss_fn, self.optim, flat[idx], oc.max_grad_norm, self.autocast)
-                kl = self._gaussian_kl(flat[idx]) if oc.kl == "analytic" else loss["kl_approx"].detach()
+                kl = self.gaussian_kl(flat[idx]) if oc.kl == "analytic" else loss["kl_approx"].detach()
                 lrs.append(self.optim.param_groups[0]["lr"])
                 self.schedule.step(kl)
                 kls.append(float(kl))
@@ -158,7 +158,7 @@ class PPO(Algorithm):
                 "train/loc_abs": flat["loc"].abs().mean().item()}  # fmt: skip
 
     @torch.no_grad()
-    def _gaussian_kl(self, batch: TensorDictBase) -> torch.Tensor:
+    def gaussian_kl(self, batch: TensorDictBase) -> torch.Tensor:
         """Mean KL(old || new) between the diagonal Gaussians stored at collection (``loc``, ``scale``)
         and the current policy's on ``batch``: what the reference's adaptive lr reads."""
         head = self.actor.module[0]

@@ -30,8 +30,32 @@ ACTION_DIM = 24
 #: Clearance between the lowest point of a spawned object and the table top, metres.
 SPAWN_CLEARANCE = 0.005
 
-#: A task sampler: (env ids [k], per-env generators) -> task ids [k].
-TaskSampler = Callable[[np.ndarray, Sequence[np.random.Generator]], np.ndarray]
+@dataclasses.dataclass(frozen=True)
+class TaskDraw:
+    """What a task sampler assigns to the envs being reset: the task (object + scale) and, at the
+    paper's task level, the resting pose and yaw too, so that whoever assigns a task knows its
+    initial object cloud P_0 (:func:`initial_quat`).
+
+    Args:
+        task: ``[k]`` task ids.
+        pose: ``[k]`` resting-pose indices into the task's ``rest_quats``; -1 (or None for all):
+            the env draws one by the poses' probabilities.
+        yaw: ``[k]`` yaw angles about z, radians; NaN (or None for all): the env draws one uniformly.
+    """
+
+    task: np.ndarray
+    pose: np.ndarray | None = None
+    yaw: np.ndarray | None = None
+
+
+#: A task sampler: (env ids [k], per-env generators) -> task ids [k], or a :class:`TaskDraw`.
+TaskSampler = Callable[[np.ndarray, Sequence[np.random.Generator]], "np.ndarray | TaskDraw"]
+
+
+def initial_quat(rest_quat: np.ndarray, yaw: float) -> np.ndarray:
+    """The object's spawn orientation (w, x, y, z): resting pose ``rest_quat``, then ``yaw`` about z."""
+    qyaw = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+    return _quat_mul(qyaw, np.asarray(rest_quat, np.float64))
 
 
 def default_tasks(scale: float = 0.10) -> list[Task]:
@@ -73,6 +97,35 @@ class FixedTaskSampler:
 
     def __call__(self, env_ids: np.ndarray, generators: Sequence[np.random.Generator]) -> np.ndarray:
         return self.assignment[env_ids]
+
+
+class PoseTaskSampler:
+    """Tasks at the paper's level: ``(task, resting pose, yaw)`` triples, drawn uniformly per reset
+    (``mode="uniform"``) or pinned to envs (``"fixed"``: env ``i`` runs triple ``i % M``).
+
+    Examples:
+        >>> env = DexGraspEnv(num_envs=2, seed=0)
+        >>> env.task_sampler = PoseTaskSampler([0, 1], poses=[0, 0], yaws=[0.0, 1.5], mode="fixed")
+        >>> _ = env.reset(); env.task_of.tolist()
+        [0, 1]
+    """
+
+    def __init__(self, tasks: Sequence[int], poses: Sequence[int], yaws: Sequence[float], mode: str = "uniform"):
+        self.tasks = np.asarray(tasks, np.int64).reshape(-1)
+        self.poses = np.asarray(poses, np.int64).reshape(-1)
+        self.yaws = np.asarray(yaws, np.float64).reshape(-1)
+        if not (len(self.tasks) == len(self.poses) == len(self.yaws)) or not len(self.tasks):
+            raise ValueError("tasks, poses and yaws must be non-empty and of one length")
+        if mode not in ("uniform", "fixed"):
+            raise ValueError(f"mode must be 'uniform' or 'fixed', got {mode!r}")
+        self.mode = mode
+
+    def __call__(self, env_ids: np.ndarray, generators: Sequence[np.random.Generator]) -> TaskDraw:
+        if self.mode == "fixed":
+            pick = env_ids % len(self.tasks)
+        else:
+            pick = np.array([generators[i].integers(len(self.tasks)) for i in env_ids], np.int64)
+        return TaskDraw(self.tasks[pick], self.poses[pick], self.yaws[pick])
 
 
 class DexGraspEnv(EnvBase):
@@ -167,6 +220,7 @@ class DexGraspEnv(EnvBase):
         self.prev_action = np.zeros((num_envs, ACTION_DIM), np.float64)
         self.success = np.zeros(num_envs, bool)
         self.initial_object_quat = np.tile([1.0, 0.0, 0.0, 0.0], (num_envs, 1))  # spawn orientation (w, x, y, z)
+        self.initial_pose = np.zeros(num_envs, np.int64)  # resting-pose index of the episode
         self.num_unstable = 0
         self.num_bad_actions = 0
         self._generators: list[np.random.Generator] = []
@@ -235,6 +289,7 @@ class DexGraspEnv(EnvBase):
             "physics": self.physics.get_state(), "task_of": self.task_of.copy(),
             "step_count": self.step_count.copy(), "prev_action": self.prev_action.copy(),
             "success": self.success.copy(), "initial_object_quat": self.initial_object_quat.copy(),
+            "initial_pose": self.initial_pose.copy(),
             "num_unstable": self.num_unstable, "num_bad_actions": self.num_bad_actions,
             "task_sampler": self.task_sampler, "generators": [g.bit_generator.state for g in self._generators],
             "num_envs": self.num_envs, "num_tasks": len(self.tasks),
@@ -246,8 +301,9 @@ class DexGraspEnv(EnvBase):
             raise ValueError(f"env state is for {state['num_envs']} envs and {state['num_tasks']} tasks; this env "
                              f"has {self.num_envs} envs and {len(self.tasks)} tasks")  # fmt: skip
         self.physics.set_state(state["physics"])
-        for name in ("task_of", "step_count", "prev_action", "success", "initial_object_quat"):
-            getattr(self, name)[...] = state[name]
+        for name in ("task_of", "step_count", "prev_action", "success", "initial_object_quat", "initial_pose"):
+            if name in state:  # states saved before initial_pose existed lack it
+                getattr(self, name)[...] = state[name]
         self.num_unstable, self.num_bad_actions = state["num_unstable"], state["num_bad_actions"]
         self.task_sampler = state["task_sampler"]
         for gen, gstate in zip(self._generators, state["generators"]):
@@ -261,7 +317,15 @@ class DexGraspEnv(EnvBase):
         return max(self.scene.config.object_spawn_height, SPAWN_CLEARANCE - self._lowest[key])
 
     def _reset_sims(self, ids: np.ndarray) -> None:
-        new_tasks = self.task_sampler(ids, self._generators)
+        draw = self.task_sampler(ids, self._generators)
+        if not isinstance(draw, TaskDraw):
+            draw = TaskDraw(np.asarray(draw))
+        new_tasks = np.asarray(draw.task, np.int64).reshape(-1)
+        if new_tasks.shape != ids.shape or (new_tasks.min() < 0 or new_tasks.max() >= len(self.tasks)):
+            raise ValueError(f"the task sampler must return {len(ids)} task ids in [0, {len(self.tasks)}), "
+                             f"got {new_tasks.tolist()[:10]}")  # fmt: skip
+        poses = np.full(len(ids), -1) if draw.pose is None else np.asarray(draw.pose, np.int64).reshape(-1)
+        yaws = np.full(len(ids), np.nan) if draw.yaw is None else np.asarray(draw.yaw, np.float64).reshape(-1)
         changed = self.physics.object_of[ids] != new_tasks
         if changed.any():
             self.physics.set_objects(ids[changed], new_tasks[changed])
@@ -269,16 +333,20 @@ class DexGraspEnv(EnvBase):
         self.physics.reset(ids)
         qpos = self.physics.qpos
         adr = self.scene.object_qpos
-        for i, task in zip(ids, new_tasks):
+        for i, task, pose, yaw in zip(ids, new_tasks, poses, yaws):
             gen = self._generators[i]
             rest, probs = self.tasks[task].rest_quats, self.tasks[task].rest_probs
-            pose = int(gen.choice(len(rest), p=probs)) if probs is not None else int(gen.integers(len(rest)))
-            yaw = gen.uniform(-np.pi, np.pi)
-            qyaw = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
-            quat = _quat_mul(qyaw, rest[pose])
+            if pose < 0:  # drawn here (the generator's draws are those of a plain task-level reset)
+                pose = int(gen.choice(len(rest), p=probs)) if probs is not None else int(gen.integers(len(rest)))
+            elif pose >= len(rest):
+                raise ValueError(f"task {task} has {len(rest)} resting poses; pose {pose} was assigned")
+            if np.isnan(yaw):
+                yaw = gen.uniform(-np.pi, np.pi)
+            quat = initial_quat(rest[pose], yaw)
             qpos[i, adr : adr + 3] = (0.0, 0.0, self._spawn_height(int(task), pose, rest[pose]))
             qpos[i, adr + 3 : adr + 7] = quat
             self.initial_object_quat[i] = quat
+            self.initial_pose[i] = pose
         self.physics.forward(ids)
         self.step_count[ids] = 0
         self.prev_action[ids] = 0.0

@@ -51,6 +51,23 @@ def register_observation(name: str):
     return deco
 
 
+def build_observation(entries: Sequence[dict]) -> Compose:
+    """The transforms ``[{"name": ..., "kwargs": {...}}, ...]`` (registered with
+    :func:`register_observation`) as one ``Compose``, in order."""
+    stages = []
+    for entry in entries:
+        name = entry["name"]
+        if name not in OBSERVATION_BUILDERS:
+            raise ValueError(f"unknown observation transform {name!r}; registered: {sorted(OBSERVATION_BUILDERS)}")
+        stages.append(OBSERVATION_BUILDERS[name](**entry.get("kwargs", {})))
+    return Compose(*stages)
+
+
+def state_observation_stack(out_key: str = "observation") -> list[dict]:
+    """The observation stack of the state vector alone (:func:`~torchrl_dexgrasp.envs.state_observation`)."""
+    return [{"name": "state_observation", "kwargs": {"out_key": out_key}}]
+
+
 @dataclasses.dataclass
 class PolicySpec:
     """How to rebuild a policy and what feeds it.
@@ -88,13 +105,7 @@ class PolicySpec:
 
     def make_transform(self) -> Transform:
         """The observation transform stack (a ``Compose``) that feeds the policy from the raw env."""
-        stages = []
-        for entry in self.observation:
-            name = entry["name"]
-            if name not in OBSERVATION_BUILDERS:
-                raise ValueError(f"unknown observation transform {name!r}; registered: {sorted(OBSERVATION_BUILDERS)}")
-            stages.append(OBSERVATION_BUILDERS[name](**entry.get("kwargs", {})))
-        return Compose(*stages)
+        return build_observation(self.observation)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -150,8 +161,8 @@ def _read(path: Path) -> dict:
         record = torch.load(path, map_location="cpu", weights_only=False)
     if not isinstance(record, dict):
         raise ValueError(f"{path} is not a policy or checkpoint file")
-    if "policy" in record:  # a runner checkpoint carries the policy record
-        return record["policy"]
+    if "policy" in record:  # a runner checkpoint carries the policy record (and the scene, in older ones)
+        return {**record["policy"], "meta": {"scene": record.get("scene"), **record["policy"].get("meta", {})}}
     if "actor" in record and "config" in record:  # a checkpoint of the PPO stage before the runner
         return _legacy_record(record)
     if "spec" not in record or "modules" not in record:
@@ -164,7 +175,22 @@ def _legacy_record(ckpt: dict) -> dict:
     cfg = ckpt["config"]
     obs_dim = ckpt["actor"]["module.0.module.0.mean"].shape[0] if cfg.get("obs_norm", True) else 218
     spec = mlp_policy_spec(obs_dim, 24, cfg["hidden"], cfg["init_std"], obs_norm=cfg.get("obs_norm", True))
-    return {"spec": spec.to_dict(), "modules": {"actor": ckpt["actor"], "critic": ckpt["critic"]}, "meta": {}}
+    return {"spec": spec.to_dict(), "modules": {"actor": ckpt["actor"], "critic": ckpt["critic"]},
+            "meta": {"frames": ckpt.get("frames"), "scene": ckpt.get("scene")}}
+
+
+def read_policy_record(path: str | Path) -> dict:
+    """The policy record (spec, weights, meta) at ``path``: a ``policy.pt``, a run directory or a checkpoint."""
+    return _read(Path(path))
+
+
+def export_policy(src: str | Path, dest: str | Path) -> None:
+    """Write the policy of ``src`` (a run directory or checkpoint) alone to ``dest``: spec, weights
+    (observation statistics included) and meta (frames, config, scene), loadable with
+    ``weights_only=True`` and a few MB at most: what ships beside a result file."""
+    record = read_policy_record(src)
+    atomic_save({"format": "torchrl_dexgrasp.policy/1", **record}, dest)
+    torch.load(dest, map_location="cpu", weights_only=True)  # refuse to ship a file that is not safe to load
 
 
 def load_policy(path: str | Path) -> LoadedPolicy:
@@ -180,6 +206,8 @@ def load_policy(path: str | Path) -> LoadedPolicy:
         ['loc']
     """
     record = _read(Path(path))
+    if record.get("spec") is None:
+        raise ValueError(f"{path}: the policy was saved without a spec and cannot be rebuilt")
     spec = PolicySpec.from_dict(record["spec"])
     modules = spec.build()
     for name, state in record["modules"].items():
@@ -205,7 +233,8 @@ def mlp_policy_spec(obs_dim: int, action_dim: int, hidden: Sequence[int] = (1024
                     observation: Sequence[dict] | None = None) -> PolicySpec:  # fmt: skip
     """The spec of :func:`~torchrl_dexgrasp.modules.mlp.make_actor_critic`'s Gaussian MLP actor and
     critic reading ``obs_key``; the observation stack defaults to the state vector."""
-    observation = [{"name": "state_observation", "kwargs": {"out_key": obs_key}}] if observation is None else observation
+    if observation is None:
+        observation = state_observation_stack(obs_key)
     return PolicySpec("mlp_actor_critic", {"obs_dim": int(obs_dim), "action_dim": int(action_dim),
                                            "hidden": [int(h) for h in hidden], "init_std": float(init_std),
                                            "obs_key": obs_key, "obs_norm": bool(obs_norm)},
@@ -219,3 +248,37 @@ def _state_observation(out_key="observation", in_keys=None) -> Transform:
 
     keys = STATE_KEYS if in_keys is None else [tuple(k) if isinstance(k, list) else k for k in in_keys]
     return state_observation(keys, out_key)
+
+
+@register_observation("object_point_cloud")
+def _object_point_cloud(out_key=("pointcloud", "object_initial")) -> Transform:
+    from torchrl_dexgrasp.transforms import ObjectPointCloud
+
+    return ObjectPointCloud(out_key=tuple(out_key) if isinstance(out_key, list) else out_key)
+
+
+@register_observation("geometry_feature")
+def _geometry_feature(encoder: dict, scale: float = 1.0, append_scale: bool = False,
+                      out_key="geometry_feature") -> Transform:  # fmt: skip
+    from torchrl_dexgrasp.modules.pointnet import AutoencoderConfig, PointNetEncoder
+    from torchrl_dexgrasp.transforms import GeometryFeature
+
+    config = AutoencoderConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in encoder["config"].items()})
+    net = PointNetEncoder(config)
+    net.load_state_dict(encoder["state_dict"])
+    return GeometryFeature(net, scale=scale, append_scale=append_scale, out_key=out_key)
+
+
+def latent_state_observation(encoder: nn.Module, *, scale: float = 1.0, append_scale: bool = True,
+                             out_key: str = "observation") -> list[dict]:  # fmt: skip
+    """The observation stack of the paper's state S^S = (R_t, O_t, z): P_0 of each episode, its latent
+    z = E(P_0) from the frozen ``encoder`` (and the object's size, with ``append_scale``), and the
+    state vector with z appended. The encoder's weights are part of the spec."""
+    from torchrl_dexgrasp.envs.observations import STATE_KEYS
+
+    enc = {"config": dataclasses.asdict(encoder.config),
+           "state_dict": {k: v.detach().cpu().clone() for k, v in encoder.state_dict().items()}}  # fmt: skip
+    return [{"name": "object_point_cloud", "kwargs": {}},
+            {"name": "geometry_feature", "kwargs": {"encoder": enc, "scale": scale, "append_scale": append_scale}},
+            {"name": "state_observation", "kwargs": {"out_key": out_key,
+                                                     "in_keys": [*STATE_KEYS, "geometry_feature"]}}]  # fmt: skip

@@ -54,6 +54,13 @@ PRESETS: dict[str, tuple[int, int, int]] = {
     "default": (3200, 140, 100),
     "small": (300, 40, 30),  # CPU experiments
     "tiny": (30, 8, 6),  # tests
+    "compare": (64, 24, 24),  # every comparison of methods on 2 cores (docs/objects.md)
+}
+#: Presets restricted to some categories and scales: preset -> (train categories, held-out
+#: categories, scales). The others use every category and scale.
+RESTRICTED: dict[str, tuple[tuple[str, ...], tuple[str, ...], tuple[float, ...]]] = {
+    "compare": (("box", "cylinder", "sphere", "bottle", "cup", "cross", "hammer", "rock"),
+                ("mug", "torus", "wedge", "star"), (0.06, 0.08, 0.10)),
 }
 
 
@@ -231,10 +238,10 @@ class TaskSet:
 
 
 # --------------------------------------------------------------------------- procedural
-def _scales_for(rng: np.random.Generator) -> np.ndarray:
+def _scales_for(rng: np.random.Generator, scales: Sequence[float] = SCALES) -> np.ndarray:
     k = int(rng.choice([1, 2, 3], p=[0.6, 0.3, 0.1]))
-    p = np.asarray(SCALE_WEIGHTS, float) / sum(SCALE_WEIGHTS)
-    return np.sort(rng.choice(SCALES, size=k, replace=False, p=p))
+    w = np.array([SCALE_WEIGHTS[SCALES.index(s)] for s in scales], float)
+    return np.sort(rng.choice(scales, size=k, replace=False, p=w / w.sum()))
 
 
 def _plan(preset: str, seed: int) -> list[tuple[str, str, int, list[float]]]:
@@ -243,18 +250,21 @@ def _plan(preset: str, seed: int) -> list[tuple[str, str, int, list[float]]]:
         raise ValueError(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")
     n_train, n_obj, n_cat = PRESETS[preset]
     seen = [c for c in CATEGORIES if c not in HELD_OUT]
+    held_out, scales = list(HELD_OUT), SCALES
+    if preset in RESTRICTED:
+        seen, held_out, scales = (list(x) for x in RESTRICTED[preset])
     plan = []
     counter = 0
     for split, cats, target in (("train", seen, n_train), ("unseen_object", seen, n_obj),
-                                ("unseen_category", list(HELD_OUT), n_cat)):  # fmt: skip
+                                ("unseen_category", held_out, n_cat)):  # fmt: skip
         made = 0
         k = 0
         while made < target:
             cat = cats[k % len(cats)]
             obj_seed = int(np.random.SeedSequence([seed, counter]).generate_state(1)[0])
-            scales = _scales_for(np.random.default_rng(obj_seed))[: target - made]
-            plan.append((f"{cat}/{counter:05d}", cat, obj_seed, [(float(s), split) for s in scales]))
-            made += len(scales)
+            chosen = _scales_for(np.random.default_rng(obj_seed), scales)[: target - made]
+            plan.append((f"{cat}/{counter:05d}", cat, obj_seed, [(float(s), split) for s in chosen]))
+            made += len(chosen)
             counter += 1
             k += 1
     return plan
@@ -273,15 +283,17 @@ def procedural_benchmark(preset: str = "default", seed: int = 0, *, cache: bool 
     under a key of the generator version, the preset's sizes and the seed.
 
     Args:
-        preset: ``"default"`` (3,200 / 140 / 100 pairs), ``"small"`` (300 / 40 / 30) or ``"tiny"``.
+        preset: ``"default"`` (3,200 / 140 / 100 pairs), ``"small"`` (300 / 40 / 30), ``"tiny"``, or
+            ``"compare"`` (64 / 24 / 24 pairs of 8 train and 4 held-out categories at scales 0.06-0.10).
         seed: benchmark seed.
         cache: read and write the on-disk cache.
         progress: show a progress bar while building.
         workers: processes used to build (default: all CPUs).
     """
     plan = _plan(preset, seed)
+    restricted = [RESTRICTED[preset]] if preset in RESTRICTED else []  # the others keep their old keys
     key = hashlib.sha256(json.dumps([GENERATOR_VERSION, preset, PRESETS[preset], seed, sorted(CATEGORIES),
-                                     HELD_OUT, SCALES]).encode()).hexdigest()[:12]  # fmt: skip
+                                     HELD_OUT, SCALES, *restricted]).encode()).hexdigest()[:12]  # fmt: skip
     path = cache_dir() / f"procedural-v{GENERATOR_VERSION}-{preset}-seed{seed}-{key}.npz"
     if cache and path.is_file():
         try:

@@ -36,13 +36,19 @@ def transforms_of(env: EnvBase) -> list[Transform]:
     return [t for layer in reversed(layers) for t in layer]
 
 
+def _has_protocol(obj) -> bool:
+    # looked up on the class: a batched env (SerialEnv, ParallelEnv) forwards unknown attributes to
+    # its sub-envs, and one state applied to all of them would be wrong
+    return callable(getattr(type(obj), "get_env_state", None)) and callable(getattr(type(obj), "set_env_state", None))
+
+
 def get_env_state(env: EnvBase) -> dict | None:
     """The state of ``env`` and of its stateful transforms; None where the base env has no protocol."""
     base = base_env(env)
-    if not hasattr(base, "get_env_state"):
+    if not _has_protocol(base):
         return None
     return {"env": base.get_env_state(),
-            "transforms": [t.get_env_state() if hasattr(t, "get_env_state") else None for t in transforms_of(env)]}
+            "transforms": [t.get_env_state() if _has_protocol(t) else None for t in transforms_of(env)]}
 
 
 def restore_env_state(env: EnvBase, state: dict | None) -> bool:

@@ -116,9 +116,13 @@ class RunResult:
 
 
 def _scene_dict(env: EnvBase) -> dict | None:
-    """The scene constants of a DexGraspEnv (under any transforms) as a dict; None for other envs."""
-    scene = getattr(base_env(env), "scene", None)
-    return dataclasses.asdict(scene.config) if scene is not None else None
+    """The scene constants of a DexGraspEnv (under any transforms; or of the DexGraspEnvs of a batched
+    env, where they agree) as a dict; None for other envs."""
+    scene = getattr(base_env(env), "scene", None)  # a SerialEnv answers with its sub-envs' list
+    configs = [getattr(s, "config", None) for s in (scene if isinstance(scene, list) else [scene])]
+    if any(not dataclasses.is_dataclass(c) for c in configs) or any(c != configs[0] for c in configs):
+        return None
+    return dataclasses.asdict(configs[0])
 
 
 def read_checkpoint(path: str | Path) -> dict:
@@ -281,7 +285,8 @@ class Runner:
             bar.update(data.numel())
             wall = time.perf_counter() - wall0
             metrics = {**stats, **algo_metrics, "time/fps": frames / wall, "time/collect_s": collect_time,
-                       "time/update_s": update_time, "time/wall_s": wall, "frames": frames, "updates": updates}  # fmt: skip
+                       "time/update_s": update_time, "time/wall_s": wall, "frames": frames,
+                       "updates": updates}  # fmt: skip
             self._call_hooks(data, metrics)
             if self.eval_every and frames // self.eval_every > (frames - data.numel()) // self.eval_every:
                 eval_metrics = self._evaluate(algo.policy)
@@ -305,7 +310,7 @@ class Runner:
 
     def _save(self, algo: Algorithm, env: EnvBase, collector: Collector, frames: int, updates: int, metrics: dict,
               evals: list, collect_s: float, update_s: float, scene: dict | None) -> None:  # fmt: skip
-        meta = {"frames": frames, "updates": updates, "config": self.config}
+        meta = {"frames": frames, "updates": updates, "config": self.config, "scene": scene}
         if algo.spec is not None:
             record = policy_record(algo.spec, algo.modules, meta)
         else:

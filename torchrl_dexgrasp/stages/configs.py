@@ -9,7 +9,7 @@ and validated by the part's own dataclass.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Optional
+from typing import Any
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
@@ -22,7 +22,7 @@ from torchrl_dexgrasp.utils.logging import LoggerConfig
 
 #: SceneConfig's fields as optional overrides (None: keep the default, or the policy's scene)
 SceneOverrides = dataclasses.make_dataclass(
-    "SceneOverrides", [(f.name, Optional[Any], None) for f in dataclasses.fields(SceneConfig)])  # noqa: UP007
+    "SceneOverrides", [(f.name, Any | None, None) for f in dataclasses.fields(SceneConfig)])
 
 
 def scene_from(overrides, base: SceneConfig | None = None) -> SceneConfig:
@@ -42,9 +42,11 @@ class EnvConfig:
     benchmark_preset: str = "small"  # objects=procedural
     split: str = "train"
     num_tasks: int = 30  # first tasks of the split (objects=procedural)
-    num_categories: Optional[int] = None  # noqa: UP007  num_tasks // num_categories of each first category
+    num_categories: int | None = None  # noqa: UP007  num_tasks // num_categories of each first category
     reward: str = "reference"  # reference | paper (the learning results use reference; docs/results.md)
     num_envs: int = 256
+    latent: str | None = None  # an encoder file (recipes/train_autoencoder.py's encoder.pt): z = E(P_0) in the state
+    latent_size: bool = True  # with env.latent: append the object's size to z (a unit-sphere encoder drops it)
     scene: SceneOverrides = dataclasses.field(default_factory=SceneOverrides)
 
     def __post_init__(self):
@@ -102,8 +104,8 @@ class EvalTasksConfig:
     scale: float = 0.10
     benchmark_preset: str = "small"
     splits: list = dataclasses.field(default_factory=lambda: ["train", "unseen_object", "unseen_category"])
-    max_tasks: Optional[int] = 30  # noqa: UP007  first tasks of each split (null: all)
-    num_categories: Optional[int] = None  # noqa: UP007  train split: max_tasks // num_categories of each first category
+    max_tasks: int | None = 30  # noqa: UP007  first tasks of each split (null: all)
+    num_categories: int | None = None  # noqa: UP007  train split: max_tasks // num_categories of each first category
 
 
 @dataclasses.dataclass

@@ -56,19 +56,14 @@ class EvalResult:
             rate = self.success[m] / self.episodes[m]
             held = self.success_held[m] / self.episodes[m]
 
-            def groups(labels):
-                return {g: {"tasks": int((labels == g).sum()), "success": float(rate[labels == g].mean()),
-                            "success_held": float(held[labels == g].mean())}
-                        for g in dict.fromkeys(labels.tolist())}  # fmt: skip
-
-            per_cat = groups(cats[m])
+            per_cat = _groups(cats[m], rate, held)
             out[split] = {
                 "tasks": int(m.sum()), "episodes": int(self.episodes[m].sum()),
                 "success": float(rate.mean()), "success_held": float(held.mean()),
                 "category_mean_success": float(np.mean([v["success"] for v in per_cat.values()])),
                 "category_mean_success_held": float(np.mean([v["success_held"] for v in per_cat.values()])),
                 "per_category": per_cat,
-                "per_scale": {f"{k:.2f}": v for k, v in sorted(groups(scales[m]).items())
+                "per_scale": {f"{k:.2f}": v for k, v in sorted(_groups(scales[m], rate, held).items())
                               if not np.isnan(k)},
             }  # fmt: skip
         return out
@@ -79,6 +74,12 @@ class EvalResult:
                  "success_held": int(b)}
                 for n, c, s, z, e, a, b in zip(self.names, self.categories, self.splits, scales, self.episodes,
                                                self.success, self.success_held)]  # fmt: skip
+
+
+def _groups(labels: np.ndarray, rate: np.ndarray, held: np.ndarray) -> dict:
+    """Task count and mean rates per distinct label, in order of first appearance."""
+    return {g: {"tasks": int((labels == g).sum()), "success": float(rate[labels == g].mean()),
+                "success_held": float(held[labels == g].mean())} for g in dict.fromkeys(labels.tolist())}  # fmt: skip
 
 
 def split_tasks(benchmark: TaskSet, splits: Sequence[str], max_tasks: int | None = None,
@@ -202,6 +203,17 @@ def evaluate(
     return EvalResult([t.name for t in tasks], [t.category for t in tasks], [t.split or "train" for t in tasks],
                       np.full(len(tasks), episodes_per_task), success, held, path,
                       [float(t.scale) for t in tasks])  # fmt: skip
+
+
+def policy_scene(path: str | Path) -> SceneConfig:
+    """The scene constants the policy saved at ``path`` (a ``policy.pt``, run directory or checkpoint)
+    was trained in: evaluate it in the same physics. ``max_parts`` (a capacity that the env sizes to
+    its tasks) is left at its default; a policy saved without its scene gets the default scene."""
+    from torchrl_dexgrasp.modules.specs import read_policy_record
+
+    scene = dict(read_policy_record(path).get("meta", {}).get("scene") or {})
+    scene.pop("max_parts", None)
+    return SceneConfig.from_overrides(scene)
 
 
 def _policy_device(policy) -> torch.device:

@@ -15,8 +15,7 @@ from torchrl.envs import EnvBase
 
 from torchrl_dexgrasp.algorithms.ppo import PPO, PPOLossConfig, PPOOptimConfig
 from torchrl_dexgrasp.modules.specs import PolicySpec, mlp_policy_spec
-from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig, Runner, RunResult, read_checkpoint
-from torchrl_dexgrasp.sim.scene import SceneConfig
+from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig, Runner, RunResult
 
 
 @dataclasses.dataclass
@@ -84,12 +83,3 @@ def train_ppo(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, collec
     runner = Runner(env_factory, make_ppo, out_dir, collector=collector, checkpoint=checkpoint, seed=seed,
                     device=device, **runner_kwargs)  # fmt: skip
     return runner.run(resume=resume)
-
-
-def checkpoint_scene(path: str | Path) -> SceneConfig:
-    """The scene constants a run (a run directory or its ``checkpoint.pt``) was trained in: evaluate
-    the policy in the same physics. ``max_parts`` (a capacity that the env sizes to its tasks) is
-    left at its default. Checkpoints written before the scene was recorded used the default scene."""
-    scene = dict(read_checkpoint(path).get("scene") or {})
-    scene.pop("max_parts", None)
-    return SceneConfig.from_overrides(scene)

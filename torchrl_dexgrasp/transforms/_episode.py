@@ -38,6 +38,14 @@ class EpisodeConstant(Transform):
         tensordict_reset.set(self.out_keys[0], self._current.clone().to(tensordict_reset.device))
         return tensordict_reset
 
+    def get_env_state(self) -> dict:
+        """This transform's part of the env state (the current episodes' values), for exact resume
+        (:mod:`torchrl_dexgrasp.runners.envstate`)."""
+        return {"current": None if self._current is None else self._current.clone()}
+
+    def set_env_state(self, state: dict) -> None:
+        self._current = None if state["current"] is None else state["current"].clone()
+
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         if self._current is None:
             raise RuntimeError(f"{type(self).__name__}: reset the env before stepping it")

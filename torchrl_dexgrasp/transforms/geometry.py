@@ -9,6 +9,9 @@ from torchrl.data import Composite, Unbounded
 
 from torchrl_dexgrasp.transforms._episode import EpisodeConstant
 
+#: The appended size is in units of the largest object scale of the benchmark (metres).
+SIZE_UNIT = 0.15
+
 
 class GeometryFeature(EpisodeConstant):
     """Encode P_0 with a frozen encoder on every reset; every step carries the episode's latent.
@@ -21,6 +24,10 @@ class GeometryFeature(EpisodeConstant):
     Args:
         encoder: a module mapping ``[B, 1024, 3]`` to ``[B, latent_dim]``; it is frozen here.
         scale: factor on the latent (the reference multiplies its feature by 0.1).
+        append_scale: append the object's size, the bounding radius of P_0 about its bounding-box
+            centre divided by 0.15 m (the largest scale): ``[N, latent_dim + 1]``. A unit-sphere
+            encoder (the reference's) normalises size away, and size is what most decides whether
+            a grasp succeeds (docs/results.md), so the state policy gets it explicitly.
 
     Examples:
         >>> from torchrl.envs import Compose, TransformedEnv
@@ -34,17 +41,23 @@ class GeometryFeature(EpisodeConstant):
     """
 
     def __init__(self, encoder: nn.Module, in_key=("pointcloud", "object_initial"), out_key="geometry_feature",
-                 scale: float = 1.0):  # fmt: skip
+                 scale: float = 1.0, append_scale: bool = False):  # fmt: skip
         super().__init__(in_keys=[in_key], out_key=out_key)
         self.encoder = encoder.eval().requires_grad_(False)
         self.scale = float(scale)
+        self.append_scale = bool(append_scale)
         with torch.no_grad():
-            self.value_shape = (int(self.encoder(torch.zeros(1, 1024, 3)).shape[-1]),)
+            self.value_shape = (int(self.encoder(torch.zeros(1, 1024, 3)).shape[-1]) + self.append_scale,)
 
     def _compute(self, ids: torch.Tensor, tensordict_reset: TensorDictBase) -> torch.Tensor:
-        clouds = tensordict_reset.get(self.in_keys[0])[ids.to(tensordict_reset.device)]
+        clouds = tensordict_reset.get(self.in_keys[0])[ids.to(tensordict_reset.device)].cpu().float()
         with torch.no_grad():
-            return self.encoder(clouds.cpu().float()) * self.scale
+            latent = self.encoder(clouds) * self.scale
+        if not self.append_scale:
+            return latent
+        centre = (clouds.amax(dim=-2, keepdim=True) + clouds.amin(dim=-2, keepdim=True)) / 2
+        radius = (clouds - centre).norm(dim=-1).amax(dim=-1, keepdim=True)
+        return torch.cat([latent, radius / SIZE_UNIT], dim=-1)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         observation_spec[self.out_keys[0]] = Unbounded((*observation_spec.shape, *self.value_shape),

@@ -140,6 +140,13 @@ class ScenePointCloud(Transform):
         points[hit] = origins[hit] + dirs[hit] * dist[hit][:, None]
         return points, labels
 
+    def get_env_state(self) -> dict:
+        """The generator of the random sub-sampling and noise, for exact resume."""
+        return {"rng": self._rng.bit_generator.state}
+
+    def set_env_state(self, state: dict) -> None:
+        self._rng.bit_generator.state = state["rng"]
+
     # ------------------------------------------------------------------ sampling
     def _sample(self, points: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         n, k = points.shape[0], self.num_points

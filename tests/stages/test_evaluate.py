@@ -29,14 +29,45 @@ def test_scripted_policy_gets_its_known_success():
     assert s["episodes"] == 4 and s["success_held"] == held / 4
 
 
-def test_chunks_count_every_episode_once():
+def test_chunks_count_every_episode_once(monkeypatch):
+    """9 episodes in chunks of 4: the last chunk pads 3 envs with repeated tasks, which must not count.
+    Each env's outcome is made a known function of its task, so the counts are known exactly."""
+    from torchrl_dexgrasp.stages import evaluate as ev
+
+    def fake_chunk(env, base, policy, recorder, frames):
+        tasks = base.task_sampler.assignment
+        return tasks != 1, tasks == 0  # task 0 reaches and holds, 1 never reaches, 2 reaches only
+
+    monkeypatch.setattr(ev, "_run_chunk", fake_chunk)
     tasks = [builtin_task("box", 0.06), builtin_task("cylinder", 0.06), builtin_task("box", 0.05)]
     res = evaluate(ScriptedGraspPolicy(), tasks, episodes_per_task=3, num_envs=4, env_transform=StepCounter,
                    progress=False)  # fmt: skip
     assert res.episodes.tolist() == [3, 3, 3]
-    assert (res.success <= 3).all() and (res.success_held <= res.success).all()
-    cats = res.summary()["train"]["per_category"]
-    assert set(cats) == {"box", "cylinder"} and cats["box"]["tasks"] == 2
+    assert res.success.tolist() == [3, 0, 3] and res.success_held.tolist() == [3, 0, 0]
+    s = res.summary()["train"]
+    assert s["per_category"]["box"] == {"tasks": 2, "success": 1.0, "success_held": 0.5}
+    assert s["per_scale"] == {"0.05": {"tasks": 1, "success": 1.0, "success_held": 0.0},
+                              "0.06": {"tasks": 2, "success": 0.5, "success_held": 0.5}}  # fmt: skip
+
+
+def test_unseen_objects_come_from_the_trained_categories():
+    """With a category subset, unseen objects are drawn only from the categories trained on."""
+    from types import SimpleNamespace
+
+    from torchrl_dexgrasp.objects.tasks import procedural_benchmark
+    from torchrl_dexgrasp.stages.evaluate import split_tasks, training_eval_sets
+
+    cfg = SimpleNamespace(objects="procedural", benchmark_preset="tiny", split="train", num_tasks=6,
+                          num_categories=3)  # fmt: skip
+    train, sets = training_eval_sets(cfg, max_tasks=30)
+    trained = {t.category for t in train}
+    assert len(trained) == 3 and sets["unseen_object"]
+    assert {t.category for t in sets["unseen_object"]} <= trained
+    assert not {t.category for t in sets["unseen_category"]} & trained
+    bench = procedural_benchmark("tiny", seed=0, progress=False)
+    picked = split_tasks(bench, ["train", "unseen_object"], 6, num_categories=3)
+    assert {t.category for t in picked if t.split == "unseen_object"} <= {t.category for t in picked
+                                                                           if t.split == "train"}
 
 
 def test_summary_averages_over_objects_and_categories():

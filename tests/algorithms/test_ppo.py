@@ -1,0 +1,80 @@
+"""algorithms.PPO: torchrl's loss on our keys, the update's effect, its state, config validation."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs import TransformedEnv
+from torchrl.objectives import ClipPPOLoss
+
+from torchrl_dexgrasp.algorithms import PPO, PPOLossConfig, PPOOptimConfig
+from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
+from torchrl_dexgrasp.modules.mlp import find_norm, make_actor_critic
+
+
+def _batch(actor, n=4, t=8):
+    env = TransformedEnv(DexGraspEnv(num_envs=n, seed=0, nthread=1), state_observation())
+    with torch.no_grad():
+        td = env.rollout(t, actor)
+    td.refine_names(..., "time")
+    return td
+
+
+def test_loss_keys_and_shapes():
+    actor, critic = make_actor_critic(218, 24, hidden=(32, 32))
+    td = _batch(actor, 4, 5)
+    assert td["action"].shape == (4, 5, 24) and td["action_log_prob"].shape == (4, 5)
+    loss = ClipPPOLoss(actor, critic, entropy_bonus=False, critic_coeff=1.0)
+    loss.make_value_estimator(gamma=0.96, lmbda=0.95)
+    with torch.no_grad():
+        loss.value_estimator(td)
+    out = loss(td.reshape(-1))
+    assert isinstance(out, TensorDict)
+    for key in ("loss_objective", "loss_critic", "kl_approx"):
+        assert out[key].shape == () and torch.isfinite(out[key])
+
+
+def test_update_learns_and_adapts_the_lr():
+    torch.manual_seed(0)
+    actor, critic = make_actor_critic(218, 24, hidden=(32, 32))
+    ppo = PPO(actor, critic, PPOLossConfig(epochs=3, minibatches=2))
+    td = _batch(actor)
+    before = {k: v.clone() for k, v in critic.state_dict().items()}
+    m1 = ppo.update(td.clone())
+    m2 = ppo.update(td.clone())
+    assert m2["train/loss_critic"] < m1["train/loss_critic"]  # the value fit improves on the same batch
+    assert any(not torch.equal(before[k], v) for k, v in critic.state_dict().items())
+    assert m1["train/kl"] > 0 and m1["train/lr_mean"] != 3e-4  # the KL-adaptive schedule moved the lr
+    assert find_norm(actor).count == 2 * 32  # statistics folded in once per update, after the epochs
+
+
+def test_state_dict_restores_optimiser_and_schedule():
+    torch.manual_seed(0)
+    actor, critic = make_actor_critic(218, 24, hidden=(16,))
+    ppo = PPO(actor, critic)
+    ppo.update(_batch(actor))
+    state = ppo.state_dict()
+    other = PPO(*make_actor_critic(218, 24, hidden=(16,)))
+    other.load_state_dict(state)
+    assert other.optim.param_groups[0]["lr"] == ppo.optim.param_groups[0]["lr"] != 3e-4
+    assert other.optim.state_dict()["state"][0]["step"] == ppo.optim.state_dict()["state"][0]["step"]
+
+
+def test_analytic_and_approx_kl_drive_the_lr_differently():
+    lrs = {}
+    for kl in ("analytic", "approx"):
+        torch.manual_seed(0)
+        actor, critic = make_actor_critic(218, 24, hidden=(16,))
+        ppo = PPO(actor, critic, optim=PPOOptimConfig(kl=kl))
+        torch.manual_seed(1)
+        lrs[kl] = ppo.update(_batch(actor))["train/lr_mean"]
+    assert lrs["analytic"] != lrs["approx"]
+
+
+@pytest.mark.parametrize("cls, field, value, match", [
+    (PPOOptimConfig, "kl", "exact", "kl must be"), (PPOOptimConfig, "precision", "fp16", "precision must be"),
+    (PPOLossConfig, "minibatches", 0, "minibatches"), (PPOOptimConfig, "desired_kl", 0.0, "desired_kl"),
+    (PPOLossConfig, "gamma", 1.5, "gamma"), (PPOLossConfig, "epochs", 2.5, "epochs"),
+])  # fmt: skip
+def test_config_rejects_bad_values(cls, field, value, match):
+    with pytest.raises(ValueError, match=match):
+        cls(**{field: value})

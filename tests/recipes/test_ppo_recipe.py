@@ -1,0 +1,188 @@
+"""recipes/ppo.py and recipes/evaluate.py: every config field from the command line, one-line errors,
+and a trained policy that the evaluation recipe reproduces from its saved spec."""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import typing
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from torchrl_dexgrasp.modules.specs import load_policy
+from torchrl_dexgrasp.stages import configs
+from torchrl_dexgrasp.stages.evaluate import policy_scene
+from torchrl_dexgrasp.utils.config import schema_paths
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = ["env.num_envs=8", "collector.total_frames=256", "model.hidden=[32,32]", "logger.backend=csv"]
+
+
+def _recipe(name, *args, timeout=300):
+    env = {**os.environ, "WANDB_MODE": "offline"}
+    return subprocess.run([sys.executable, str(ROOT / "recipes" / f"{name}.py"), *args], env=env,
+                          capture_output=True, text=True, timeout=timeout)  # fmt: skip
+
+
+def test_ppo_recipe_trains_and_evaluate_reproduces_its_numbers(tmp_path):
+    run = tmp_path / "run"
+    proc = _recipe("ppo", f"hydra.run.dir={run}", *TINY, "eval.episodes_per_task=3", "env.scene.root_force=300")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads((run / "result.json").read_text())
+    assert result["final"]["frames"] == 256 and result["preset"] == "cpu" and result["scene"]["root_force"] == 300
+    assert result["eval"]["train"]["episodes"] == 3
+    assert torch.load(run / "checkpoint.pt", weights_only=False)["policy"]["modules"]["actor"][
+        "module.0.module.0.count"] == 256  # the observation statistics travel with the weights
+    assert policy_scene(run / "policy.pt").root_force == 300  # the shipped file alone knows its physics
+    # the evaluation recipe rebuilds the policy from its spec and gets the recipe's numbers again
+    proc = _recipe("evaluate", f"hydra.run.dir={tmp_path / 'eval'}", f"policy={run / 'policy.pt'}", "seed=1",
+                   "episodes_per_task=3", "video=false")  # the PPO recipe evaluates with seed + 1
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    again = json.loads((tmp_path / "eval" / "result.json").read_text())
+    assert again["scene"]["root_force"] == 300
+    for key in ("success", "success_held", "episodes"):
+        assert again["summary"]["train"][key] == result["eval"]["train"][key], key
+
+
+def _other_value(path: str, default, kind):
+    """A valid value for ``path`` other than its default."""
+    choices = {"env.objects": "procedural", "env.reward": "paper", "optim.kl": "approx", "optim.precision": "bf16",
+               "logger.backend": "csv", "device": "cuda:1", "env.benchmark_preset": "tiny",
+               "env.split": "unseen_object",
+               "model.obs_key": "obs", "env.category": "sphere", "tasks.objects": "procedural", "policy": "a/run",
+               "env.scene.hand_start": [0.0, 0.0, 0.25], "env.scene.target": [0.0, 0.0, 0.35],
+               "scene.hand_start": [0.0, 0.0, 0.25], "scene.target": [0.0, 0.0, 0.35],
+               "tasks.splits": ["train"], "env.latent": "runs/ae/encoder.pt"}  # fmt: skip
+    if path in choices:
+        return choices[path]
+    if path.split(".")[-1] in ("substeps", "max_parts"):
+        return 3
+    if isinstance(default, bool):
+        return not default
+    if isinstance(default, int):
+        return default + 1
+    if isinstance(default, float):
+        return round(default * 0.5, 6) if default else 0.1
+    if isinstance(default, (tuple, list)):
+        return [7, 5]
+    if default is None:  # optional overrides and counts
+        return 3 if kind in (int, int | None) else 0.07
+    return default + "x"
+
+
+def _leaves(schema):
+    paths = schema_paths(schema)
+    return [p for p in paths if not any(q.startswith(p + ".") for q in paths)]
+
+
+def _default(schema, path):
+    obj = schema()
+    for part in path.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _kind(schema, path):
+    *parents, leaf = path.split(".")
+    cls = schema
+    for part in parents:
+        cls = typing.get_type_hints(cls)[part]
+    return typing.get_type_hints(cls)[leaf]
+
+
+@pytest.mark.parametrize("recipe, schema, prog", [("ppo", configs.PPORecipeConfig, "ppo"),
+                                                   ("evaluate", configs.EvaluateRecipeConfig, "evaluate")])
+def test_every_config_field_is_reachable_from_the_command_line(recipe, schema, prog):
+    configs.register()
+    leaves = _leaves(schema)
+    assert len(leaves) > 15
+    with initialize_config_dir(str(ROOT / "recipes" / "config" / recipe), version_base=None):
+        for path in leaves:
+            value = _other_value(path, _default(schema, path), _kind(schema, path))
+            text = json.dumps(value) if not isinstance(value, str) else value
+            cfg = configs.to_object(compose(config_name=recipe, overrides=[f"{path}={text}"]), prog)
+            got = cfg
+            for part in path.split("."):
+                got = getattr(got, part)
+            assert (list(got) if isinstance(got, tuple) else got) == value, path
+
+
+def test_presets_share_one_group_name():
+    configs.register()
+    with initialize_config_dir(str(ROOT / "recipes" / "config" / "ppo"), version_base=None):
+        paper = configs.to_object(compose(config_name="ppo", overrides=["preset=paper"]), "ppo")
+    assert paper.preset_name == "paper" and paper.env.num_envs == 1024 and paper.model.hidden == (1024, 1024, 512, 512)
+    assert paper.env.scene.root_force is None  # the reference root
+    assert (ROOT / "recipes" / "config" / "autoencoder" / "preset" / "paper.yaml").is_file()
+
+
+@pytest.mark.parametrize("arg, message", [
+    ("kl=approx", "ppo: unknown setting 'kl'; did you mean 'optim.kl'?"),
+    ("+optim.lrr=0.1", "ppo: unknown setting 'optim.lrr'; did you mean 'optim.lr'"),
+    ("env.scene.root_forc=300", "ppo: unknown setting 'env.scene.root_forc'; did you mean 'env.scene.root_force'"),
+    ("loss.epochs=0", "ppo: loss.epochs must be an integer >= 1, got 0"),
+    ("env.num_envs=2.5", "ppo: env.num_envs=2.5: Value '2.5' of type 'float' could not be converted to Integer"),
+    ("env.scene.root_force=-1", "ppo: SceneConfig.root_force must be > 0, got -1"),
+])  # fmt: skip
+def test_a_bad_override_fails_in_one_line_naming_the_field(tmp_path, arg, message):
+    proc = _recipe("ppo", f"hydra.run.dir={tmp_path}", *TINY, arg)
+    assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "checkpoint.pt").exists()
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the message of a machine without CUDA")
+def test_cuda_learner_without_cuda_says_so(tmp_path):
+    proc = _recipe("ppo", f"hydra.run.dir={tmp_path}", "device=cuda")
+    assert proc.returncode != 0 and "ppo: device 'cuda': this torch" in proc.stderr
+    assert "Traceback" not in proc.stderr and not (tmp_path / "checkpoint.pt").exists()
+
+
+def test_evaluate_recipe_without_a_policy_says_so(tmp_path):
+    proc = _recipe("evaluate", f"hydra.run.dir={tmp_path}", f"policy={tmp_path / 'missing'}", "video=false")
+    assert proc.returncode != 0 and "evaluate: no policy at" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_loaded_policy_matches_the_trained_one(tmp_path):
+    from torchrl.envs import TransformedEnv
+
+    from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
+    from torchrl_dexgrasp.objects.builtin import builtin_task
+    from torchrl_dexgrasp.runners import CollectorConfig
+    from torchrl_dexgrasp.stages.ppo import MLPConfig, train_ppo
+
+    res = train_ppo(lambda: TransformedEnv(DexGraspEnv([builtin_task("box", 0.06)], num_envs=4, seed=0, nthread=1),
+                                           state_observation()), tmp_path, collector=CollectorConfig(64, 4),
+                    model=MLPConfig(hidden=(16,)), progress=False)  # fmt: skip
+    loaded = load_policy(tmp_path)
+    for (k, a), b in zip(res.algorithm.actor.state_dict().items(), loaded.actor.state_dict().values()):
+        assert torch.equal(a, b), k
+    assert dataclasses.asdict(policy_scene(tmp_path)) == dataclasses.asdict(configs.scene_from(None))
+
+
+def test_ppo_recipe_with_the_latent_in_the_state(tmp_path):
+    """env.latent puts z = E(P_0) (and the size) in the state; the policy file carries the encoder, so
+    it is evaluated through the same observation stack with no other file."""
+    from torchrl_dexgrasp.modules.pointnet import PointNetEncoder, save_encoder
+
+    torch.manual_seed(0)
+    save_encoder(PointNetEncoder(), tmp_path / "encoder.pt")
+    run = tmp_path / "run"
+    proc = _recipe("ppo", f"hydra.run.dir={run}", *TINY, "eval.episodes_per_task=2",
+                   f"env.latent={tmp_path}/encoder.pt")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (tmp_path / "encoder.pt").unlink()
+    policy = load_policy(run / "policy.pt")
+    assert policy.spec.kwargs["obs_dim"] == 218 + 64 + 1
+    assert [e["name"] for e in policy.spec.observation] == ["object_point_cloud", "geometry_feature",
+                                                             "state_observation"]  # fmt: skip
+    proc = _recipe("evaluate", f"hydra.run.dir={tmp_path / 'eval'}", f"policy={run}", "seed=1",
+                   "episodes_per_task=2", "video=false")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads((run / "result.json").read_text())
+    again = json.loads((tmp_path / "eval" / "result.json").read_text())
+    assert again["summary"]["train"]["success"] == result["eval"]["train"]["success"]
