@@ -95,7 +95,8 @@ def _kind(schema, path):
 
 
 @pytest.mark.parametrize("recipe, schema, prog", [("ppo", configs.PPORecipeConfig, "ppo"),
-                                                   ("evaluate", configs.EvaluateRecipeConfig, "evaluate")])
+                                                   ("evaluate", configs.EvaluateRecipeConfig, "evaluate"),
+                                                   ("sac", configs.SACRecipeConfig, "sac")])
 def test_every_config_field_is_reachable_from_the_command_line(recipe, schema, prog):
     configs.register()
     leaves = _leaves(schema)
@@ -140,6 +141,21 @@ def test_cuda_learner_without_cuda_says_so(tmp_path):
     proc = _recipe("ppo", f"hydra.run.dir={tmp_path}", "device=cuda")
     assert proc.returncode != 0 and "ppo: device 'cuda': this torch" in proc.stderr
     assert "Traceback" not in proc.stderr and not (tmp_path / "checkpoint.pt").exists()
+
+
+def test_sac_recipe_trains_and_evaluate_reproduces_its_numbers(tmp_path):
+    run = tmp_path / "run"
+    proc = _recipe("sac", f"hydra.run.dir={run}", "env.num_envs=8", "collector.total_frames=128", "sac.batch_size=16",
+                   "sac.init_random_frames=32", "sac.updates_per_batch=2", "model.hidden=[32]", "logger.backend=csv",
+                   "eval.episodes_per_task=2")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads((run / "result.json").read_text())
+    assert result["target_entropy"] == -24.0 and result["final"]["frames"] == 128
+    proc = _recipe("evaluate", f"hydra.run.dir={tmp_path / 'eval'}", f"policy={run}", "seed=1", "episodes_per_task=2",
+                   "video=false")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    again = json.loads((tmp_path / "eval" / "result.json").read_text())
+    assert again["summary"]["train"]["success"] == result["eval"]["train"]["success"]
 
 
 def test_evaluate_recipe_without_a_policy_says_so(tmp_path):

@@ -24,11 +24,14 @@ class Algorithm(abc.ABC):
             (buffers included, e.g. observation statistics) go into every checkpoint.
         spec: how to rebuild :attr:`modules` (:class:`~torchrl_dexgrasp.modules.specs.PolicySpec`),
             or None where they cannot be rebuilt from a spec.
+        init_random_frames: frames the collector acts uniformly at random before :attr:`policy` (an
+            off-policy algorithm's warm-up; 0 for PPO).
     """
 
     policy: nn.Module
     modules: dict[str, nn.Module]
     spec: PolicySpec | None = None
+    init_random_frames: int = 0
 
     @abc.abstractmethod
     def update(self, data: TensorDictBase) -> dict[str, float]:

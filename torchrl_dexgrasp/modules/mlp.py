@@ -103,3 +103,40 @@ def make_actor_critic(
                                return_log_prob=True, default_interaction_type=ExplorationType.RANDOM)  # fmt: skip
     critic = ValueOperator(nn.Sequential(*norm, mlp(obs_dim, 1, hidden, out_gain=1.0)), in_keys=[obs_key])
     return actor, critic
+
+
+def make_sac_actor_qvalue(obs_dim: int, action_dim: int, hidden: Sequence[int] = (256, 256),
+                          obs_key: str = "observation") -> tuple[ProbabilisticActor, ValueOperator]:  # fmt: skip
+    """SAC's networks: a TanhNormal actor (state-dependent scale, actions in [-1, 1]) whose ``spec`` is
+    the unbatched ``Bounded(-1, 1, (action_dim,))``, and a Q network on ``[observation, action]``.
+
+    Examples:
+        >>> actor, q = make_sac_actor_qvalue(218, 24, hidden=(32,))
+        >>> from tensordict import TensorDict
+        >>> td = actor(TensorDict({"observation": torch.zeros(3, 218)}, [3]))
+        >>> td["action"].shape, q(td)["state_action_value"].shape, actor.spec["action"].shape
+        (torch.Size([3, 24]), torch.Size([3, 1]), torch.Size([24]))
+    """
+    from tensordict.nn import NormalParamExtractor
+    from torchrl.data import Bounded
+    from torchrl.modules import TanhNormal
+
+    body = nn.Sequential(mlp(obs_dim, 2 * action_dim, hidden, activation=nn.ReLU), NormalParamExtractor())
+    module = TensorDictModule(body, in_keys=[obs_key], out_keys=["loc", "scale"])
+    actor = ProbabilisticActor(module, in_keys=["loc", "scale"], distribution_class=TanhNormal,
+                               spec=Bounded(-1.0, 1.0, (action_dim,)), return_log_prob=False,
+                               default_interaction_type=ExplorationType.RANDOM)  # fmt: skip
+    qnet = mlp(obs_dim + action_dim, 1, hidden, activation=nn.ReLU)
+    qvalue = ValueOperator(_CatInputs(qnet), in_keys=[obs_key, "action"], out_keys=["state_action_value"])
+    return actor, qvalue
+
+
+class _CatInputs(nn.Module):
+    """Applies ``net`` to its inputs concatenated along the last dimension."""
+
+    def __init__(self, net: nn.Module):
+        super().__init__()
+        self.net = net
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat(inputs, dim=-1))

@@ -228,6 +228,24 @@ def _mlp_actor_critic(obs_dim: int, action_dim: int, hidden: Sequence[int], init
     return {"actor": actor, "critic": critic}
 
 
+@register_policy("mlp_sac")
+def _mlp_sac(obs_dim: int, action_dim: int, hidden: Sequence[int], obs_key="observation") -> dict[str, nn.Module]:
+    from torchrl_dexgrasp.modules.mlp import make_sac_actor_qvalue
+
+    key = tuple(obs_key) if isinstance(obs_key, list) else obs_key
+    actor, qvalue = make_sac_actor_qvalue(obs_dim, action_dim, tuple(hidden), obs_key=key)
+    return {"actor": actor, "qvalue": qvalue}
+
+
+def sac_policy_spec(obs_dim: int, action_dim: int, hidden: Sequence[int] = (256, 256), *, obs_key="observation",
+                    observation: Sequence[dict] | None = None) -> PolicySpec:  # fmt: skip
+    """The spec of :func:`~torchrl_dexgrasp.modules.mlp.make_sac_actor_qvalue`'s TanhNormal actor and Q network."""
+    return PolicySpec("mlp_sac", {"obs_dim": int(obs_dim), "action_dim": int(action_dim),
+                                  "hidden": [int(h) for h in hidden], "obs_key": obs_key},
+                      in_keys=[obs_key], out_keys=["loc", "scale", "action"],
+                      observation=list(observation if observation is not None else state_observation_stack(obs_key)))
+
+
 def mlp_policy_spec(obs_dim: int, action_dim: int, hidden: Sequence[int] = (1024, 1024, 512, 512),
                     init_std: float = 0.8, *, obs_key="observation", obs_norm: bool = True,
                     observation: Sequence[dict] | None = None) -> PolicySpec:  # fmt: skip

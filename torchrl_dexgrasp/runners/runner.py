@@ -258,10 +258,13 @@ class Runner:
         collector = None
         if remaining > 0:
             # a learner on another device than the env: the collector runs the policy and stores there
-            devices = {} if env.device == device else {"policy_device": device, "storing_device": device,
-                                                       "env_device": env.device}  # fmt: skip
+            extra = {} if env.device == device else {"policy_device": device, "storing_device": device,
+                                                     "env_device": env.device}  # fmt: skip
+            random_frames = max(0, getattr(algo, "init_random_frames", 0) - frames)  # what is left of them
+            if random_frames:
+                extra["init_random_frames"] = random_frames
             collector = Collector(env, algo.policy, frames_per_batch=frames_per_batch, total_frames=remaining,
-                                  track_traj_ids=False, auto_register_policy_transforms=False, **devices)  # fmt: skip
+                                  track_traj_ids=False, auto_register_policy_transforms=False, **extra)  # fmt: skip
             if _torchrl.holds_policy_copy(collector):
                 raise RuntimeError(f"the collector copied the policy to {device}: it would collect with stale weights")
             if ckpt is not None:  # the collector's construction reset the env and drew actions: undo both

@@ -15,9 +15,11 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_dexgrasp.algorithms.ppo import PPOLossConfig, PPOOptimConfig
+from torchrl_dexgrasp.algorithms.sac import SACConfig
 from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig
 from torchrl_dexgrasp.sim.scene import SceneConfig
 from torchrl_dexgrasp.stages.ppo import MLPConfig
+from torchrl_dexgrasp.stages.sac import SACModelConfig
 from torchrl_dexgrasp.utils.logging import LoggerConfig
 
 #: SceneConfig's fields as optional overrides (None: keep the default, or the policy's scene)
@@ -96,6 +98,24 @@ class PPORecipeConfig:
 
 
 @dataclasses.dataclass
+class SACRecipeConfig:
+    """``recipes/sac.py``: every setting of the SAC stage (torchrl's SACLoss on the same env and evaluation)."""
+
+    seed: int = 0
+    preset_name: str = "cpu"
+    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    collector: CollectorConfig = dataclasses.field(default_factory=lambda: CollectorConfig(2_000_000, 1))
+    sac: SACConfig = dataclasses.field(default_factory=SACConfig)
+    model: SACModelConfig = dataclasses.field(default_factory=SACModelConfig)
+    logger: LoggerConfig = dataclasses.field(default_factory=LoggerConfig)
+    checkpoint: CheckpointConfig = dataclasses.field(default_factory=lambda: CheckpointConfig(500))
+    eval: EvalConfig = dataclasses.field(default_factory=EvalConfig)
+    threads: int = 0
+    device: str = "cpu"
+    resume: bool = False
+
+
+@dataclasses.dataclass
 class EvalTasksConfig:
     """The tasks an evaluation runs (``tasks`` of ``recipes/evaluate.py``)."""
 
@@ -128,6 +148,7 @@ def register() -> None:
     cs = ConfigStore.instance()
     cs.store(name="ppo_schema", node=PPORecipeConfig)
     cs.store(name="evaluate_schema", node=EvaluateRecipeConfig)
+    cs.store(name="sac_schema", node=SACRecipeConfig)
 
 
 def to_object(cfg: DictConfig, prog: str):
