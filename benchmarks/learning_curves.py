@@ -29,8 +29,9 @@ ROOT = Path(__file__).resolve().parents[1]
 def read_scalars(run: Path) -> dict[str, dict[int, float]]:
     """``{"train/success_held": {frames: value}, ...}`` from a torchrl CSVLogger directory."""
     out = {}
-    for path in sorted(run.glob("*/scalars/*/*.csv")):
-        key = f"{path.parent.name}/{path.stem}"
+    for path in sorted(run.glob("*/scalars/**/*.csv")):
+        parts = path.with_suffix("").parts
+        key = "/".join(parts[parts.index("scalars") + 1 :])  # "train/success_held", "eval/train/success_held"
         with path.open() as f:
             out[key] = {int(float(step)): float(value) for step, value in csv.reader(f)}
     if not out:
@@ -44,6 +45,9 @@ def curves(scalars: dict[str, dict[int, float]]) -> dict[str, list]:
     out = {"frames": frames}
     for key in keys:  # 5 significant digits: the curves are for plotting, not for bit-exact checks
         out[key] = [None if (v := scalars[key].get(f)) is None else float(f"{v:.5g}") for f in frames]
+    evals = {k: sorted(v.items()) for k, v in scalars.items() if k.startswith("eval/")}
+    if evals:  # periodic deterministic evaluations (eval.every): [[frames, value], ...]
+        out["eval"] = {k: [[f, float(f"{v:.5g}")] for f, v in pts] for k, pts in evals.items()}
     return out
 
 
@@ -109,6 +113,8 @@ def main() -> None:
     parser.add_argument("run", type=Path)
     parser.add_argument("--compare", nargs="*", default=[], metavar="LABEL=RUN",
                         help="also plot these runs' returns against this one's (first label: --label)")
+    parser.add_argument("--compare-result", nargs="*", default=[], metavar="LABEL=JSON",
+                        help="also plot the curves of these committed result files (benchmarks/results/ppo_*.json)")
     parser.add_argument("--label", default="this run")
     parser.add_argument("--max-frames", type=float, help="compare up to this many frames")
     parser.add_argument("--name", required=True)
@@ -133,9 +139,13 @@ def main() -> None:
         record["evaluation"] = json.loads(args.eval.read_text())
     out = ROOT / "benchmarks" / "results" / f"ppo_{args.name}.json"
     plot(c, args.note or args.name, ROOT / "docs" / "figures" / f"ppo_{args.name}.png")
-    if args.compare:
+    if args.compare or args.compare_result:
         runs = {args.label: c}
         record["compared_with"] = {}
+        for item in args.compare_result:
+            label, path = item.split("=", 1)
+            runs[label] = json.loads(Path(path).read_text())["curves"]
+            record["compared_with"][label] = {"result_file": path}
         for item in args.compare:
             label, run = item.split("=", 1)
             runs[label] = curves(read_scalars(Path(run)))
