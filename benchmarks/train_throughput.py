@@ -42,6 +42,7 @@ from torchrl_dexgrasp.modules.mlp import make_actor_critic
 from torchrl_dexgrasp.objects.builtin import builtin_task
 from torchrl_dexgrasp.runners import CheckpointConfig, CollectorConfig, learner_device
 from torchrl_dexgrasp.stages.ppo import MLPConfig, train_ppo
+from torchrl_dexgrasp.utils.logging import cpu_info
 
 RESULTS = Path(__file__).parent / "results"
 SIZES = {"cpu": (256, (256, 256, 128)), "paper": (1024, (1024, 1024, 512, 512))}
@@ -122,11 +123,7 @@ def bench_matmul(dtype: torch.dtype, threads: int, reps: int = 10) -> float:
 
 
 def cpu_flags() -> list[str]:
-    try:
-        flags = next(line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags"))
-    except (OSError, StopIteration):
-        return []
-    return sorted(f for f in flags.split() if f.startswith(("avx512", "amx", "avx2", "fma")))
+    return cpu_info()[1]
 
 
 def main() -> None:

@@ -10,7 +10,9 @@ metrics.json and embedding.png (a 2-D PCA of the latents by category) to the run
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import sys
 from pathlib import Path
 
 import hydra
@@ -18,8 +20,9 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_dexgrasp.modules.pointnet import AutoencoderConfig, PointNetEncoder
+from torchrl_dexgrasp.modules.pointnet import PointNetEncoder
 from torchrl_dexgrasp.objects.tasks import procedural_benchmark
+from torchrl_dexgrasp.stages import configs
 from torchrl_dexgrasp.stages.autoencoder import (
     AutoencoderTrainConfig,
     encode,
@@ -27,7 +30,10 @@ from torchrl_dexgrasp.stages.autoencoder import (
     latent_accuracy,
     train_autoencoder,
 )
+from torchrl_dexgrasp.utils.config import check_overrides
 from torchrl_dexgrasp.utils.logging import make_logger, run_metadata
+
+configs.register()
 
 
 def embedding_plot(encoder, tasks, path: Path, title: str) -> bool:
@@ -59,23 +65,20 @@ def embedding_plot(encoder, tasks, path: Path, title: str) -> bool:
 
 
 @hydra.main(config_path="config/autoencoder", config_name="autoencoder", version_base=None)
-def main(cfg: DictConfig) -> None:
+def main(raw: DictConfig) -> None:
+    cfg: configs.AutoencoderRecipeConfig = configs.to_object(raw, "train_autoencoder")
     torch.set_num_threads(cfg.threads)
     out = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
     bench = procedural_benchmark(cfg.benchmark.preset, seed=cfg.benchmark.seed)
     train, evals = bench.split("train"), {s: bench.split(s) for s in ("unseen_object", "unseen_category")}
-    model_cfg = AutoencoderConfig(latent_dim=cfg.model.latent_dim, point_widths=tuple(cfg.model.point_widths),
-                                  head_widths=tuple(cfg.model.head_widths),
-                                  decoder_widths=tuple(cfg.model.decoder_widths),
-                                  normalize=cfg.model.normalize)  # fmt: skip
-    train_cfg = AutoencoderTrainConfig(
-        seed=cfg.seed, num_samples=cfg.data.num_samples, points=cfg.data.points, jitter=cfg.data.jitter,
-        rotation=cfg.data.rotation, steps=cfg.optim.steps, batch_size=cfg.optim.batch_size, lr=cfg.optim.lr,
-        weight_decay=cfg.optim.weight_decay, lr_min=cfg.optim.lr_min, eval_every=cfg.eval.every,
-        checkpoint_every=cfg.checkpoint.every, resume=cfg.checkpoint.resume, model=model_cfg,
-    )  # fmt: skip
-    log = make_logger(cfg.logger.backend, out, cfg.logger.exp_name, cfg.logger.project,
-                      OmegaConf.to_container(cfg, resolve=True))  # fmt: skip
+    model_cfg = cfg.model
+    try:
+        train_cfg = AutoencoderTrainConfig(seed=cfg.seed, data=cfg.data, optim=cfg.optim, model=model_cfg,
+                                           eval=cfg.eval, checkpoint=cfg.checkpoint)  # fmt: skip
+    except ValueError as err:
+        raise SystemExit(f"train_autoencoder: {err}") from None
+    config = OmegaConf.to_container(raw, resolve=True)
+    log = make_logger(cfg.logger.backend, out, cfg.logger.exp_name, cfg.logger.project, config)
     model, final = train_autoencoder(train, evals, train_cfg, out, log)
 
     # baselines for the latent: an untrained encoder of the same shape, and the majority category
@@ -90,8 +93,8 @@ def main(cfg: DictConfig) -> None:
     plotted = embedding_plot(model.encoder, evals["unseen_object"], out / "embedding.png",
                              "autoencoder latent (PCA) of unseen-object tasks, by category")  # fmt: skip
     result = {"recipe": "train_autoencoder", **run_metadata(cfg.seed, cfg.preset_name),
-              "benchmark": OmegaConf.to_container(cfg.benchmark), "final": final, "baselines": baselines,
-              "embedding_plot": plotted, "config": OmegaConf.to_container(cfg, resolve=True)}  # fmt: skip
+              "benchmark": dataclasses.asdict(cfg.benchmark), "final": final, "baselines": baselines,
+              "embedding_plot": plotted, "config": config}  # fmt: skip
     (out / "result.json").write_text(json.dumps(result, indent=2))
     print(json.dumps({"final": final, "baselines": baselines}, indent=2))
     print(f"run directory: {out}")
@@ -100,4 +103,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    check_overrides(configs.AutoencoderRecipeConfig, sys.argv[1:], "train_autoencoder")
     main()

@@ -56,7 +56,8 @@ def _other_value(path: str, default, kind):
                "model.obs_key": "obs", "env.category": "sphere", "tasks.objects": "procedural", "policy": "a/run",
                "env.scene.hand_start": [0.0, 0.0, 0.25], "env.scene.target": [0.0, 0.0, 0.35],
                "scene.hand_start": [0.0, 0.0, 0.25], "scene.target": [0.0, 0.0, 0.35],
-               "tasks.splits": ["train"], "env.latent": "runs/ae/encoder.pt"}  # fmt: skip
+               "tasks.splits": ["train"], "env.latent": "runs/ae/encoder.pt",
+               "data.rotation": "so3", "model.normalize": "fixed", "benchmark.preset": "tiny"}  # fmt: skip
     if path in choices:
         return choices[path]
     if path.split(".")[-1] in ("substeps", "max_parts"):
@@ -96,7 +97,8 @@ def _kind(schema, path):
 
 @pytest.mark.parametrize("recipe, schema, prog", [("ppo", configs.PPORecipeConfig, "ppo"),
                                                    ("evaluate", configs.EvaluateRecipeConfig, "evaluate"),
-                                                   ("sac", configs.SACRecipeConfig, "sac")])
+                                                   ("sac", configs.SACRecipeConfig, "sac"),
+                                                   ("autoencoder", configs.AutoencoderRecipeConfig, "ae")])
 def test_every_config_field_is_reachable_from_the_command_line(recipe, schema, prog):
     configs.register()
     leaves = _leaves(schema)

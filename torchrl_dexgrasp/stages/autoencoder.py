@@ -25,23 +25,61 @@ logger = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass
-class AutoencoderTrainConfig:
-    """The knobs of :func:`train_autoencoder` (``recipes/config/autoencoder.yaml`` mirrors them)."""
+class AEDataConfig:
+    """The training clouds (recipe group ``data``)."""
 
-    seed: int = 0
-    num_samples: int = 20_000
-    points: int = 512
-    jitter: float = 0.01
-    rotation: str = "yaw"
+    num_samples: int = 20_000  # distinct (task, resting pose, yaw) samples (paper: 270,000)
+    points: int = 512  # points of each training cloud (a random subset of the 1024 of P_0)
+    jitter: float = 0.01  # Gaussian jitter, as a fraction of each cloud's radius
+    rotation: str = "yaw"  # random rotation augmentation: yaw (about z, like initial poses), so3, none
+
+    def __post_init__(self):
+        if self.rotation not in ("yaw", "so3", "none"):
+            raise ValueError(f"data.rotation must be 'yaw', 'so3' or 'none', got {self.rotation!r}")
+        if self.num_samples < 1 or self.points < 1 or self.jitter < 0:
+            raise ValueError("data.num_samples and data.points must be >= 1, data.jitter >= 0")
+
+
+@dataclasses.dataclass
+class AEOptimConfig:
+    """Adam with a cosine schedule (recipe group ``optim``; the reference's values)."""
+
     steps: int = 600
     batch_size: int = 32
     lr: float = 5e-4
     weight_decay: float = 1e-5
     lr_min: float = 1e-7
-    eval_every: int = 200
-    checkpoint_every: int = 200
-    resume: bool = False
+
+    def __post_init__(self):
+        if self.steps < 1 or self.batch_size < 1 or not self.lr > 0:
+            raise ValueError("optim.steps and optim.batch_size must be >= 1, optim.lr > 0")
+
+
+@dataclasses.dataclass
+class AEEvalConfig:
+    every: int = 200  # steps between evaluations
+
+
+@dataclasses.dataclass
+class AECheckpointConfig:
+    every: int = 200  # steps between checkpoints
+    resume: bool = False  # continue from the run directory's checkpoint.pt
+
+
+@dataclasses.dataclass
+class AutoencoderTrainConfig:
+    """The knobs of :func:`train_autoencoder`, grouped as the recipe's config (``stages/configs.py``)."""
+
+    seed: int = 0
+    data: AEDataConfig = dataclasses.field(default_factory=AEDataConfig)
+    optim: AEOptimConfig = dataclasses.field(default_factory=AEOptimConfig)
     model: AutoencoderConfig = dataclasses.field(default_factory=AutoencoderConfig)
+    eval: AEEvalConfig = dataclasses.field(default_factory=AEEvalConfig)
+    checkpoint: AECheckpointConfig = dataclasses.field(default_factory=AECheckpointConfig)
+
+    def __post_init__(self):
+        if self.model.num_points not in (AutoencoderConfig.num_points, self.data.points):
+            raise ValueError(f"model.num_points is set by data.points ({self.data.points}); leave it out")
 
 
 def _quat_to_mat(q: torch.Tensor) -> torch.Tensor:
@@ -154,15 +192,16 @@ def train_autoencoder(train: TaskSet, evals: dict[str, TaskSet], cfg: Autoencode
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
-    model_cfg = dataclasses.replace(cfg.model, num_points=cfg.points)
+    data, opt = cfg.data, cfg.optim
+    model_cfg = dataclasses.replace(cfg.model, num_points=data.points)
     model = PointCloudAutoencoder(model_cfg)
-    optim = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(optim, T_max=cfg.steps, eta_min=cfg.lr_min)
-    sampler = PoseSampler(train, cfg.num_samples, cfg.seed)
+    optim = torch.optim.Adam(model.parameters(), lr=opt.lr, weight_decay=opt.weight_decay)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(optim, T_max=opt.steps, eta_min=opt.lr_min)
+    sampler = PoseSampler(train, data.num_samples, cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed + 1)
     step, history = 0, []
     ckpt = out_dir / "checkpoint.pt"
-    if cfg.resume and ckpt.is_file():
+    if cfg.checkpoint.resume and ckpt.is_file():
         state = torch.load(ckpt, map_location="cpu", weights_only=False)
         model.load_state_dict(state["model"])
         optim.load_state_dict(state["optim"])
@@ -176,28 +215,28 @@ def train_autoencoder(train: TaskSet, evals: dict[str, TaskSet], cfg: Autoencode
 
     def evaluate() -> dict:
         model.eval()
-        out = {"train/chamfer": mean_chamfer(model, train_clouds[:256], cfg.points)}
+        out = {"train/chamfer": mean_chamfer(model, train_clouds[:256], data.points)}
         train_z = encode(model.encoder, train_clouds)
         for name, clouds in eval_clouds.items():
-            out[f"{name}/chamfer"] = mean_chamfer(model, clouds, cfg.points)
+            out[f"{name}/chamfer"] = mean_chamfer(model, clouds, data.points)
             out[f"{name}/nn_category_acc"] = latent_accuracy(model.encoder, train, train_z, evals[name])
         model.train()
         return out
 
     start = time.perf_counter()
-    bar = tqdm(total=cfg.steps, initial=step, desc="autoencoder", unit="step", disable=not progress)
+    bar = tqdm(total=opt.steps, initial=step, desc="autoencoder", unit="step", disable=not progress)
     model.train()
-    while step < cfg.steps:
-        idx = torch.randint(cfg.num_samples, (cfg.batch_size,), generator=gen)
+    while step < opt.steps:
+        idx = torch.randint(data.num_samples, (opt.batch_size,), generator=gen)
         x = sampler.clouds_of(idx)
-        sub = torch.argsort(torch.rand(x.shape[:2], generator=gen), dim=1)[:, : cfg.points]
+        sub = torch.argsort(torch.rand(x.shape[:2], generator=gen), dim=1)[:, : data.points]
         x = torch.gather(x, 1, sub[..., None].expand(-1, -1, 3))
-        if cfg.rotation == "so3":
+        if data.rotation == "so3":
             q = torch.nn.functional.normalize(torch.randn(len(x), 4, generator=gen), dim=-1)
             x = x @ _quat_to_mat(q).transpose(1, 2)
-        elif cfg.rotation == "yaw":
+        elif data.rotation == "yaw":
             x = x @ _yaw(torch.rand(len(x), generator=gen) * 2 * math.pi - math.pi).transpose(1, 2)
-        noisy = x + torch.randn(x.shape, generator=gen) * cfg.jitter * x.norm(dim=-1).amax(dim=-1)[:, None, None]
+        noisy = x + torch.randn(x.shape, generator=gen) * data.jitter * x.norm(dim=-1).amax(dim=-1)[:, None, None]
         recon, _ = model(noisy)
         loss = chamfer_distance(recon, model.target(x)).mean()
         optim.zero_grad()
@@ -209,12 +248,12 @@ def train_autoencoder(train: TaskSet, evals: dict[str, TaskSet], cfg: Autoencode
         bar.set_postfix(chamfer=f"{loss.item():.2e}")
         if log is not None:
             log.log_metrics({"train/loss": loss.item(), "train/lr": sched.get_last_lr()[0]}, step)
-        if step % cfg.eval_every == 0 or step == cfg.steps:
+        if step % cfg.eval.every == 0 or step == opt.steps:
             metrics = {**evaluate(), "step": step, "wall_s": time.perf_counter() - start}
             history.append(metrics)
             if log is not None:
                 log.log_metrics({k: v for k, v in metrics.items() if "/" in k}, step)
-        if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+        if step % cfg.checkpoint.every == 0 or step == opt.steps:
             atomic_save({"model": model.state_dict(), "optim": optim.state_dict(), "sched": sched.state_dict(),
                          "generator": gen.get_state(), "step": step, "history": history,
                          "config": dataclasses.asdict(model_cfg)}, ckpt)  # fmt: skip

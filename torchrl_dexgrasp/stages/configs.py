@@ -16,8 +16,10 @@ from omegaconf import DictConfig, OmegaConf
 
 from torchrl_dexgrasp.algorithms.ppo import PPOLossConfig, PPOOptimConfig
 from torchrl_dexgrasp.algorithms.sac import SACConfig
+from torchrl_dexgrasp.modules.pointnet import AutoencoderConfig
 from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig
 from torchrl_dexgrasp.sim.scene import SceneConfig
+from torchrl_dexgrasp.stages.autoencoder import AECheckpointConfig, AEDataConfig, AEEvalConfig, AEOptimConfig
 from torchrl_dexgrasp.stages.ppo import MLPConfig
 from torchrl_dexgrasp.stages.sac import SACModelConfig
 from torchrl_dexgrasp.utils.logging import LoggerConfig
@@ -116,6 +118,28 @@ class SACRecipeConfig:
 
 
 @dataclasses.dataclass
+class BenchmarkConfig:
+    preset: str = "small"  # the procedural benchmark whose train split the autoencoder sees
+    seed: int = 0
+
+
+@dataclasses.dataclass
+class AutoencoderRecipeConfig:
+    """``recipes/train_autoencoder.py``: the geometry autoencoder on P_0 clouds (supplementary B.2)."""
+
+    seed: int = 0
+    preset_name: str = "cpu"
+    benchmark: BenchmarkConfig = dataclasses.field(default_factory=BenchmarkConfig)
+    data: AEDataConfig = dataclasses.field(default_factory=AEDataConfig)
+    model: AutoencoderConfig = dataclasses.field(default_factory=AutoencoderConfig)
+    optim: AEOptimConfig = dataclasses.field(default_factory=AEOptimConfig)
+    eval: AEEvalConfig = dataclasses.field(default_factory=AEEvalConfig)
+    logger: LoggerConfig = dataclasses.field(default_factory=lambda: LoggerConfig(exp_name="autoencoder"))
+    checkpoint: AECheckpointConfig = dataclasses.field(default_factory=AECheckpointConfig)
+    threads: int = 2
+
+
+@dataclasses.dataclass
 class EvalTasksConfig:
     """The tasks an evaluation runs (``tasks`` of ``recipes/evaluate.py``)."""
 
@@ -149,6 +173,7 @@ def register() -> None:
     cs.store(name="ppo_schema", node=PPORecipeConfig)
     cs.store(name="evaluate_schema", node=EvaluateRecipeConfig)
     cs.store(name="sac_schema", node=SACRecipeConfig)
+    cs.store(name="autoencoder_schema", node=AutoencoderRecipeConfig)
 
 
 def to_object(cfg: DictConfig, prog: str):

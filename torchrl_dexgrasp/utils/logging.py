@@ -61,6 +61,17 @@ def make_logger(backend: str, out_dir: str | Path, exp_name: str, project: str =
     raise ValueError(f"logger backend must be 'wandb', 'csv' or 'none', got {backend!r}")
 
 
+def cpu_info() -> tuple[str, list[str]]:
+    """The CPU's model name and its vector/matrix flags (avx2, fma, avx512*, amx*), from /proc/cpuinfo."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return platform.processor() or platform.machine(), []
+    model = next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("model name")), platform.machine())
+    flags = next((ln.split(":", 1)[1].split() for ln in lines if ln.startswith("flags")), [])
+    return model, sorted(f for f in flags if f.startswith(("avx512", "amx", "avx2", "fma")))
+
+
 def run_metadata(seed: int, preset: str) -> dict:
     """Commit (and whether the tree was dirty), package versions, seed, preset and the machine:
     what every result file records."""
@@ -77,6 +88,7 @@ def run_metadata(seed: int, preset: str) -> dict:
             versions[pkg] = importlib.metadata.version(pkg)
         except importlib.metadata.PackageNotFoundError:
             versions[pkg] = None
+    model, flags = cpu_info()
     return {"commit": commit, "dirty": dirty, "versions": versions, "python": platform.python_version(),
-            "cpu_count": os.cpu_count(), "cpu": platform.processor() or platform.machine(), "seed": seed,
-            "preset": preset}  # fmt: skip
+            "cpu_count": os.cpu_count(), "cpu": platform.processor() or platform.machine(), "cpu_model": model,
+            "cpu_flags": flags, "seed": seed, "preset": preset}  # fmt: skip
