@@ -2,6 +2,7 @@
 
     python recipes/evaluate.py                                        # the scripted grasp on a box
     python recipes/evaluate.py policy=outputs/ppo/<run>               # any saved policy (run dir, policy.pt)
+    python recipes/evaluate.py policy=box010_runner_10M               # a committed one: benchmarks/results/policies/
     python recipes/evaluate.py policy=outputs/ppo/<run> tasks.objects=procedural tasks.max_tasks=null
     python recipes/evaluate.py policy=outputs/ppo/<run> tasks.objects=procedural tasks.num_categories=10
         # the train tasks a `env.num_tasks=30 env.num_categories=10` PPO run trained on
@@ -38,6 +39,15 @@ from torchrl_dexgrasp.utils.config import check_overrides  # noqa: E402
 from torchrl_dexgrasp.utils.logging import run_metadata  # noqa: E402
 
 configs.register()
+POLICIES = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "policies"
+
+
+def resolve_policy(name: str) -> Path:
+    """A path as given, or the name of a committed policy (``benchmarks/results/policies/<name>.pt``)."""
+    path = Path(name)
+    if path.exists() or not (POLICIES / f"{name}.pt").exists():
+        return path
+    return POLICIES / f"{name}.pt"
 
 
 def eval_tasks(cfg: configs.EvalTasksConfig, seed: int) -> list:
@@ -57,9 +67,10 @@ def main(raw: DictConfig) -> None:
         if cfg.policy == "scripted":
             policy, transform, preset, trained = ScriptedGraspPolicy(), StepCounter, "scripted", None
         else:
-            loaded = load_policy(cfg.policy)
+            path = resolve_policy(cfg.policy)
+            loaded = load_policy(path)
             policy, transform, preset = loaded.actor, loaded.make_transform, str(cfg.policy)
-            trained = policy_scene(cfg.policy)
+            trained = policy_scene(path)
         scene = configs.scene_from(cfg.scene, trained)
     except (TypeError, ValueError, FileNotFoundError) as err:
         raise SystemExit(f"evaluate: {err}") from None

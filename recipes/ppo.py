@@ -61,7 +61,7 @@ def main(raw: DictConfig) -> None:
     except ValueError as err:
         raise SystemExit(f"ppo: {err}") from None
     tasks, eval_sets = training_eval_sets(cfg.env, cfg.eval.max_tasks, seed=cfg.seed)
-    env_kwargs = {"reward": cfg.env.reward, "scene_config": scene}
+    env_kwargs = {"reward": cfg.env.reward, "scene_config": scene, "nthread": cfg.env.nthread}
     observation = state_observation_stack(cfg.model.obs_key)  # the paper's S^S = (R_t, O_t, z) with env.latent:
     if cfg.env.latent:
         try:

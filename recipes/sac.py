@@ -51,7 +51,7 @@ def main(raw: DictConfig) -> None:
         raise SystemExit("sac: env.latent is not wired into the SAC recipe yet; use recipes/ppo.py")
     tasks, eval_sets = training_eval_sets(cfg.env, cfg.eval.max_tasks, seed=cfg.seed)
     observation = state_observation_stack(cfg.model.obs_key)
-    env_kwargs = {"reward": cfg.env.reward, "scene_config": scene}
+    env_kwargs = {"reward": cfg.env.reward, "scene_config": scene, "nthread": cfg.env.nthread}
 
     def make_env():
         return TransformedEnv(DexGraspEnv(tasks, num_envs=cfg.env.num_envs, seed=cfg.seed, **env_kwargs),

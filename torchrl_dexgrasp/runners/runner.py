@@ -214,8 +214,8 @@ class Runner:
     def _check_config(self, ckpt: dict) -> None:
         free = {"total_frames", "device"}
 
-        def strip(d, prefix=""):
-            return {k: strip(v, k) if isinstance(v, dict) else v for k, v in d.items() if k not in free}
+        def strip(d):
+            return {k: strip(v) if isinstance(v, dict) else v for k, v in d.items() if k not in free}
 
         if ckpt.get("config") is not None and strip(ckpt["config"]) != strip(self.config):
             logger.warning("resuming with a config that differs from the checkpoint's (beyond total_frames, device)")
@@ -292,7 +292,9 @@ class Runner:
                        "updates": updates}  # fmt: skip
             self._call_hooks(data, metrics)
             if self.eval_every and frames // self.eval_every > (frames - data.numel()) // self.eval_every:
+                t_eval = time.perf_counter()
                 eval_metrics = self._evaluate(algo.policy)
+                eval_metrics["time/eval_s"] = time.perf_counter() - t_eval  # in time/wall_s, not in collect/update
                 evals.append({"frames": frames, **eval_metrics})
                 metrics.update(eval_metrics)
             if "train/episode_return" in metrics:  # only batches in which episodes ended have these

@@ -49,6 +49,7 @@ class EnvConfig:
     num_categories: int | None = None  # noqa: UP007  num_tasks // num_categories of each first category
     reward: str = "reference"  # reference | paper (the learning results use reference; docs/results.md)
     num_envs: int = 256
+    nthread: int = 0  # MuJoCo threads (0: all CPUs); 1 (and threads=1): two runs side by side, no oversubscription
     latent: str | None = None  # an encoder file (recipes/train_autoencoder.py's encoder.pt): z = E(P_0) in the state
     latent_size: bool = True  # with env.latent: append the object's size to z (a unit-sphere encoder drops it)
     scene: SceneOverrides = dataclasses.field(default_factory=SceneOverrides)
@@ -58,6 +59,8 @@ class EnvConfig:
             raise ValueError(f"env.objects must be 'builtin' or 'procedural', got {self.objects!r}")
         if self.reward not in ("paper", "reference"):
             raise ValueError(f"env.reward must be 'paper' or 'reference', got {self.reward!r}")
+        if self.nthread < 0:
+            raise ValueError(f"env.nthread must be >= 0, got {self.nthread}")
         if int(self.num_envs) != self.num_envs or self.num_envs < 1:
             raise ValueError(f"env.num_envs must be an integer >= 1, got {self.num_envs}")
         if self.num_tasks < 1 or not self.scale > 0:
@@ -157,7 +160,7 @@ class EvaluateRecipeConfig:
     """``recipes/evaluate.py``: a policy, the tasks, the episodes."""
 
     seed: int = 0
-    policy: str = "scripted"  # scripted | a run directory, its policy.pt or checkpoint.pt
+    policy: str = "scripted"  # scripted | a run directory, policy.pt, checkpoint.pt, or a committed policy's name
     tasks: EvalTasksConfig = dataclasses.field(default_factory=EvalTasksConfig)
     scene: SceneOverrides = dataclasses.field(default_factory=SceneOverrides)  # on top of the policy's own scene
     episodes_per_task: int = 10

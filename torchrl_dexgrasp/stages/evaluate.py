@@ -147,6 +147,7 @@ def evaluate(
     video_envs: int = 4,
     progress: bool = True,
     scene_config: SceneConfig | None = None,
+    nthread: int = 0,
 ) -> EvalResult:
     """Run ``episodes_per_task`` deterministic episodes of every task and count successes.
 
@@ -165,6 +166,7 @@ def evaluate(
         progress: tqdm bar over chunks.
         scene_config: physical constants of the scene (evaluate with the ones the policy was
             trained with); the defaults if None.
+        nthread: MuJoCo threads (0: all CPUs).
 
     Examples:
         >>> from torchrl.envs import StepCounter
@@ -182,7 +184,7 @@ def evaluate(
         raise ValueError("no tasks to evaluate")
     schedule = np.repeat(np.arange(len(tasks)), episodes_per_task)
     n = min(num_envs, len(schedule))
-    base = DexGraspEnv(tasks, num_envs=n, reward=reward, seed=seed, scene_config=scene_config,
+    base = DexGraspEnv(tasks, num_envs=n, reward=reward, seed=seed, scene_config=scene_config, nthread=nthread,
                        device=_policy_device(policy))  # fmt: skip
     env: EnvBase = TransformedEnv(base, (env_transform or state_observation)())
     success = np.zeros(len(tasks), np.int64)
