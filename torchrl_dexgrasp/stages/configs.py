@@ -84,40 +84,38 @@ class EvalConfig:
 
 
 @dataclasses.dataclass
-class PPORecipeConfig:
-    """``recipes/ppo.py``: every setting of the PPO stage."""
+class TrainRecipeConfig:
+    """What every training recipe has: tasks and env, logging, evaluation, device, resume."""
 
     seed: int = 0
-    preset_name: str = "table_b"
+    preset_name: str = "cpu"
     env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
-    collector: CollectorConfig = dataclasses.field(default_factory=CollectorConfig)
-    loss: PPOLossConfig = dataclasses.field(default_factory=PPOLossConfig)
-    optim: PPOOptimConfig = dataclasses.field(default_factory=PPOOptimConfig)
-    model: MLPConfig = dataclasses.field(default_factory=MLPConfig)
     logger: LoggerConfig = dataclasses.field(default_factory=LoggerConfig)
-    checkpoint: CheckpointConfig = dataclasses.field(default_factory=CheckpointConfig)
     eval: EvalConfig = dataclasses.field(default_factory=EvalConfig)
-    threads: int = 0  # torch threads (0: all CPUs); MuJoCo uses all CPUs either way
+    threads: int = 0  # torch threads (0: all CPUs); MuJoCo's are env.nthread
     device: str = "cpu"  # the learner's (networks, rollout, update): cpu | cuda | cuda:N; physics stays on CPU
     resume: bool = False  # continue the run in hydra.run.dir from its checkpoint.pt
 
 
 @dataclasses.dataclass
-class SACRecipeConfig:
+class PPORecipeConfig(TrainRecipeConfig):
+    """``recipes/ppo.py``: every setting of the PPO stage."""
+
+    collector: CollectorConfig = dataclasses.field(default_factory=CollectorConfig)
+    loss: PPOLossConfig = dataclasses.field(default_factory=PPOLossConfig)
+    optim: PPOOptimConfig = dataclasses.field(default_factory=PPOOptimConfig)
+    model: MLPConfig = dataclasses.field(default_factory=MLPConfig)
+    checkpoint: CheckpointConfig = dataclasses.field(default_factory=CheckpointConfig)
+
+
+@dataclasses.dataclass
+class SACRecipeConfig(TrainRecipeConfig):
     """``recipes/sac.py``: every setting of the SAC stage (torchrl's SACLoss on the same env and evaluation)."""
 
-    seed: int = 0
-    preset_name: str = "cpu"
-    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
     collector: CollectorConfig = dataclasses.field(default_factory=lambda: CollectorConfig(2_000_000, 1))
     sac: SACConfig = dataclasses.field(default_factory=SACConfig)
     model: SACModelConfig = dataclasses.field(default_factory=SACModelConfig)
-    logger: LoggerConfig = dataclasses.field(default_factory=LoggerConfig)
     checkpoint: CheckpointConfig = dataclasses.field(default_factory=lambda: CheckpointConfig(500))
-    eval: EvalConfig = dataclasses.field(default_factory=EvalConfig)
-    threads: int = 0
-    device: str = "cpu"
-    resume: bool = False
 
 
 @dataclasses.dataclass
