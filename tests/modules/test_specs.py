@@ -66,3 +66,20 @@ def test_clear_errors():
         PolicySpec.from_dict({"builder": "x"})
     with pytest.raises(FileNotFoundError, match="no policy at"):
         load_policy("/nonexistent-dir-for-test")
+
+
+@pytest.mark.parametrize("latent", [False, True])
+def test_shipped_observation_stacks_pass_check_env_specs(latent):
+    """The stacks the recipes train through (with the runner's episode statistics) keep their specs."""
+    from torchrl.envs import TransformedEnv
+    from torchrl.envs.utils import check_env_specs
+
+    from torchrl_dexgrasp.envs import DexGraspEnv
+    from torchrl_dexgrasp.modules.pointnet import PointNetEncoder
+    from torchrl_dexgrasp.modules.specs import build_observation, latent_state_observation, state_observation_stack
+    from torchrl_dexgrasp.runners.runner import with_episode_stats
+
+    stack = latent_state_observation(PointNetEncoder()) if latent else state_observation_stack()
+    env = with_episode_stats(TransformedEnv(DexGraspEnv(num_envs=2, seed=0, nthread=1), build_observation(stack)))
+    check_env_specs(env, seed=0)
+    assert env.observation_spec["observation"].shape == (2, 218 + 65 * latent)
