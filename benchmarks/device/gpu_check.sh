@@ -21,8 +21,9 @@ export DEXGRASP_COMMIT="$(cat .devsite/commit)"  # the copy sent here has no .gi
 command -v nvidia-smi >/dev/null && nvidia-smi -L
 python3 -c "import torch, torchrl, tensordict, mujoco; print('torch', torch.__version__, 'cuda', torch.cuda.is_available(),
     'torchrl', torchrl.__version__, 'tensordict', tensordict.__version__, 'mujoco', mujoco.__version__)" || exit 1
-# the learner-device tests (the CUDA one runs only where CUDA is), and the PPO stage's others
-timeout 240 python3 -m pytest -q -p no:cacheprovider tests/recipes/test_ppo.py 2>&1 | tee "$OUT/pytest.log"
+# the runner's tests (the CUDA learner one runs only where CUDA is) and the PPO algorithm's; not the
+# point-cloud one: it builds procedural objects, whose unions need manifold3d (not carried)
+timeout 240 python3 -m pytest -q -p no:cacheprovider tests/runners tests/algorithms/test_ppo.py -k "not point_cloud" 2>&1 | tee "$OUT/pytest.log"
 # the paper's sizes, learner on $LEARNER, side by side with env-only stepping on this machine
 rounds=2; [ "$LEARNER" = cpu ] && rounds=1
 timeout 300 python3 benchmarks/train_throughput.py --device "$LEARNER" --sizes "$SIZES" --rounds "$rounds" \
