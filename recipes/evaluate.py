@@ -79,7 +79,8 @@ def main(raw: DictConfig) -> None:
                       video=out / "rollout.gif" if cfg.video else None, video_envs=cfg.video_envs,
                       scene_config=scene)  # fmt: skip
     summary = result.summary()
-    record = {"recipe": "evaluate", **run_metadata(cfg.seed, preset), "summary": summary, "video": result.video,
+    video = Path(result.video).name if result.video else None  # beside result.json
+    record = {"recipe": "evaluate", **run_metadata(cfg.seed, preset), "summary": summary, "video": video,
               "per_task": result.per_task(), "scene": dataclasses.asdict(scene),
               "config": OmegaConf.to_container(raw, resolve=True)}  # fmt: skip
     (out / "result.json").write_text(json.dumps(record, indent=2))

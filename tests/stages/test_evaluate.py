@@ -97,3 +97,17 @@ def test_bad_arguments_are_rejected():
         evaluate(ScriptedGraspPolicy(), [builtin_task("box", 0.06)], episodes_per_task=0)
     with pytest.raises(ValueError, match="no tasks"):
         evaluate(ScriptedGraspPolicy(), [])
+
+
+def test_a_policy_without_its_scene_is_evaluated_in_the_default_one_with_a_warning(tmp_path, caplog):
+    from torchrl_dexgrasp.modules.specs import mlp_policy_spec, save_policy
+    from torchrl_dexgrasp.sim.scene import SceneConfig
+    from torchrl_dexgrasp.stages.evaluate import policy_scene
+
+    spec = mlp_policy_spec(218, 24, hidden=(8,))
+    save_policy(tmp_path / "with.pt", spec, spec.build(), meta={"scene": {"root_force": 277.8, "max_parts": 4}})
+    assert policy_scene(tmp_path / "with.pt") == SceneConfig(root_force=277.8)
+    save_policy(tmp_path / "without.pt", spec, spec.build())
+    with caplog.at_level(logging.WARNING):
+        assert policy_scene(tmp_path / "without.pt") == SceneConfig()
+    assert "records no scene" in caplog.text

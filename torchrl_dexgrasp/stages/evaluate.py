@@ -213,7 +213,11 @@ def policy_scene(path: str | Path) -> SceneConfig:
     its tasks) is left at its default; a policy saved without its scene gets the default scene."""
     from torchrl_dexgrasp.modules.specs import read_policy_record
 
-    scene = dict(read_policy_record(path).get("meta", {}).get("scene") or {})
+    meta = read_policy_record(path).get("meta", {})
+    if meta.get("scene") is None:
+        logger.warning("%s records no scene: evaluating in the default scene, which may not be the one it was "
+                       "trained in", path)  # fmt: skip
+    scene = dict(meta.get("scene") or {})
     scene.pop("max_parts", None)
     return SceneConfig.from_overrides(scene)
 

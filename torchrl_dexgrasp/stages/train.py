@@ -81,7 +81,8 @@ def run_training_recipe(cfg, raw: DictConfig, out: Path, prog: str, train: Calla
     evaluation = None
     if cfg.eval.episodes_per_task > 0:  # deterministic actions on the training tasks and the unseen splits
         res = run_eval(result.algorithm.policy, video=out / "rollout.gif" if cfg.eval.video else None)
-        evaluation = {**res.summary(), "video": res.video, "per_task": res.per_task()}
+        video = Path(res.video).name if res.video else None  # beside result.json; no absolute paths in results
+        evaluation = {**res.summary(), "video": video, "per_task": res.per_task()}
         print(json.dumps({k: {m: v[m] for m in ("tasks", "success", "success_held")} for k, v in evaluation.items()
                           if k not in ("video", "per_task")}, indent=2))  # fmt: skip
     record = {"recipe": prog, **meta, "final": result.metrics, "evals": result.evals, "eval": evaluation,
