@@ -1,6 +1,7 @@
 """The recipes' configs, composed from the dataclasses of the parts they configure.
 
-Each recipe's schema is registered with hydra's ConfigStore (``ppo_schema``, ``evaluate_schema``);
+Each recipe's schema is registered with hydra's ConfigStore (``ppo_schema``, ``sac_schema``,
+``evaluate_schema``, ``autoencoder_schema``);
 its YAML file only picks a ``preset`` and sets the run directory. Every field of every part is a
 command-line setting (``loss.epochs=3``, ``optim.kl=approx``, ``env.scene.root_force=300``), typed
 and validated by the part's own dataclass.
@@ -46,7 +47,7 @@ class EnvConfig:
     benchmark_preset: str = "small"  # objects=procedural
     split: str = "train"
     num_tasks: int = 30  # first tasks of the split (objects=procedural)
-    num_categories: int | None = None  # noqa: UP007  num_tasks // num_categories of each first category
+    num_categories: int | None = None  # num_tasks // num_categories of each first category
     reward: str = "reference"  # reference | paper (the learning results use reference; docs/results.md)
     num_envs: int = 256
     nthread: int = 0  # MuJoCo threads (0: all CPUs); 1 (and threads=1): two runs side by side, no oversubscription
@@ -149,8 +150,8 @@ class EvalTasksConfig:
     scale: float = 0.10
     benchmark_preset: str = "small"
     splits: list = dataclasses.field(default_factory=lambda: ["train", "unseen_object", "unseen_category"])
-    max_tasks: int | None = 30  # noqa: UP007  first tasks of each split (null: all)
-    num_categories: int | None = None  # noqa: UP007  train split: max_tasks // num_categories of each first category
+    max_tasks: int | None = 30  # first tasks of each split (null: all)
+    num_categories: int | None = None  # train split: max_tasks // num_categories of each first category
 
 
 @dataclasses.dataclass
