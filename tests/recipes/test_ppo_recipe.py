@@ -204,3 +204,22 @@ def test_ppo_recipe_with_the_latent_in_the_state(tmp_path):
     result = json.loads((run / "result.json").read_text())
     again = json.loads((tmp_path / "eval" / "result.json").read_text())
     assert again["summary"]["train"]["success"] == result["eval"]["train"]["success"]
+
+
+def test_committed_policies_load_safely_with_their_scene():
+    """Every shipped policy rebuilds from its file alone, in the scene it was trained in."""
+    files = sorted((ROOT / "benchmarks" / "results" / "policies").glob("*.pt"))
+    assert files
+    for path in files:
+        raw = torch.load(path, weights_only=True)
+        assert raw["meta"]["scene"] is not None and raw["meta"]["frames"] > 0, path.name
+        policy = load_policy(path)
+        assert policy_scene(path).root_force == raw["meta"]["scene"]["root_force"]
+        from torchrl.envs import TransformedEnv
+
+        from torchrl_dexgrasp.envs import DexGraspEnv
+
+        env = TransformedEnv(DexGraspEnv(num_envs=1, seed=0, nthread=1), policy.make_transform())
+        td = env.reset()
+        assert td["observation"].shape[-1] == policy.spec.kwargs["obs_dim"]
+        assert policy.actor(td)["action"].shape == (1, 24)
