@@ -43,7 +43,7 @@ def main() -> None:
     args = parser.parse_args()
     policy = load_policy(args.run)  # any saved policy, rebuilt from its spec
     actor = policy.actor
-    scene = policy_scene(args.run)  # the physics the policy was trained in
+    scene = policy_scene(policy)  # the physics the policy was trained in (its record, not read again)
     base = DexGraspEnv([builtin_task(args.category, args.scale)], num_envs=args.episodes, reward="reference",
                        seed=args.seed, scene_config=scene)  # fmt: skip
     env = TransformedEnv(base, policy.make_transform())

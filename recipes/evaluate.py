@@ -70,7 +70,7 @@ def main(raw: DictConfig) -> None:
             path = resolve_policy(cfg.policy)
             loaded = load_policy(path)
             policy, transform, preset = loaded.actor, loaded.make_transform, str(cfg.policy)
-            trained = policy_scene(path)
+            trained = policy_scene(loaded)  # from the record just read
         scene = configs.scene_from(cfg.scene, trained)
     except (TypeError, ValueError, FileNotFoundError) as err:
         raise SystemExit(f"evaluate: {err}") from None

@@ -207,16 +207,17 @@ def evaluate(
                       [float(t.scale) for t in tasks])  # fmt: skip
 
 
-def policy_scene(path: str | Path) -> SceneConfig:
-    """The scene constants the policy saved at ``path`` (a ``policy.pt``, run directory or checkpoint)
-    was trained in: evaluate it in the same physics. ``max_parts`` (a capacity that the env sizes to
-    its tasks) is left at its default; a policy saved without its scene gets the default scene."""
-    from torchrl_dexgrasp.modules.specs import read_policy_record
+def policy_scene(source) -> SceneConfig:
+    """The scene constants a policy was trained in: evaluate it in the same physics. ``source`` is a
+    :class:`~torchrl_dexgrasp.modules.specs.LoadedPolicy` (its file is not read again) or the path of
+    a ``policy.pt``, run directory or checkpoint. ``max_parts`` (a capacity that the env sizes to its
+    tasks) is left at its default; a policy saved without its scene gets the default scene."""
+    from torchrl_dexgrasp.modules.specs import LoadedPolicy, read_policy_record
 
-    meta = read_policy_record(path).get("meta", {})
+    meta = source.meta if isinstance(source, LoadedPolicy) else read_policy_record(source).get("meta", {})
     if meta.get("scene") is None:
         logger.warning("%s records no scene: evaluating in the default scene, which may not be the one it was "
-                       "trained in", path)  # fmt: skip
+                       "trained in", source)  # fmt: skip
     scene = dict(meta.get("scene") or {})
     scene.pop("max_parts", None)
     return SceneConfig.from_overrides(scene)
