@@ -73,6 +73,36 @@ def scene_for_tasks(tasks: Sequence[Task], config: SceneConfig | None = None) ->
     return GraspScene([ObjectAsset(t.name, t.parts) for t in tasks], config)
 
 
+#: Task sampler classes whose state a checkpoint stores (:func:`register_task_sampler`).
+TASK_SAMPLERS: dict[str, type] = {}
+
+
+def register_task_sampler(cls: type) -> type:
+    """Class decorator: let checkpoints store and rebuild samplers of ``cls``. Its instances'
+    attributes (``vars``) must be numpy arrays and plain types; it is rebuilt without ``__init__``."""
+    TASK_SAMPLERS[cls.__name__] = cls
+    return cls
+
+
+def task_sampler_state(sampler) -> dict | None:
+    """A sampler as plain data (None, with a warning, for a class that is not registered)."""
+    if TASK_SAMPLERS.get(type(sampler).__name__) is not type(sampler):
+        logger.warning("task sampler %s is not registered (register_task_sampler): a resumed run restarts it "
+                       "with the sampler the env is built with", type(sampler).__name__)  # fmt: skip
+        return None
+    return {"class": type(sampler).__name__, "attrs": dict(vars(sampler))}
+
+
+def task_sampler_from_state(state: dict):
+    """Rebuild :func:`task_sampler_state`'s output."""
+    if state["class"] not in TASK_SAMPLERS:
+        raise ValueError(f"unknown task sampler {state['class']!r}; registered: {sorted(TASK_SAMPLERS)}")
+    sampler = object.__new__(TASK_SAMPLERS[state["class"]])
+    vars(sampler).update(state["attrs"])
+    return sampler
+
+
+@register_task_sampler
 class UniformTaskSampler:
     """Each reset draws a task uniformly from ``task_ids``, with the env's own generator."""
 
@@ -85,6 +115,7 @@ class UniformTaskSampler:
         return np.array([self.task_ids[generators[i].integers(len(self.task_ids))] for i in env_ids], np.int64)
 
 
+@register_task_sampler
 class FixedTaskSampler:
     """Env ``i`` always runs ``task_ids[i % len(task_ids)]`` (contiguous blocks if ``blocks``)."""
 
@@ -99,6 +130,7 @@ class FixedTaskSampler:
         return self.assignment[env_ids]
 
 
+@register_task_sampler
 class PoseTaskSampler:
     """Tasks at the paper's level: ``(task, resting pose, yaw)`` triples, drawn uniformly per reset
     (``mode="uniform"``) or pinned to envs (``"fixed"``: env ``i`` runs triple ``i % M``).
@@ -278,7 +310,8 @@ class DexGraspEnv(EnvBase):
     # ------------------------------------------------------------------ checkpointing
     def get_env_state(self) -> dict:
         """Everything that determines this env's future: simulation states, objects, step
-        counters, episode flags, task sampler and the per-env generators (a picklable dict).
+        counters, episode flags, task sampler and the per-env generators (numpy arrays and plain
+        types: a safe checkpoint stores it).
 
         With :meth:`set_env_state` on an env built with the same tasks and ``num_envs``, and
         the same actions, the restored env steps bit-identically (``tests/envs``). The last
@@ -291,7 +324,7 @@ class DexGraspEnv(EnvBase):
             "success": self.success.copy(), "initial_object_quat": self.initial_object_quat.copy(),
             "initial_pose": self.initial_pose.copy(),
             "num_unstable": self.num_unstable, "num_bad_actions": self.num_bad_actions,
-            "task_sampler": self.task_sampler, "generators": [g.bit_generator.state for g in self._generators],
+            "task_sampler": task_sampler_state(self.task_sampler), "generators": [g.bit_generator.state for g in self._generators],
             "num_envs": self.num_envs, "num_tasks": len(self.tasks),
         }  # fmt: skip
 
@@ -305,7 +338,11 @@ class DexGraspEnv(EnvBase):
             if name in state:  # states saved before initial_pose existed lack it
                 getattr(self, name)[...] = state[name]
         self.num_unstable, self.num_bad_actions = state["num_unstable"], state["num_bad_actions"]
-        self.task_sampler = state["task_sampler"]
+        sampler = state["task_sampler"]
+        if isinstance(sampler, dict):
+            self.task_sampler = task_sampler_from_state(sampler)
+        elif sampler is not None:  # a checkpoint from before the safe format pickled the sampler itself
+            self.task_sampler = sampler
         for gen, gstate in zip(self._generators, state["generators"]):
             gen.bit_generator.state = gstate
 

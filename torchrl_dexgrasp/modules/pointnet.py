@@ -10,7 +10,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from torchrl_dexgrasp.utils.checkpoint import atomic_save
+from torchrl_dexgrasp.utils.checkpoint import CheckpointError, atomic_save, safe_load
 
 #: With ``normalize="fixed"`` clouds are divided by this, so that every object of the reference
 #: scales (bounding radius <= 0.15 m) fits the unit sphere while its size shows in the latent.
@@ -129,7 +129,9 @@ def save_encoder(encoder: PointNetEncoder, path: str | Path, **extra) -> None:
 
 def load_encoder(path: str | Path, frozen: bool = True) -> PointNetEncoder:
     """Rebuild an encoder saved by :func:`save_encoder` (or a full autoencoder checkpoint)."""
-    data = torch.load(path, map_location="cpu", weights_only=False)
+    data = safe_load(path)  # weights only: a shared encoder file cannot run code
+    if not isinstance(data, dict) or "config" not in data:
+        raise CheckpointError(f"{path} holds no encoder (no config in it)")
     cfg = data["config"]
     config = AutoencoderConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()})
     encoder = PointNetEncoder(config)

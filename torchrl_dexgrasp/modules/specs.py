@@ -20,7 +20,7 @@ import torch
 from torch import nn
 from torchrl.envs.transforms import Compose, Transform
 
-from torchrl_dexgrasp.utils.checkpoint import atomic_save
+from torchrl_dexgrasp.utils.checkpoint import atomic_save, safe_load
 
 #: builder name -> function(**kwargs) -> {"actor": ..., other modules ...}
 POLICY_BUILDERS: dict[str, Callable[..., dict[str, nn.Module]]] = {}
@@ -147,18 +147,15 @@ def save_policy(path: str | Path, spec: PolicySpec, modules: dict[str, nn.Module
     atomic_save(policy_record(spec, modules, meta), path)
 
 
-def _read(path: Path) -> dict:
+def _read(path: Path, allow_pickle: bool = False) -> dict:
     if path.is_dir():
         for name in (POLICY_FILE, CHECKPOINT_FILE):
             if (path / name).exists():
-                return _read(path / name)
+                return _read(path / name, allow_pickle)
         raise FileNotFoundError(f"no {POLICY_FILE} or {CHECKPOINT_FILE} in {path}")
     if not path.exists():
         raise FileNotFoundError(f"no policy at {path}")
-    try:  # a policy file holds tensors and plain containers only
-        record = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception:  # a training checkpoint also holds generator states and samplers: trusted files only
-        record = torch.load(path, map_location="cpu", weights_only=False)
+    record = safe_load(path, allow_pickle=allow_pickle)  # tensors and plain types only, unless allowed
     if not isinstance(record, dict):
         raise ValueError(f"{path} is not a policy or checkpoint file")
     if "policy" in record:  # a runner checkpoint carries the policy record (and the scene, in older ones)
@@ -179,18 +176,19 @@ def _legacy_record(ckpt: dict) -> dict:
             "meta": {"frames": ckpt.get("frames"), "scene": ckpt.get("scene")}}
 
 
-def read_policy_record(path: str | Path) -> dict:
-    """The policy record (spec, weights, meta) at ``path``: a ``policy.pt``, a run directory or a checkpoint."""
-    return _read(Path(path))
+def read_policy_record(path: str | Path, allow_pickle: bool = False) -> dict:
+    """The policy record (spec, weights, meta) at ``path``: a ``policy.pt``, a run directory or a
+    checkpoint (``allow_pickle``: also an old-format checkpoint holding pickled objects; only yours)."""
+    return _read(Path(path), allow_pickle)
 
 
-def export_policy(src: str | Path, dest: str | Path) -> None:
+def export_policy(src: str | Path, dest: str | Path, allow_pickle: bool = False) -> None:
     """Write the policy of ``src`` (a run directory or checkpoint) alone to ``dest``: spec, weights
     (observation statistics included) and meta (frames, config, scene), loadable with
     ``weights_only=True`` and a few MB at most: what ships beside a result file."""
-    record = read_policy_record(src)
+    record = read_policy_record(src, allow_pickle)
     atomic_save({"format": "torchrl_dexgrasp.policy/1", **record}, dest)
-    torch.load(dest, map_location="cpu", weights_only=True)  # refuse to ship a file that is not safe to load
+    safe_load(dest)  # refuse to ship a file that is not safe to load
 
 
 def load_policy(path: str | Path) -> LoadedPolicy:

@@ -24,7 +24,7 @@ from torchrl_dexgrasp.algorithms.base import Algorithm
 from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, POLICY_FILE, policy_record
 from torchrl_dexgrasp.runners import _torchrl
 from torchrl_dexgrasp.runners.envstate import base_env, get_env_state, restore_env_state, transforms_of
-from torchrl_dexgrasp.utils.checkpoint import atomic_save
+from torchrl_dexgrasp.utils.checkpoint import CheckpointError, atomic_save, remove_stale_temps, safe_load
 
 logger = logging.getLogger(__name__)
 
@@ -47,6 +47,7 @@ class CheckpointConfig:
     """When to write ``checkpoint.pt`` and ``policy.pt`` (recipe group ``checkpoint``); always at the end."""
 
     every: int = 50  # batches (updates)
+    allow_pickle: bool = False  # resume from a checkpoint written before the safe format (only one you wrote)
 
     def __post_init__(self):
         if int(self.every) != self.every or self.every < 1:
@@ -125,14 +126,20 @@ def _scene_dict(env: EnvBase) -> dict | None:
     return dataclasses.asdict(configs[0])
 
 
-def read_checkpoint(path: str | Path) -> dict:
-    """The contents of a runner checkpoint (a run directory or its ``checkpoint.pt``), on CPU."""
+def read_checkpoint(path: str | Path, allow_pickle: bool = False) -> dict:
+    """The contents of a runner checkpoint (a run directory or its ``checkpoint.pt``), on CPU.
+
+    Read with ``weights_only=True`` (:func:`~torchrl_dexgrasp.utils.checkpoint.safe_load`): a
+    corrupt file, or one holding pickled objects (``allow_pickle`` reads those: only files you
+    wrote), raises a :class:`~torchrl_dexgrasp.utils.checkpoint.CheckpointError` naming it.
+    """
     path = Path(path)
     if path.is_dir():
         path = path / CHECKPOINT_FILE
-    if not path.exists():
-        raise FileNotFoundError(f"no checkpoint at {path}")
-    return torch.load(path, map_location="cpu", weights_only=False)  # a GPU run's checkpoint loads anywhere
+    ckpt = safe_load(path, allow_pickle=allow_pickle)  # on CPU: a GPU run's checkpoint loads anywhere
+    if not isinstance(ckpt, dict) or "algorithm" not in ckpt or "policy" not in ckpt:
+        raise CheckpointError(f"{path} is not a runner checkpoint (no algorithm or policy state in it)")
+    return ckpt
 
 
 class Runner:
@@ -230,7 +237,9 @@ class Runner:
         if resume:
             if not ckpt_path.exists():
                 raise FileNotFoundError(f"resume: no checkpoint at {ckpt_path}")
-            ckpt = read_checkpoint(ckpt_path)
+            for tmp in remove_stale_temps(ckpt_path):
+                logger.info("removed %s, left by a save that was killed", tmp.name)
+            ckpt = read_checkpoint(ckpt_path, allow_pickle=self.checkpoint_cfg.allow_pickle)
             self._check_config(ckpt)
         torch.manual_seed(self.seed)
         env = self.env_factory()

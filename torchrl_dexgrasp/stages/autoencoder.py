@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from torchrl_dexgrasp.modules.pointnet import AutoencoderConfig, PointCloudAutoencoder, chamfer_distance, save_encoder
 from torchrl_dexgrasp.objects.tasks import TaskSet
-from torchrl_dexgrasp.utils.checkpoint import atomic_save
+from torchrl_dexgrasp.utils.checkpoint import atomic_save, safe_load
 
 logger = logging.getLogger(__name__)
 
@@ -202,7 +202,7 @@ def train_autoencoder(train: TaskSet, evals: dict[str, TaskSet], cfg: Autoencode
     step, history = 0, []
     ckpt = out_dir / "checkpoint.pt"
     if cfg.checkpoint.resume and ckpt.is_file():
-        state = torch.load(ckpt, map_location="cpu", weights_only=False)
+        state = safe_load(ckpt)
         model.load_state_dict(state["model"])
         optim.load_state_dict(state["optim"])
         sched.load_state_dict(state["sched"])

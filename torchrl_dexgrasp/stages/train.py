@@ -19,6 +19,7 @@ from torchrl_dexgrasp.modules.specs import build_observation, latent_state_obser
 from torchrl_dexgrasp.runners import RunResult, learner_device
 from torchrl_dexgrasp.stages import configs
 from torchrl_dexgrasp.stages.evaluate import EvalResult, evaluate, training_eval_sets
+from torchrl_dexgrasp.utils.checkpoint import CheckpointError
 from torchrl_dexgrasp.utils.logging import make_logger, run_metadata
 
 logger = logging.getLogger(__name__)
@@ -30,7 +31,7 @@ def observation_stack(env_cfg: configs.EnvConfig, obs_key: str, prog: str) -> li
         return state_observation_stack(obs_key)
     try:
         encoder = load_encoder(env_cfg.latent)
-    except (OSError, KeyError, RuntimeError) as err:
+    except (OSError, KeyError, RuntimeError, ValueError) as err:
         raise SystemExit(f"{prog}: env.latent: cannot load an encoder from {env_cfg.latent!r} ({err})") from None
     return latent_state_observation(encoder, append_scale=env_cfg.latent_size, out_key=obs_key)
 
@@ -76,8 +77,12 @@ def run_training_recipe(cfg, raw: DictConfig, out: Path, prog: str, train: Calla
     meta = run_metadata(cfg.seed, cfg.preset_name)  # at the start: the code that trains
     config = OmegaConf.to_container(raw, resolve=True)
     log = make_logger(cfg.logger.backend, out, cfg.logger.exp_name, cfg.logger.project, config)
-    result = train(make_env, observation=observation, log=log, log_every=cfg.logger.every, config=config,
-                   evaluator=periodic if cfg.eval.every else None, eval_every=cfg.eval.every)  # fmt: skip
+    try:
+        result = train(make_env, observation=observation, log=log, log_every=cfg.logger.every, config=config,
+                       evaluator=periodic if cfg.eval.every else None, eval_every=cfg.eval.every)  # fmt: skip
+    except CheckpointError as err:  # resume=true on a corrupt or unsafe file
+        hint = " (checkpoint.allow_pickle=true reads it)" if "pickled" in str(err) else ""
+        raise SystemExit(f"{prog}: {err}{hint}") from None
     evaluation = None
     if cfg.eval.episodes_per_task > 0:  # deterministic actions on the training tasks and the unseen splits
         res = run_eval(result.algorithm.policy, video=out / "rollout.gif" if cfg.eval.video else None)
