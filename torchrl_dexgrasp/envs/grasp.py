@@ -324,7 +324,8 @@ class DexGraspEnv(EnvBase):
             "success": self.success.copy(), "initial_object_quat": self.initial_object_quat.copy(),
             "initial_pose": self.initial_pose.copy(),
             "num_unstable": self.num_unstable, "num_bad_actions": self.num_bad_actions,
-            "task_sampler": task_sampler_state(self.task_sampler), "generators": [g.bit_generator.state for g in self._generators],
+            "task_sampler": task_sampler_state(self.task_sampler),
+            "generators": [g.bit_generator.state for g in self._generators],
             "num_envs": self.num_envs, "num_tasks": len(self.tasks),
         }  # fmt: skip
 

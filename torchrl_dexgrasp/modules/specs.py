@@ -16,7 +16,6 @@ import dataclasses
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-import torch
 from torch import nn
 from torchrl.envs.transforms import Compose, Transform
 
