@@ -1,4 +1,3 @@
-import logging
 
 import numpy as np
 import pytest
@@ -9,16 +8,14 @@ from torchrl.envs import StepCounter, TransformedEnv
 from torchrl_dexgrasp.envs import DexGraspEnv
 from torchrl_dexgrasp.modules import ScriptedGraspPolicy
 from torchrl_dexgrasp.objects.generate import CATEGORIES, generate
-from torchrl_dexgrasp.objects.meshes import BadMeshError, check_mesh, convex_parts, make_record, union
+from torchrl_dexgrasp.objects.loaders import load_unidexgrasp, parse_unidexgrasp_split
+from torchrl_dexgrasp.objects.meshes import BadMeshError, check_mesh, make_record, union
 from torchrl_dexgrasp.objects.tasks import (
     HELD_OUT,
     PRESETS,
     SCALES,
     TaskSet,
     _plan,
-    load_mesh_folder,
-    load_unidexgrasp,
-    parse_unidexgrasp_split,
     procedural_benchmark,
 )
 from torchrl_dexgrasp.stages.evaluate import split_tasks
@@ -110,53 +107,6 @@ def test_benchmark_is_deterministic_and_cached(tmp_path):
 def _write(mesh: trimesh.Trimesh, path):
     path.parent.mkdir(parents=True, exist_ok=True)
     mesh.export(path)
-
-
-def test_folder_loader_skips_bad_files(tmp_path, caplog):
-    root = tmp_path / "meshes"
-    _write(trimesh.creation.box((0.1, 0.08, 0.05)), root / "box" / "good.stl")
-    ell = trimesh.boolean.union([trimesh.creation.box((0.3, 0.1, 0.1)), trimesh.creation.box((0.1, 0.3, 0.1))
-                                 .apply_translation((0.1, 0.1, 0))], engine="manifold")  # fmt: skip
-    _write(ell, root / "ell" / "nonconvex.obj")
-    (root / "junk").mkdir()
-    (root / "junk" / "garbage.obj").write_text("this is not a mesh\n")
-    (root / "junk" / "empty.ply").write_bytes(b"")
-    open_box = trimesh.creation.box((1, 1, 1))
-    open_box.update_faces(np.arange(len(open_box.faces)) > 1)  # drop two faces: a hole
-    _write(open_box, root / "junk" / "open.stl")
-    _write(trimesh.creation.box((1e7, 1e7, 1e7)), root / "junk" / "huge.stl")
-    with caplog.at_level(logging.WARNING):
-        ts = load_mesh_folder(root, scales=(0.06, 0.08))
-    assert sorted(o.name for o in ts.objects) == ["box/good", "ell/nonconvex"]
-    assert len(ts) == 4
-    skipped = dict(ts.meta["skipped"])
-    assert set(map(lambda p: p.split("/")[-1], skipped)) == {"garbage.obj", "empty.ply", "open.stl", "huge.stl"}
-    reasons = " ".join(skipped.values())
-    assert "not watertight" in reasons and "absurd size" in reasons
-    assert "open.stl" in caplog.text and "not watertight" in caplog.text
-    nonconvex = next(o for o in ts.objects if o.name == "ell/nonconvex")
-    assert len(nonconvex.parts) >= 2  # decomposed by CoACD
-    assert len(list((tmp_path / "cache" / "coacd").glob("*.npz"))) == 1
-    parts_again = convex_parts(trimesh.Trimesh(*_unit(ell)))  # from the CoACD cache
-    assert len(parts_again) == len(nonconvex.parts)
-
-
-def _unit(mesh):
-    from torchrl_dexgrasp.objects.meshes import normalise
-
-    m = normalise(mesh)
-    return m.vertices, m.faces
-
-
-def test_folder_loader_errors(tmp_path):
-    with pytest.raises(FileNotFoundError):
-        load_mesh_folder(tmp_path / "missing")
-    (tmp_path / "cat").mkdir()
-    with pytest.raises(FileNotFoundError, match="no mesh files"):
-        load_mesh_folder(tmp_path)
-    (tmp_path / "cat" / "bad.obj").write_text("v 0 0 0\n")
-    with pytest.raises(ValueError, match="all 1 files were skipped"):
-        load_mesh_folder(tmp_path)
 
 
 def test_check_mesh_reasons():

@@ -69,6 +69,15 @@ def update_autocast(precision: str, device_type: str = "cpu") -> torch.autocast:
     return torch.autocast(device_type, dtype=torch.bfloat16, enabled=precision == "bf16")
 
 
+def check_minibatches(frames: int, minibatches: int) -> None:
+    """Refuse a batch of ``frames`` that does not split into ``minibatches`` equal minibatches."""
+    if frames % minibatches or frames < minibatches:
+        divisors = [d for d in range(1, min(frames, 64) + 1) if frames % d == 0]
+        raise ValueError(f"a batch of {frames} frames does not split into loss.minibatches={minibatches} equal "
+                         f"minibatches; use a divisor of {frames} ({', '.join(map(str, divisors[-6:]))}, ...) or "
+                         f"change num_envs x rollout_steps")  # fmt: skip
+
+
 def minibatch_step(loss_fn: ClipPPOLoss, optim: torch.optim.Optimizer, batch: TensorDictBase, max_grad_norm: float,
                    autocast) -> TensorDictBase:  # fmt: skip
     """One PPO minibatch step: loss (under ``autocast``), backward, grad-norm clip, optimiser step.
@@ -134,15 +143,13 @@ class PPO(Algorithm):
         with torch.no_grad():  # data is [*batch, T] with its time dim named, as GAE expects
             self.gae(data)
         flat = data.reshape(-1)
-        if len(flat) < lc.minibatches:
-            raise ValueError(f"{len(flat)} frames per update cannot make {lc.minibatches} minibatches")
+        check_minibatches(len(flat), lc.minibatches)
         adv = flat["advantage"]
         flat["advantage"] = (adv - adv.mean()) / adv.std().clamp_min(1e-8)  # over the whole batch, as the reference
         minibatch = len(flat) // lc.minibatches
         kls, lrs = [], []
         for _ in range(lc.epochs):
-            # CPU draws, the same on any device; a remainder of len(flat) % minibatches frames is
-            # one more, smaller minibatch (see docs/ppo.md)
+            # CPU draws, the same on any device
             for idx in torch.randperm(len(flat)).to(self.device).split(minibatch):
                 loss = minibatch_step(self.loss_fn, self.optim, flat[idx], oc.max_grad_norm, self.autocast)
                 kl = self.gaussian_kl(flat[idx]) if oc.kl == "analytic" else loss["kl_approx"].detach()

@@ -73,6 +73,19 @@ def scene_for_tasks(tasks: Sequence[Task], config: SceneConfig | None = None) ->
     return GraspScene([ObjectAsset(t.name, t.parts) for t in tasks], config)
 
 
+def task_id_array(task_ids, num_tasks: int) -> np.ndarray:
+    """``task_ids`` as a non-empty int64 array of indices into ``num_tasks`` tasks; a clear error otherwise."""
+    arr = np.asarray(task_ids.cpu() if isinstance(task_ids, torch.Tensor) else task_ids).reshape(-1)
+    if arr.size == 0:
+        raise ValueError("task ids: the list is empty")
+    if arr.dtype == bool or not np.issubdtype(arr.dtype, np.integer):
+        raise TypeError(f"task ids must be integers, got {arr[:5].tolist()} ({arr.dtype})")
+    if arr.min() < 0 or arr.max() >= num_tasks:
+        bad = arr[(arr < 0) | (arr >= num_tasks)]
+        raise ValueError(f"task ids must lie in [0, {num_tasks}), got {bad[:5].tolist()}")
+    return arr.astype(np.int64)
+
+
 #: Task sampler classes whose state a checkpoint stores (:func:`register_task_sampler`).
 TASK_SAMPLERS: dict[str, type] = {}
 
@@ -216,10 +229,13 @@ class DexGraspEnv(EnvBase):
         device: torch.device | str = "cpu",
         seed: int | None = None,
     ):
-        if num_envs < 1:
-            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        if episode_length < 1:
-            raise ValueError(f"episode_length must be >= 1, got {episode_length}")
+        for name, value in (("num_envs", num_envs), ("episode_length", episode_length), ("nthread", nthread)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise TypeError(f"{name} must be an integer, got {value!r} ({type(value).__name__})")
+        if num_envs < 1 or episode_length < 1 or nthread < 0:
+            raise ValueError(f"num_envs and episode_length must be >= 1 and nthread >= 0, got num_envs={num_envs}, "
+                             f"episode_length={episode_length}, nthread={nthread}")  # fmt: skip
+        num_envs, episode_length, nthread = int(num_envs), int(episode_length), int(nthread)
         if nan_action not in ("raise", "zero"):
             raise ValueError(f"nan_action must be 'raise' or 'zero', got {nan_action!r}")
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
@@ -292,9 +308,7 @@ class DexGraspEnv(EnvBase):
                 env ``i`` to ``task_ids[i % len(task_ids)]``; ``"blocks"`` to contiguous
                 blocks of envs per task, as the reference code assigns objects.
         """
-        task_ids = np.asarray(task_ids, np.int64).reshape(-1)
-        if task_ids.size and (task_ids.min() < 0 or task_ids.max() >= len(self.tasks)):
-            raise ValueError(f"task ids must lie in [0, {len(self.tasks)})")
+        task_ids = task_id_array(task_ids, len(self.tasks))
         if mode == "uniform":
             self.task_sampler = UniformTaskSampler(task_ids)
         elif mode in ("fixed", "blocks"):
@@ -403,7 +417,16 @@ class DexGraspEnv(EnvBase):
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get("action").detach().to("cpu", torch.float64).numpy()
+        action = tensordict.get("action", None)
+        if action is None:
+            keys = sorted(map(str, tensordict.keys()))
+            raise KeyError(f"DexGraspEnv.step: no 'action' in the tensordict (it has {keys})")
+        if tuple(action.shape) != (self.num_envs, ACTION_DIM):
+            raise ValueError(f"DexGraspEnv.step: action of shape {list(action.shape)}; expected "
+                             f"[{self.num_envs}, {ACTION_DIM}] (num_envs, root force 3 + torque 3 + fingers 18)")
+        if action.is_complex() or action.dtype == torch.bool:
+            raise TypeError(f"DexGraspEnv.step: action of dtype {action.dtype}; expected a real (float) tensor")
+        action = action.detach().to("cpu", torch.float64).numpy()
         bad = ~np.isfinite(action).all(axis=1)
         if bad.any():
             if self.nan_action == "raise":

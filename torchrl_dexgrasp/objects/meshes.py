@@ -177,12 +177,16 @@ def is_nearly_convex(mesh: trimesh.Trimesh, tol: float = 0.02) -> bool:
 
 
 def convex_parts(mesh: trimesh.Trimesh, threshold: float = 0.08, max_parts: int = 16,
-                 cache: Path | None = None) -> list[trimesh.Trimesh]:  # fmt: skip
+                 cache: Path | None = None, preprocess: str = "auto") -> list[trimesh.Trimesh]:  # fmt: skip
     """Convex collision parts of ``mesh``: its hull if nearly convex, else a CoACD decomposition.
 
     CoACD results are cached on disk by a hash of the mesh and the parameters (threshold 0.08
     as the reference's decomposition log; at most ``max_parts`` parts, merged by CoACD).
+    ``preprocess`` is CoACD's manifold preprocessing: ``"auto"`` (where the mesh is not a
+    manifold), ``"on"`` (always: an open mesh becomes a closed volume), ``"off"``.
     """
+    if preprocess not in ("auto", "on", "off"):
+        raise ValueError(f"preprocess must be 'auto', 'on' or 'off', got {preprocess!r}")
     if is_nearly_convex(mesh):
         return [mesh.convex_hull]
     import coacd
@@ -190,14 +194,15 @@ def convex_parts(mesh: trimesh.Trimesh, threshold: float = 0.08, max_parts: int 
     key = hashlib.sha256()
     key.update(np.ascontiguousarray(mesh.vertices, np.float64).tobytes())
     key.update(np.ascontiguousarray(mesh.faces, np.int64).tobytes())
-    key.update(f"coacd-{coacd.__version__ if hasattr(coacd, '__version__') else ''}-{threshold}-{max_parts}".encode())
+    version = getattr(coacd, "__version__", "")
+    key.update(f"coacd-{version}-{threshold}-{max_parts}{'' if preprocess == 'auto' else '-' + preprocess}".encode())
     path = (cache or cache_dir() / "coacd") / f"{key.hexdigest()[:24]}.npz"
     if path.is_file():
         with np.load(path) as data:
             return [trimesh.Trimesh(v, f, process=False) for v, f in unpack_parts(dict(data))]
     coacd.set_log_level("error")
     result = coacd.run_coacd(coacd.Mesh(mesh.vertices, mesh.faces), threshold=threshold, max_convex_hull=max_parts,
-                             seed=0)  # fmt: skip
+                             preprocess_mode=preprocess, seed=0)  # fmt: skip
     parts = [trimesh.convex.convex_hull(v) for v, _ in result]
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")

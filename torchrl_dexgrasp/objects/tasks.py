@@ -1,5 +1,5 @@
 """Tasks (object, scale, resting poses), task sets with splits, the procedural benchmark and
-loaders for real meshes.
+loaders for real meshes (:mod:`~torchrl_dexgrasp.objects.loaders`).
 
 A :class:`TaskSet` holds objects at unit scale and a table of tasks ``(object, scale, split)``.
 The embedded default is :func:`procedural_benchmark`: 28 generated categories, 6 of them held
@@ -16,7 +16,6 @@ import json
 import logging
 import multiprocessing
 import os
-import re
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -28,14 +27,9 @@ from tqdm import tqdm
 
 from torchrl_dexgrasp.objects.generate import CATEGORIES, GENERATOR_VERSION, generate
 from torchrl_dexgrasp.objects.meshes import (
-    BadMeshError,
     ObjectRecord,
     cache_dir,
-    check_mesh,
-    convex_parts,
     make_record,
-    normalise,
-    normalise_parts,
     pack_parts,
     unpack_parts,
 )
@@ -91,6 +85,27 @@ class Task:
     object_id: str | None = None
     split: str | None = None
     point_cloud: np.ndarray | None = None
+
+    def __post_init__(self):
+        where = f"task {self.name!r}"
+        if not (isinstance(self.scale, (int, float, np.floating)) and np.isfinite(self.scale) and self.scale > 0):
+            raise ValueError(f"{where}: scale must be a positive number, got {self.scale!r}")
+        if not self.parts:
+            raise ValueError(f"{where}: no convex parts")
+        quats = np.asarray(self.rest_quats, np.float64)
+        if quats.ndim != 2 or quats.shape[1] != 4 or not len(quats) or not np.isfinite(quats).all():
+            raise ValueError(f"{where}: rest_quats must be a finite [P, 4] array (w, x, y, z), got shape "
+                             f"{list(quats.shape)}")  # fmt: skip
+        if not np.allclose(np.linalg.norm(quats, axis=1), 1.0, atol=1e-3):
+            raise ValueError(f"{where}: rest_quats must be unit quaternions")
+        if self.rest_probs is not None:
+            probs = np.asarray(self.rest_probs, np.float64)
+            if probs.shape != (len(quats),) or not np.isfinite(probs).all() or (probs < 0).any():
+                raise ValueError(f"{where}: rest_probs must be {len(quats)} non-negative numbers (one per pose), "
+                                 f"got {probs.tolist()[:6]}")  # fmt: skip
+            if abs(probs.sum() - 1.0) > 1e-6:
+                raise ValueError(f"{where}: rest_probs sum to {probs.sum():.6g}; they must sum to 1 "
+                                 f"(or be None: uniform)")  # fmt: skip
 
 
 def _quat_to_mat(q: np.ndarray) -> np.ndarray:
@@ -324,138 +339,3 @@ def procedural_benchmark(preset: str = "default", seed: int = 0, *, cache: bool 
     if cache:
         ts.save(path)
     return ts
-
-
-# --------------------------------------------------------------------------- real meshes
-MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb")
-
-
-def _load_mesh(path: Path) -> trimesh.Trimesh:
-    try:
-        mesh = trimesh.load(path, force="mesh", process=True)
-    except Exception as err:  # trimesh raises many types for unreadable files
-        raise BadMeshError(f"unreadable ({type(err).__name__}: {err})") from err
-    if not isinstance(mesh, trimesh.Trimesh):
-        raise BadMeshError("no triangle mesh in the file")
-    return mesh
-
-
-def load_mesh_folder(root: str | Path, scales: Sequence[float] = (0.06, 0.08, 0.10), split: str = "train",
-                     seed: int = 0, coacd_threshold: float = 0.08) -> TaskSet:  # fmt: skip
-    """Real meshes from ``root/<category>/<mesh file>`` in any format trimesh reads.
-
-    Each mesh is normalised into the unit sphere; nearly convex meshes keep their hull,
-    others are decomposed with CoACD (cached). Unreadable, empty, degenerate, non-watertight
-    or absurdly sized files are skipped with a warning naming the file and the reason, and
-    a summary is logged; nothing bad reaches the simulator.
-
-    Args:
-        root: the folder.
-        scales: the scales at which every object becomes a task.
-        split: split name given to every task.
-        seed: seed of the point-cloud sampling.
-        coacd_threshold: CoACD concavity threshold.
-    """
-    root = Path(root)
-    if not root.is_dir():
-        raise FileNotFoundError(f"mesh folder {root} does not exist")
-    files = sorted(p for p in root.glob("*/*") if p.suffix.lower() in MESH_SUFFIXES)
-    if not files:
-        raise FileNotFoundError(f"no mesh files ({', '.join(MESH_SUFFIXES)}) in {root}/<category>/")
-    objects, skipped = [], []
-    for k, path in enumerate(tqdm(files, desc="loading meshes", unit="mesh", leave=False)):
-        try:
-            mesh = _load_mesh(path)
-            check_mesh(mesh)
-            mesh = normalise(mesh)
-            parts = convex_parts(mesh, threshold=coacd_threshold)
-            objects.append(make_record(f"{path.parent.name}/{path.stem}", path.parent.name, parts, seed + k))
-        except BadMeshError as err:
-            logger.warning("skipping %s: %s", path, err)
-            skipped.append((str(path), str(err)))
-    logger.info("loaded %d meshes from %s, skipped %d", len(objects), root, len(skipped))
-    if not objects:
-        raise ValueError(f"no usable mesh in {root}: all {len(files)} files were skipped")
-    rows = [(i, float(s)) for i in range(len(objects)) for s in scales]
-    obj, scale = zip(*rows)
-    meta = {"source": "folder", "root": str(root), "skipped": skipped}
-    return TaskSet(objects, obj, scale, [split] * len(rows), meta)
-
-
-#: Split file of the UniDexGrasp layout -> our split name.
-UNIDEXGRASP_SPLITS = {
-    "train_set.yaml": "train",
-    "test_set_seen_cat.yaml": "unseen_object",
-    "test_set_unseen_cat.yaml": "unseen_category",
-}
-_SPLIT_LINE = re.compile(r"""['"]?([^'":\s]+)['"]?\s*:\s*\[([^\]]*)\]""")
-
-
-def parse_unidexgrasp_split(path: str | Path) -> dict[str, list[float]]:
-    """``code -> [scales]`` from a UniDexGrasp split file, merging repeated codes.
-
-    Each line reads ``'code':[scale],``; the same code appears on several lines, one per
-    scale, so loading the file as one YAML mapping would keep only the last (method.md 4.1).
-    """
-    out: dict[str, list[float]] = {}
-    for line in Path(path).read_text().splitlines():
-        m = _SPLIT_LINE.search(line)
-        if not m:
-            continue
-        scales = [float(x) for x in m.group(2).split(",") if x.strip()]
-        merged = out.setdefault(m.group(1), [])
-        merged.extend(s for s in scales if s not in merged)
-    return out
-
-
-def _category_of(code: str) -> str:
-    """``sem/Car-669043...`` -> ``car``; ``core/bottle-b13f...`` -> ``bottle``."""
-    return code.split("/")[-1].split("-")[0].lower()
-
-
-def load_unidexgrasp(root: str | Path, splits: Sequence[str] | None = None, seed: int = 0) -> TaskSet:
-    """Tasks from the UniDexGrasp / DexGraspNet layout.
-
-    ``root/meshdatav3_scaled/<code>/coacd/decomposed_<sss>.obj`` (CoACD parts at scale
-    ``sss/100``) and the split files ``train_set.yaml``, ``test_set_seen_cat.yaml``,
-    ``test_set_unseen_cat.yaml`` (in ``root`` or ``root/cfg``). One object per code; its
-    scales become tasks. Parts are read from the largest available scale file and kept at
-    unit scale, so the per-scale files must be scaled copies of each other, as they are.
-    """
-    root = Path(root)
-    cfg = root / "cfg" if (root / "cfg").is_dir() else root
-    wanted = splits or list(UNIDEXGRASP_SPLITS.values())
-    objects: list[ObjectRecord] = []
-    index: dict[str, int] = {}
-    rows = []
-    for fname, split in UNIDEXGRASP_SPLITS.items():
-        if split not in wanted or not (cfg / fname).is_file():
-            continue
-        for k, (code, scales) in enumerate(parse_unidexgrasp_split(cfg / fname).items()):
-            if code not in index:
-                folder = root / "meshdatav3_scaled" / code / "coacd"
-                try:
-                    objects.append(_unidexgrasp_object(code, folder, seed + k))
-                except (BadMeshError, FileNotFoundError) as err:
-                    logger.warning("skipping %s: %s", code, err)
-                    continue
-                index[code] = len(objects) - 1
-            rows += [(index[code], s, split) for s in scales]
-    if not rows:
-        raise FileNotFoundError(f"no usable task under {root} (split files {list(UNIDEXGRASP_SPLITS)})")
-    obj, scale, split = zip(*rows)
-    return TaskSet(objects, obj, scale, split, {"source": "unidexgrasp", "root": str(root)})
-
-
-def _unidexgrasp_object(code: str, folder: Path, seed: int) -> ObjectRecord:
-    files = sorted(folder.glob("decomposed_*.obj"))
-    if not files:
-        raise FileNotFoundError(f"no decomposed_<sss>.obj in {folder}")
-    path = files[-1]
-    scale = int(path.stem.split("_")[-1]) / 100.0
-    mesh = _load_mesh(path)
-    pieces = [p for p in mesh.split(only_watertight=False) if len(p.faces) >= 4]
-    if not pieces:
-        raise BadMeshError(f"{path}: no convex piece")
-    parts = normalise_parts([trimesh.convex.convex_hull(p.vertices / scale) for p in pieces])
-    return make_record(code, _category_of(code), parts, seed)

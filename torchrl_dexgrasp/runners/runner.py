@@ -252,6 +252,9 @@ class Runner:
                            {k: v for k, v in scene.items() if ckpt["scene"].get(k) != v})  # fmt: skip
         frames_per_batch = env.batch_size.numel() * self.collector_cfg.rollout_steps
         total = self.collector_cfg.total_frames
+        if total < frames_per_batch:
+            raise ValueError(f"collector.total_frames={total} is less than one batch ({env.batch_size.numel()} envs x "
+                             f"{self.collector_cfg.rollout_steps} rollout_steps = {frames_per_batch} frames)")
         frames, updates, metrics, evals = 0, 0, {}, []
         collect_time = update_time = 0.0
         if ckpt is not None:

@@ -15,7 +15,7 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_dexgrasp.algorithms.ppo import PPOLossConfig, PPOOptimConfig
+from torchrl_dexgrasp.algorithms.ppo import PPOLossConfig, PPOOptimConfig, check_minibatches
 from torchrl_dexgrasp.algorithms.sac import SACConfig
 from torchrl_dexgrasp.modules.pointnet import AutoencoderConfig
 from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig
@@ -108,6 +108,17 @@ class PPORecipeConfig(TrainRecipeConfig):
     model: MLPConfig = dataclasses.field(default_factory=MLPConfig)
     checkpoint: CheckpointConfig = dataclasses.field(default_factory=CheckpointConfig)
 
+    def __post_init__(self):  # the batch the settings make, checked before any work
+        _check_batch(self)
+        check_minibatches(self.env.num_envs * self.collector.rollout_steps, self.loss.minibatches)
+
+
+def _check_batch(cfg) -> None:
+    envs, steps = cfg.env.num_envs, cfg.collector.rollout_steps
+    if cfg.collector.total_frames < envs * steps:
+        raise ValueError(f"collector.total_frames={cfg.collector.total_frames} is less than one batch (env.num_envs="
+                         f"{envs} x collector.rollout_steps={steps} = {envs * steps} frames)")
+
 
 @dataclasses.dataclass
 class SACRecipeConfig(TrainRecipeConfig):
@@ -117,6 +128,9 @@ class SACRecipeConfig(TrainRecipeConfig):
     sac: SACConfig = dataclasses.field(default_factory=SACConfig)
     model: SACModelConfig = dataclasses.field(default_factory=SACModelConfig)
     checkpoint: CheckpointConfig = dataclasses.field(default_factory=lambda: CheckpointConfig(500))
+
+    def __post_init__(self):
+        _check_batch(self)
 
 
 @dataclasses.dataclass

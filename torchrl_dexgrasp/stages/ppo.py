@@ -13,7 +13,7 @@ from pathlib import Path
 import torch
 from torchrl.envs import EnvBase
 
-from torchrl_dexgrasp.algorithms.ppo import PPO, PPOLossConfig, PPOOptimConfig
+from torchrl_dexgrasp.algorithms.ppo import PPO, PPOLossConfig, PPOOptimConfig, check_minibatches
 from torchrl_dexgrasp.modules.specs import PolicySpec, mlp_policy_spec
 from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig, Runner, RunResult
 
@@ -71,6 +71,7 @@ def train_ppo(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, collec
     loss, optim = loss or PPOLossConfig(), optim or PPOOptimConfig()
 
     def make_ppo(env: EnvBase, dev: torch.device) -> PPO:
+        check_minibatches(env.batch_size.numel() * (collector or CollectorConfig()).rollout_steps, loss.minibatches)
         if actor is not None and critic is not None:
             a, c, s = actor, critic, spec
         else:
