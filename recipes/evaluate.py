@@ -5,6 +5,7 @@
     python recipes/evaluate.py policy=box010_runner_10M               # a committed one: benchmarks/results/policies/
     python recipes/evaluate.py policy=outputs/ppo/<run> tasks.objects=procedural tasks.max_tasks=null
     python recipes/evaluate.py policy=outputs/ppo/<run> tasks.objects=procedural tasks.num_categories=10
+    python recipes/evaluate.py policy=outputs/ppo/<run> tasks.objects=my_meshes/    # <category>/<file> meshes
         # the train tasks a `env.num_tasks=30 env.num_categories=10` PPO run trained on
     python recipes/evaluate.py policy=scripted scene.root_force=277.8  # other physics (SceneConfig)
 
@@ -32,7 +33,6 @@ from torchrl.envs import StepCounter  # noqa: E402
 from torchrl_dexgrasp.modules import ScriptedGraspPolicy  # noqa: E402
 from torchrl_dexgrasp.modules.specs import load_policy  # noqa: E402
 from torchrl_dexgrasp.objects.builtin import builtin_task  # noqa: E402
-from torchrl_dexgrasp.objects.tasks import procedural_benchmark  # noqa: E402
 from torchrl_dexgrasp.stages import configs  # noqa: E402
 from torchrl_dexgrasp.stages.evaluate import evaluate, policy_scene, split_tasks  # noqa: E402
 from torchrl_dexgrasp.utils.config import check_overrides  # noqa: E402
@@ -50,12 +50,18 @@ def resolve_policy(name: str) -> Path:
     return POLICIES / f"{name}.pt"
 
 
-def eval_tasks(cfg: configs.EvalTasksConfig, seed: int) -> list:
-    """The tasks a ``tasks:`` config block names (every split's first ``max_tasks``)."""
+def eval_tasks(cfg: configs.EvalTasksConfig) -> tuple[list, dict]:
+    """The tasks a ``tasks:`` config block names (the first ``max_tasks`` of each split the objects
+    have) and the objects' description (source, skipped files)."""
     if cfg.objects == "builtin":
-        return [builtin_task(cfg.category, cfg.scale)]
-    bench = procedural_benchmark(cfg.benchmark_preset, seed=seed)
-    return split_tasks(bench, cfg.splits, cfg.max_tasks, cfg.num_categories)
+        return [builtin_task(cfg.category, cfg.scale)], {"source": "builtin"}
+    bench = cfg.load()
+    have = [s for s in cfg.splits if s in bench.split_sizes()]
+    if not have:
+        raise ValueError(f"tasks.splits={cfg.splits}: the objects {cfg.objects!r} have {bench.split_sizes()}")
+    if len(have) < len(cfg.splits):
+        print(f"evaluate: {cfg.objects} has no {', '.join(s for s in cfg.splits if s not in have)} split")
+    return split_tasks(bench, have, cfg.max_tasks, cfg.num_categories), dict(bench.meta)
 
 
 @hydra.main(config_path="config/evaluate", config_name="evaluate", version_base=None)
@@ -72,16 +78,18 @@ def main(raw: DictConfig) -> None:
             policy, transform, preset = loaded.actor, loaded.make_transform, str(cfg.policy)
             trained = policy_scene(loaded)  # from the record just read
         scene = configs.scene_from(cfg.scene, trained)
+        tasks, objects_meta = eval_tasks(cfg.tasks)
     except (TypeError, ValueError, FileNotFoundError) as err:
         raise SystemExit(f"evaluate: {err}") from None
-    result = evaluate(policy, eval_tasks(cfg.tasks, cfg.seed), episodes_per_task=cfg.episodes_per_task,
+    result = evaluate(policy, tasks, episodes_per_task=cfg.episodes_per_task,
                       num_envs=cfg.num_envs, env_transform=transform, seed=cfg.seed,
                       video=out / "rollout.gif" if cfg.video else None, video_envs=cfg.video_envs,
                       scene_config=scene)  # fmt: skip
     summary = result.summary()
     video = Path(result.video).name if result.video else None  # beside result.json
     record = {"recipe": "evaluate", **run_metadata(cfg.seed, preset), "summary": summary, "video": video,
-              "per_task": result.per_task(), "scene": dataclasses.asdict(scene),
+              "per_task": result.per_task(), "objects": objects_meta, "tasks": [t.name for t in tasks],
+              "scene": dataclasses.asdict(scene),
               "config": OmegaConf.to_container(raw, resolve=True)}  # fmt: skip
     (out / "result.json").write_text(json.dumps(record, indent=2))
     for split, s in summary.items():

@@ -22,7 +22,8 @@ from tqdm import tqdm
 from torchrl_dexgrasp.envs import DexGraspEnv
 from torchrl_dexgrasp.modules import ScriptedGraspPolicy
 from torchrl_dexgrasp.objects.builtin import BUILTIN_NAMES, builtin_tasks
-from torchrl_dexgrasp.objects.tasks import PRESETS, SPLITS, procedural_benchmark
+from torchrl_dexgrasp.objects.loaders import load_objects, objects_kind
+from torchrl_dexgrasp.objects.tasks import PRESETS, SPLITS
 
 
 def main() -> None:
@@ -30,7 +31,8 @@ def main() -> None:
     parser.add_argument("--policy", choices=["scripted", "random"], default="scripted")
     parser.add_argument("--num-envs", type=int, default=64)
     parser.add_argument("--episodes", type=int, default=1, help="episodes per env")
-    parser.add_argument("--objects", choices=["procedural", "builtin"], default="procedural")
+    parser.add_argument("--objects", default="procedural",
+                        help="builtin, procedural, or a folder of meshes (<category>/<file>) or a UniDexGrasp root")
     parser.add_argument("--preset", choices=sorted(PRESETS), default="small", help="procedural benchmark size")
     parser.add_argument("--split", choices=list(SPLITS), default="train")
     parser.add_argument("--scale", type=float, default=0.06, help="bounding radius of the built-in objects, m")
@@ -40,10 +42,13 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
 
-    if args.objects == "builtin":
-        tasks = builtin_tasks(BUILTIN_NAMES, scale=args.scale)
-    else:
-        tasks = procedural_benchmark(args.preset, seed=args.seed).split(args.split)
+    try:
+        if objects_kind(args.objects) == "builtin":
+            tasks = builtin_tasks(BUILTIN_NAMES, scale=args.scale)
+        else:
+            tasks = load_objects(args.objects, benchmark_preset=args.preset, seed=args.seed).split(args.split)
+    except (ValueError, FileNotFoundError) as err:
+        parser.error(str(err))
     base = DexGraspEnv(tasks, num_envs=args.num_envs, reward=args.reward, seed=args.seed, nthread=args.nthread)
     if len(tasks) <= args.num_envs:
         base.set_tasks(range(len(tasks)), mode="fixed")

@@ -21,7 +21,6 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_dexgrasp.modules.pointnet import PointNetEncoder
-from torchrl_dexgrasp.objects.tasks import procedural_benchmark
 from torchrl_dexgrasp.stages import configs
 from torchrl_dexgrasp.stages.autoencoder import (
     AutoencoderTrainConfig,
@@ -69,8 +68,14 @@ def main(raw: DictConfig) -> None:
     cfg: configs.AutoencoderRecipeConfig = configs.to_object(raw, "train_autoencoder")
     torch.set_num_threads(cfg.threads)
     out = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
-    bench = procedural_benchmark(cfg.benchmark.preset, seed=cfg.benchmark.seed)
-    train, evals = bench.split("train"), {s: bench.split(s) for s in ("unseen_object", "unseen_category")}
+    try:
+        bench = cfg.benchmark.load()
+    except (ValueError, FileNotFoundError) as err:
+        raise SystemExit(f"train_autoencoder: {err}") from None
+    sizes = bench.split_sizes()
+    if "train" not in sizes:
+        raise SystemExit(f"train_autoencoder: the objects {cfg.benchmark.objects!r} have no train split ({sizes})")
+    train, evals = bench.split("train"), {s: bench.split(s) for s in ("unseen_object", "unseen_category") if s in sizes}
     model_cfg = cfg.model
     try:
         train_cfg = AutoencoderTrainConfig(seed=cfg.seed, data=cfg.data, optim=cfg.optim, model=model_cfg,
@@ -90,10 +95,13 @@ def main(raw: DictConfig) -> None:
         baselines[f"{name}/nn_category_acc_untrained_encoder"] = latent_accuracy(random_encoder, train, train_z, ts)
         _, counts = np.unique(ts.task_categories(), return_counts=True)
         baselines[f"{name}/majority_category"] = float(counts.max() / counts.sum())
-    plotted = embedding_plot(model.encoder, evals["unseen_object"], out / "embedding.png",
-                             "autoencoder latent (PCA) of unseen-object tasks, by category")  # fmt: skip
+    shown = "unseen_object" if "unseen_object" in evals else "train"
+    plotted = embedding_plot(model.encoder, evals.get(shown, train), out / "embedding.png",
+                             f"autoencoder latent (PCA) of {shown.replace('_', '-')} tasks, by category")  # fmt: skip
     result = {"recipe": "train_autoencoder", **run_metadata(cfg.seed, cfg.preset_name),
-              "benchmark": dataclasses.asdict(cfg.benchmark), "final": final, "baselines": baselines,
+              "benchmark": dataclasses.asdict(cfg.benchmark), "objects": dict(bench.meta),
+              "tasks": {name: [t.name for t in ts] for name, ts in {"train": train, **evals}.items()},
+              "final": final, "baselines": baselines,
               "embedding_plot": plotted, "config": config}  # fmt: skip
     (out / "result.json").write_text(json.dumps(result, indent=2))
     print(json.dumps({"final": final, "baselines": baselines}, indent=2))

@@ -16,14 +16,14 @@ from hydra import compose, initialize_config_dir
 from torchrl_dexgrasp.modules.specs import load_policy
 from torchrl_dexgrasp.stages import configs
 from torchrl_dexgrasp.stages.evaluate import policy_scene
-from torchrl_dexgrasp.utils.config import schema_paths
+from torchrl_dexgrasp.utils.config import check_overrides, schema_paths
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ["env.num_envs=8", "collector.total_frames=256", "model.hidden=[32,32]", "logger.backend=csv"]
 
 
-def _recipe(name, *args, timeout=300):
-    env = {**os.environ, "WANDB_MODE": "offline"}
+def _recipe(name, *args, timeout=300, extra_env=None):
+    env = {**os.environ, "WANDB_MODE": "offline", **(extra_env or {})}
     return subprocess.run([sys.executable, str(ROOT / "recipes" / f"{name}.py"), *args], env=env,
                           capture_output=True, text=True, timeout=timeout)  # fmt: skip
 
@@ -35,7 +35,7 @@ def test_ppo_recipe_trains_and_evaluate_reproduces_its_numbers(tmp_path):
     result = json.loads((run / "result.json").read_text())
     assert result["final"]["frames"] == 256 and result["preset"] == "cpu" and result["scene"]["root_force"] == 300
     assert result["eval"]["train"]["episodes"] == 3
-    assert torch.load(run / "checkpoint.pt", weights_only=False)["policy"]["modules"]["actor"][
+    assert torch.load(run / "checkpoint.pt", weights_only=True)["policy"]["modules"]["actor"][
         "module.0.module.0.count"] == 256  # the observation statistics travel with the weights
     assert policy_scene(run / "policy.pt").root_force == 300  # the shipped file alone knows its physics
     # the evaluation recipe rebuilds the policy from its spec and gets the recipe's numbers again
@@ -50,13 +50,14 @@ def test_ppo_recipe_trains_and_evaluate_reproduces_its_numbers(tmp_path):
 
 def _other_value(path: str, default, kind):
     """A valid value for ``path`` other than its default."""
-    choices = {"env.objects": "procedural", "env.reward": "paper", "optim.kl": "approx", "optim.precision": "bf16",
+    choices = {"env.objects": "procedural", "loss.minibatches": 8, "env.reward": "paper", "optim.kl": "approx",
+               "optim.precision": "bf16",
                "logger.backend": "csv", "device": "cuda:1", "env.benchmark_preset": "tiny",
                "env.split": "unseen_object",
                "model.obs_key": "obs", "env.category": "sphere", "tasks.objects": "procedural", "policy": "a/run",
                "env.scene.hand_start": [0.0, 0.0, 0.25], "env.scene.target": [0.0, 0.0, 0.35],
                "scene.hand_start": [0.0, 0.0, 0.25], "scene.target": [0.0, 0.0, 0.35],
-               "tasks.splits": ["train"], "env.latent": "runs/ae/encoder.pt",
+               "tasks.splits": ["train"], "env.latent": "runs/ae/encoder.pt", "benchmark.objects": "procedural",
                "data.rotation": "so3", "model.normalize": "fixed", "benchmark.preset": "tiny"}  # fmt: skip
     if path in choices:
         return choices[path]
@@ -95,11 +96,25 @@ def _kind(schema, path):
     return typing.get_type_hints(cls)[leaf]
 
 
+def _context(path: str, folder) -> list[str]:
+    """The ``objects`` a setting is read with (one that no other objects read is refused)."""
+    group, _, leaf = path.partition(".")
+    if group not in ("env", "tasks", "benchmark"):
+        return []
+    leaf = leaf.split(".")[0]
+    if leaf in ("mesh_scales", "meshes"):
+        return [f"{group}.objects={folder}"]
+    if group != "benchmark" and leaf in ("benchmark_preset", "benchmark_seed", "split", "num_tasks",
+                                         "num_categories", "splits", "max_tasks"):  # fmt: skip
+        return [f"{group}.objects=procedural"]
+    return []
+
+
 @pytest.mark.parametrize("recipe, schema, prog", [("ppo", configs.PPORecipeConfig, "ppo"),
                                                    ("evaluate", configs.EvaluateRecipeConfig, "evaluate"),
                                                    ("sac", configs.SACRecipeConfig, "sac"),
                                                    ("autoencoder", configs.AutoencoderRecipeConfig, "ae")])
-def test_every_config_field_is_reachable_from_the_command_line(recipe, schema, prog):
+def test_every_config_field_is_reachable_from_the_command_line(recipe, schema, prog, tmp_path):
     configs.register()
     leaves = _leaves(schema)
     assert len(leaves) > 15
@@ -107,7 +122,8 @@ def test_every_config_field_is_reachable_from_the_command_line(recipe, schema, p
         for path in leaves:
             value = _other_value(path, _default(schema, path), _kind(schema, path))
             text = json.dumps(value) if not isinstance(value, str) else value
-            cfg = configs.to_object(compose(config_name=recipe, overrides=[f"{path}={text}"]), prog)
+            overrides = [f"{path}={text}", *_context(path, tmp_path)]
+            cfg = configs.to_object(compose(config_name=recipe, overrides=overrides), prog)
             got = cfg
             for part in path.split("."):
                 got = getattr(got, part)
@@ -130,12 +146,85 @@ def test_presets_share_one_group_name():
     ("loss.epochs=0", "ppo: loss.epochs must be an integer >= 1, got 0"),
     ("env.num_envs=2.5", "ppo: env.num_envs=2.5: Value '2.5' of type 'float' could not be converted to Integer"),
     ("env.scene.root_force=-1", "ppo: SceneConfig.root_force must be > 0, got -1"),
+    ("env.objects=no/such/folder", "ppo: env.objects='no/such/folder' is not 'builtin', 'procedural', or an existing "
+                                   "folder (of mesh files, or a UniDexGrasp root)"),
 ])  # fmt: skip
 def test_a_bad_override_fails_in_one_line_naming_the_field(tmp_path, arg, message):
     proc = _recipe("ppo", f"hydra.run.dir={tmp_path}", *TINY, arg)
     assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-2000:]
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "checkpoint.pt").exists()
+
+
+@pytest.mark.parametrize("schema, prog, args, message", [
+    (configs.PPORecipeConfig, "ppo", ["env.num_envs=10", "loss.minibatches=3"],
+     "ppo: a batch of 80 frames does not split into loss.minibatches=3 equal minibatches; use a divisor of 80"),
+    (configs.PPORecipeConfig, "ppo", ["env.num_envs=7", "collector.rollout_steps=1", "loss.minibatches=4"],
+     "ppo: a batch of 7 frames does not split into loss.minibatches=4 equal minibatches"),
+    (configs.PPORecipeConfig, "ppo", ["collector.total_frames=1000"],
+     "ppo: collector.total_frames=1000 is less than one batch (env.num_envs=256 x collector.rollout_steps=8 = 2048 "
+     "frames)"),
+    (configs.SACRecipeConfig, "sac", ["env.num_envs=8", "collector.total_frames=4"],
+     "sac: collector.total_frames=4 is less than one batch"),
+    (configs.PPORecipeConfig, "ppo", ["eval.episodes_per_task=-1"],
+     "ppo: eval.episodes_per_task and eval.every must be >= 0"),
+    (configs.PPORecipeConfig, "ppo", ["env.benchmark_preset=compare"],
+     "ppo: env.benchmark_preset='compare' is not read with env.objects=builtin (it reads category, scale); drop it"),
+    (configs.PPORecipeConfig, "ppo", ["env.num_tasks=64"],
+     "ppo: env.num_tasks=64 is not read with env.objects=builtin"),
+    (configs.PPORecipeConfig, "ppo", ["env.objects=procedural", "env.category=mug"],
+     "ppo: env.category='mug' is not read with env.objects=procedural (it reads benchmark_preset, benchmark_seed, "
+     "num_categories, num_tasks, split); drop it"),
+    (configs.PPORecipeConfig, "ppo", ["env.objects=procedural", "env.split=test"],
+     "ppo: env.split must be one of train, unseen_object, unseen_category, got 'test'"),
+    (configs.EvaluateRecipeConfig, "evaluate", ["tasks.objects=procedural", "tasks.mesh_scales=[0.05]"],
+     "evaluate: tasks.mesh_scales=[0.05] is not read with tasks.objects=procedural"),
+    (configs.EvaluateRecipeConfig, "evaluate", ["tasks.objects=procedural", "tasks.splits=[train,val]"],
+     "evaluate: tasks.splits must be a non-empty list of train, unseen_object, unseen_category"),
+    (configs.AutoencoderRecipeConfig, "ae", ["benchmark.objects=builtin"],
+     "ae: benchmark.objects=builtin is one object: the autoencoder needs a task set"),
+])  # fmt: skip
+def test_a_bad_setting_is_refused_before_any_work_in_one_line(schema, prog, args, message):
+    """What a recipe does before any work: check the keys, then build the config (its checks)."""
+    check_overrides(schema, args, prog)
+    recipe = {"ppo": "ppo", "sac": "sac", "evaluate": "evaluate", "ae": "autoencoder"}[prog]
+    configs.register()
+    with initialize_config_dir(str(ROOT / "recipes" / "config" / recipe), version_base=None):
+        with pytest.raises(SystemExit) as err:
+            configs.to_object(compose(config_name=recipe, overrides=args), prog)
+    assert str(err.value).startswith(message) and "\n" not in str(err.value), str(err.value)
+
+
+def _mesh_folder(root):
+    import trimesh
+
+    (root / "box").mkdir(parents=True)
+    trimesh.creation.box((0.1, 0.08, 0.05)).export(root / "box" / "brick.stl")
+    (root / "can").mkdir()
+    trimesh.creation.cylinder(0.04, 0.12).export(root / "can" / "tin.obj")
+    (root / "can" / "broken.stl").write_text("not a mesh")
+    return root
+
+
+def test_recipes_train_and_evaluate_on_a_mesh_folder(tmp_path):
+    """env.objects=<folder> and tasks.objects=<folder> run on those meshes, and say so in the result."""
+    folder = _mesh_folder(tmp_path / "meshes")
+    env = {"TORCHRL_DEXGRASP_CACHE": str(tmp_path / "cache")}
+    run = tmp_path / "run"
+    proc = _recipe("ppo", f"hydra.run.dir={run}", *TINY, "eval.episodes_per_task=1", f"env.objects={folder}",
+                   "env.mesh_scales=[0.08]", "env.num_tasks=null", extra_env=env)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads((run / "result.json").read_text())
+    assert result["tasks"] == {"train": ["box/brick@0.08", "can/tin@0.08"]}
+    assert result["objects"]["source"] == "folder" and result["objects"]["skipped"] == [
+        ["can/broken.stl", "unreadable: no geometry could be read (is it really a .stl file?)"]]
+    assert sorted(t["name"] for t in result["eval"]["per_task"]) == result["tasks"]["train"]
+    proc = _recipe("evaluate", f"hydra.run.dir={tmp_path / 'eval'}", f"policy={run}", "episodes_per_task=1",
+                   "video=false", f"tasks.objects={folder}", "tasks.mesh_scales=[0.06]", extra_env=env)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    again = json.loads((tmp_path / "eval" / "result.json").read_text())
+    assert again["tasks"] == ["box/brick@0.06", "can/tin@0.06"] and again["objects"]["source"] == "folder"
+    assert "has no unseen_object, unseen_category split" in proc.stdout
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the message of a machine without CUDA")

@@ -52,14 +52,13 @@ def test_chunks_count_every_episode_once(monkeypatch):
 
 def test_unseen_objects_come_from_the_trained_categories():
     """With a category subset, unseen objects are drawn only from the categories trained on."""
-    from types import SimpleNamespace
-
     from torchrl_dexgrasp.objects.tasks import procedural_benchmark
+    from torchrl_dexgrasp.stages.configs import EnvConfig
     from torchrl_dexgrasp.stages.evaluate import split_tasks, training_eval_sets
 
-    cfg = SimpleNamespace(objects="procedural", benchmark_preset="tiny", split="train", num_tasks=6,
-                          num_categories=3)  # fmt: skip
-    train, sets = training_eval_sets(cfg, max_tasks=30)
+    cfg = EnvConfig(objects="procedural", benchmark_preset="tiny", num_tasks=6, num_categories=3)
+    train, sets, meta = training_eval_sets(cfg, max_tasks=30)
+    assert meta["source"] == "procedural" and meta["preset"] == "tiny"
     trained = {t.category for t in train}
     assert len(trained) == 3 and sets["unseen_object"]
     assert {t.category for t in sets["unseen_object"]} <= trained

@@ -150,9 +150,9 @@ def check_thickness(mesh: trimesh.Trimesh, min_ratio: float = MIN_THICKNESS) -> 
                            f"below {min_ratio:.0%} a sheet cannot be picked up from a table)")  # fmt: skip
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass
 class MeshBuildConfig:
-    """How real meshes become objects."""
+    """How real meshes become objects (recipe setting ``env.meshes``)."""
 
     coacd_threshold: float = 0.08  # CoACD concavity threshold (the reference's decomposition log)
     max_parts: int = 16  # at most this many convex parts per object (merged by CoACD)
@@ -165,12 +165,13 @@ class MeshBuildConfig:
 
 
 def build_object(path: str | Path, name: str, category: str, seed: int,
-                 config: MeshBuildConfig = MeshBuildConfig()) -> tuple[ObjectRecord, list[str]]:  # fmt: skip
+                 config: MeshBuildConfig | None = None) -> tuple[ObjectRecord, list[str]]:  # fmt: skip
     """One mesh file as an object at unit scale, and notes on what was repaired.
 
     Raises:
         BadMeshError: why the file cannot become an object.
     """
+    config = config or MeshBuildConfig()
     mesh = read_mesh(path)
     notes = repair_mesh(mesh)
     check_mesh(mesh, require_watertight=False)

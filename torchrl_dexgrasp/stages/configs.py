@@ -18,6 +18,8 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl_dexgrasp.algorithms.ppo import PPOLossConfig, PPOOptimConfig, check_minibatches
 from torchrl_dexgrasp.algorithms.sac import SACConfig
 from torchrl_dexgrasp.modules.pointnet import AutoencoderConfig
+from torchrl_dexgrasp.objects.loaders import MeshBuildConfig, load_objects, objects_kind
+from torchrl_dexgrasp.objects.tasks import SPLITS
 from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig
 from torchrl_dexgrasp.sim.scene import SceneConfig
 from torchrl_dexgrasp.stages.autoencoder import AECheckpointConfig, AEDataConfig, AEEvalConfig, AEOptimConfig
@@ -37,16 +39,61 @@ def scene_from(overrides, base: SceneConfig | None = None) -> SceneConfig:
     return SceneConfig.from_overrides(merged)
 
 
+#: The ``objects`` kinds (objects.loaders.objects_kind) -> the object settings each one reads.
+OBJECT_SETTINGS: dict[str, tuple[str, ...]] = {
+    "builtin": ("category", "scale"),
+    "procedural": ("benchmark_preset", "benchmark_seed"),
+    "folder": ("mesh_scales", "meshes"),
+    "unidexgrasp": (),
+}
+
+
 @dataclasses.dataclass
-class EnvConfig:
+class ObjectsConfig:
+    """Which objects (shared by the ``env`` group of the training recipes and ``tasks`` of the
+    evaluation): the built-in one, the procedural benchmark, or the user's meshes. A setting the
+    chosen ``objects`` does not read is refused (it would silently change nothing)."""
+
+    objects: str = "builtin"  # builtin | procedural | a folder of meshes (<category>/<file>) | a UniDexGrasp root
+    category: str = "box"  # objects=builtin
+    scale: float = 0.10  # objects=builtin
+    benchmark_preset: str = "small"  # objects=procedural
+    benchmark_seed: int = 0  # objects=procedural: which benchmark (not the training seed)
+    mesh_scales: list = dataclasses.field(default_factory=lambda: [0.06, 0.08, 0.10])  # objects=<folder>
+    meshes: MeshBuildConfig = dataclasses.field(default_factory=MeshBuildConfig)  # objects=<folder>
+
+    def check_objects(self, group: str, task_settings: tuple[str, ...] = ()) -> str:
+        """The kind of ``objects``; a ValueError for a setting that kind does not read (``task_settings``:
+        the group's own settings that every kind but ``builtin`` reads)."""
+        try:
+            kind = objects_kind(self.objects)
+        except FileNotFoundError as err:
+            raise ValueError(f"{group}.{err}") from None
+        used = set(OBJECT_SETTINGS[kind]) | (set() if kind == "builtin" else set(task_settings))
+        defaults = {f.name: f.default if f.default is not dataclasses.MISSING else f.default_factory()
+                    for f in dataclasses.fields(self)}  # fmt: skip
+        for name in [*(n for names in OBJECT_SETTINGS.values() for n in names), *task_settings]:
+            value = getattr(self, name)
+            if name not in used and value != defaults[name]:
+                shown = dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value
+                raise ValueError(f"{group}.{name}={shown!r} is not read with {group}.objects={self.objects} "
+                                 f"(it reads {', '.join(sorted(used)) or 'no other setting'}); drop it")  # fmt: skip
+        if not self.scale > 0 or not self.mesh_scales or any(not float(s) > 0 for s in self.mesh_scales):
+            raise ValueError(f"{group}.scale and {group}.mesh_scales must be > 0")
+        return kind
+
+    def load(self):
+        """The task set (every kind but ``builtin``), through :func:`~torchrl_dexgrasp.objects.loaders.load_objects`."""
+        return load_objects(self.objects, benchmark_preset=self.benchmark_preset, scales=self.mesh_scales,
+                            seed=self.benchmark_seed, config=self.meshes)  # fmt: skip
+
+
+@dataclasses.dataclass
+class EnvConfig(ObjectsConfig):
     """Which tasks, how many envs, which reward and physics (recipe group ``env``)."""
 
-    objects: str = "builtin"  # builtin | procedural
-    category: str = "box"  # objects=builtin
-    scale: float = 0.10
-    benchmark_preset: str = "small"  # objects=procedural
     split: str = "train"
-    num_tasks: int = 30  # first tasks of the split (objects=procedural)
+    num_tasks: int | None = 30  # first tasks of the split (null: all); not objects=builtin
     num_categories: int | None = None  # num_tasks // num_categories of each first category
     reward: str = "reference"  # reference | paper (the learning results use reference; docs/results.md)
     num_envs: int = 256
@@ -56,16 +103,18 @@ class EnvConfig:
     scene: SceneOverrides = dataclasses.field(default_factory=SceneOverrides)
 
     def __post_init__(self):
-        if self.objects not in ("builtin", "procedural"):
-            raise ValueError(f"env.objects must be 'builtin' or 'procedural', got {self.objects!r}")
+        self.check_objects("env", ("split", "num_tasks", "num_categories"))
+        if self.split not in SPLITS:
+            raise ValueError(f"env.split must be one of {', '.join(SPLITS)}, got {self.split!r}")
         if self.reward not in ("paper", "reference"):
             raise ValueError(f"env.reward must be 'paper' or 'reference', got {self.reward!r}")
         if self.nthread < 0:
             raise ValueError(f"env.nthread must be >= 0, got {self.nthread}")
         if int(self.num_envs) != self.num_envs or self.num_envs < 1:
             raise ValueError(f"env.num_envs must be an integer >= 1, got {self.num_envs}")
-        if self.num_tasks < 1 or not self.scale > 0:
-            raise ValueError("env.num_tasks must be >= 1 and env.scale > 0")
+        if (self.num_tasks is not None and self.num_tasks < 1) or (self.num_categories or 1) < 1:
+            raise ValueError(f"env.num_tasks and env.num_categories must be >= 1 (or null), got {self.num_tasks}, "
+                             f"{self.num_categories}")  # fmt: skip
 
 
 @dataclasses.dataclass
@@ -135,8 +184,26 @@ class SACRecipeConfig(TrainRecipeConfig):
 
 @dataclasses.dataclass
 class BenchmarkConfig:
-    preset: str = "small"  # the procedural benchmark whose train split the autoencoder sees
-    seed: int = 0
+    """The tasks whose clouds the autoencoder learns (its train split) and is scored on (the others)."""
+
+    objects: str = "procedural"  # procedural | a folder of meshes | a UniDexGrasp root
+    preset: str = "small"  # objects=procedural
+    seed: int = 0  # objects=procedural
+    mesh_scales: list = dataclasses.field(default_factory=lambda: [0.06, 0.08, 0.10])  # objects=<folder>
+
+    def __post_init__(self):
+        cfg = ObjectsConfig(objects=self.objects, benchmark_preset=self.preset, benchmark_seed=self.seed,
+                            mesh_scales=self.mesh_scales)  # fmt: skip
+        try:
+            kind = cfg.check_objects("benchmark")
+        except ValueError as err:
+            raise ValueError(str(err).replace("benchmark_preset", "preset").replace("benchmark_seed", "seed")) from None
+        if kind == "builtin":
+            raise ValueError("benchmark.objects=builtin is one object: the autoencoder needs a task set")
+
+    def load(self):
+        return ObjectsConfig(objects=self.objects, benchmark_preset=self.preset, benchmark_seed=self.seed,
+                             mesh_scales=self.mesh_scales).load()  # fmt: skip
 
 
 @dataclasses.dataclass
@@ -156,16 +223,17 @@ class AutoencoderRecipeConfig:
 
 
 @dataclasses.dataclass
-class EvalTasksConfig:
+class EvalTasksConfig(ObjectsConfig):
     """The tasks an evaluation runs (``tasks`` of ``recipes/evaluate.py``)."""
 
-    objects: str = "builtin"  # builtin | procedural
-    category: str = "box"
-    scale: float = 0.10
-    benchmark_preset: str = "small"
-    splits: list = dataclasses.field(default_factory=lambda: ["train", "unseen_object", "unseen_category"])
+    splits: list = dataclasses.field(default_factory=lambda: list(SPLITS))  # those the objects have
     max_tasks: int | None = 30  # first tasks of each split (null: all)
     num_categories: int | None = None  # train split: max_tasks // num_categories of each first category
+
+    def __post_init__(self):
+        self.check_objects("tasks", ("splits", "max_tasks", "num_categories"))
+        if not self.splits or any(s not in SPLITS for s in self.splits):
+            raise ValueError(f"tasks.splits must be a non-empty list of {', '.join(SPLITS)}, got {self.splits}")
 
 
 @dataclasses.dataclass

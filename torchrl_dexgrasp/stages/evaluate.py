@@ -111,27 +111,43 @@ def _of_categories(tasks: TaskSet, categories) -> TaskSet:
     return tasks.subset(np.flatnonzero(np.isin(tasks.task_categories(), sorted(categories))))
 
 
-def training_eval_sets(env_cfg, max_tasks: int, seed: int = 0) -> tuple[list[Task], dict[str, list[Task]]]:
-    """The training tasks an ``env`` config names and the sets to evaluate it on.
+def training_eval_sets(env_cfg, max_tasks: int) -> tuple[list[Task], dict[str, list[Task]], dict]:
+    """The training tasks an ``env`` config names, the sets to evaluate it on, and where they came from.
 
-    ``env_cfg`` has ``objects`` (``"builtin"``: one object at ``category``/``scale``; ``"procedural"``:
-    ``num_tasks`` tasks of ``split`` of the ``benchmark_preset`` benchmark, ``num_categories`` of its
-    categories). The sets: ``train`` (the training tasks), and for procedural runs ``unseen_object``
-    (the first ``max_tasks`` unseen objects *of the trained categories*) and ``unseen_category``
-    (the first ``max_tasks`` tasks of held-out categories).
+    ``env_cfg`` is an :class:`~torchrl_dexgrasp.stages.configs.EnvConfig`: ``objects="builtin"`` is one
+    object at ``category``/``scale``; any other ``objects`` (the procedural benchmark, a mesh folder,
+    a UniDexGrasp root) is a task set whose ``split`` gives the first ``num_tasks`` tasks (all if None;
+    ``num_categories`` of its categories). The sets: ``train`` (the training tasks), and where the
+    objects have them ``unseen_object`` (the first ``max_tasks`` unseen objects *of the trained
+    categories*) and ``unseen_category`` (the first ``max_tasks`` tasks of held-out categories). The
+    third value describes the objects (their ``meta``: source, skipped files, ...) for result files.
     """
     from torchrl_dexgrasp.objects.builtin import builtin_task
-    from torchrl_dexgrasp.objects.tasks import procedural_benchmark
 
     if env_cfg.objects == "builtin":
         tasks = [builtin_task(env_cfg.category, env_cfg.scale)]
-        return tasks, {"train": tasks}
-    bench = procedural_benchmark(env_cfg.benchmark_preset, seed=seed)
-    train = bench.split(env_cfg.split).pick(env_cfg.num_tasks, env_cfg.num_categories)
-    unseen = _of_categories(bench.split("unseen_object"), train.categories)
-    sets = {"train": list(train), "unseen_object": list(unseen.subset(range(min(max_tasks, len(unseen))))),
-            "unseen_category": split_tasks(bench, ["unseen_category"], max_tasks)}  # fmt: skip
-    return list(train), sets
+        return tasks, {"train": tasks}, {"source": "builtin"}
+    bench = env_cfg.load()
+    have = bench.split_sizes()
+    if env_cfg.split not in have:
+        raise ValueError(f"env.split={env_cfg.split!r}: the objects {env_cfg.objects!r} have no such split ({have})")
+    split = bench.split(env_cfg.split)
+    train = split.pick(env_cfg.num_tasks or len(split), env_cfg.num_categories)
+    sets = {"train": list(train)}
+    if "unseen_object" in have:
+        unseen = _of_categories(bench.split("unseen_object"), train.categories)
+        if len(unseen):
+            sets["unseen_object"] = list(unseen.subset(range(min(max_tasks, len(unseen)))))
+    if "unseen_category" in have:
+        sets["unseen_category"] = split_tasks(bench, ["unseen_category"], max_tasks)
+    logger.info("training on %d of the %d %s tasks of %s; evaluating on %s", len(train), len(split), env_cfg.split,
+                env_cfg.objects, {k: len(v) for k, v in sets.items()})  # fmt: skip
+    return list(train), sets, dict(bench.meta)
+
+
+def task_names(sets: dict[str, Sequence[Task]]) -> dict[str, list[str]]:
+    """The names of the tasks of each set, as result files list them."""
+    return {name: [t.name for t in tasks] for name, tasks in sets.items()}
 
 
 def evaluate(

@@ -18,7 +18,7 @@ from torchrl_dexgrasp.modules.pointnet import load_encoder
 from torchrl_dexgrasp.modules.specs import build_observation, latent_state_observation, state_observation_stack
 from torchrl_dexgrasp.runners import RunResult, learner_device
 from torchrl_dexgrasp.stages import configs
-from torchrl_dexgrasp.stages.evaluate import EvalResult, evaluate, training_eval_sets
+from torchrl_dexgrasp.stages.evaluate import EvalResult, evaluate, task_names, training_eval_sets
 from torchrl_dexgrasp.utils.checkpoint import CheckpointError
 from torchrl_dexgrasp.utils.logging import make_logger, run_metadata
 
@@ -56,7 +56,10 @@ def run_training_recipe(cfg, raw: DictConfig, out: Path, prog: str, train: Calla
         learner_device(cfg.device)
     except ValueError as err:
         raise SystemExit(f"{prog}: {err}") from None
-    tasks, eval_sets = training_eval_sets(cfg.env, cfg.eval.max_tasks, seed=cfg.seed)
+    try:
+        tasks, eval_sets, objects_meta = training_eval_sets(cfg.env, cfg.eval.max_tasks)
+    except (ValueError, FileNotFoundError) as err:  # e.g. a folder in which no mesh is usable
+        raise SystemExit(f"{prog}: {err}") from None
     env_kwargs = {"reward": cfg.env.reward, "scene_config": scene, "nthread": cfg.env.nthread}
     observation = observation_stack(cfg.env, cfg.model.obs_key, prog)
 
@@ -91,7 +94,8 @@ def run_training_recipe(cfg, raw: DictConfig, out: Path, prog: str, train: Calla
         print(json.dumps({k: {m: v[m] for m in ("tasks", "success", "success_held")} for k, v in evaluation.items()
                           if k not in ("video", "per_task")}, indent=2))  # fmt: skip
     record = {"recipe": prog, **meta, "final": result.metrics, "evals": result.evals, "eval": evaluation,
-              "scene": dataclasses.asdict(scene), "config": config}  # fmt: skip
+              "objects": objects_meta, "tasks": task_names(eval_sets), "scene": dataclasses.asdict(scene),
+              "config": config}  # fmt: skip
     if hasattr(result.algorithm, "target_entropy"):
         record["target_entropy"] = result.algorithm.target_entropy
     (out / "result.json").write_text(json.dumps(record, indent=2))
