@@ -65,6 +65,8 @@ class ObjectsConfig:
     def check_objects(self, group: str, task_settings: tuple[str, ...] = ()) -> str:
         """The kind of ``objects``; a ValueError for a setting that kind does not read (``task_settings``:
         the group's own settings that every kind but ``builtin`` reads)."""
+        if not isinstance(self.objects, str):
+            raise TypeError(f"{group}.objects must be 'builtin', 'procedural' or a folder, got {self.objects!r}")
         try:
             kind = objects_kind(self.objects)
         except FileNotFoundError as err:
@@ -103,6 +105,10 @@ class EnvConfig(ObjectsConfig):
     scene: SceneOverrides = dataclasses.field(default_factory=SceneOverrides)
 
     def __post_init__(self):
+        for name, optional in (("num_envs", False), ("nthread", False), ("num_tasks", True), ("num_categories", True)):
+            value = getattr(self, name)
+            if not (optional and value is None) and (isinstance(value, bool) or not isinstance(value, int)):
+                raise TypeError(f"env.{name} must be an integer{' or null' if optional else ''}, got {value!r}")
         self.check_objects("env", ("split", "num_tasks", "num_categories"))
         if self.split not in SPLITS:
             raise ValueError(f"env.split must be one of {', '.join(SPLITS)}, got {self.split!r}")
