@@ -108,7 +108,7 @@ def test_real_world_files_load_or_are_skipped_each_with_its_own_reason(tmp_path,
         obj = by_name[name]
         assert np.isfinite(obj.cloud).all() and np.abs(obj.cloud).max() <= 1.0 + 1e-6 and len(obj.rest_quats) >= 1
     assert len(by_name["bottle/pair"].parts) >= 2
-    assert ts.meta["files"] == 11 and ts.meta["build_s"] > 0
+    assert ts.meta["files"] == 11 and ts.meta["build_s"] > 0 and len(ts.meta["file_s"]) == 11
 
 
 def test_read_mesh_merges_only_by_geometry(tmp_path):
@@ -155,9 +155,33 @@ def test_map_capped_keeps_order_caps_time_and_reports_failures():
     t0 = time.perf_counter()
     out = map_capped(_slow, [(0.05,), (30.0,), (0.1,)], workers=2, timeout_s=1.0, progress=False)
     assert time.perf_counter() - t0 < 10  # the 30 s job was killed at its cap
-    assert out[0] == ("ok", 0.05) and out[2] == ("ok", 0.1)
-    assert out[1] == ("bad", "took longer than the 1 s cap (MeshBuildConfig.timeout_s)")
-    assert map_capped(_boom, [()], workers=1, timeout_s=5, progress=False) == [("bad", "bad on purpose")]
+    assert out[0][:2] == ("ok", 0.05) and out[2][:2] == ("ok", 0.1) and out[0][2] >= 0.05
+    assert out[1][:2] == ("bad", "took longer than the 1 s cap (MeshBuildConfig.timeout_s)") and out[1][2] > 1
+    assert map_capped(_boom, [()], workers=1, timeout_s=5, progress=False)[0][:2] == ("bad", "bad on purpose")
+
+
+def test_a_mesh_past_its_cap_is_not_tried_again_under_the_same_cap(tmp_path):
+    root = tmp_path / "meshes"
+    (root / "ell").mkdir(parents=True)
+    _ell().export(root / "ell" / "ell.stl")
+    cfg = MeshBuildConfig(timeout_s=0.01, workers=1)  # CoACD takes longer
+    with pytest.raises(ValueError, match=r"all 1 files were skipped \(first: ell/ell.stl: took longer than the 0.01"):
+        load_mesh_folder(root, config=cfg, progress=False)
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match=r"took longer than the 0.01 s cap in an earlier build \(raise"):
+        load_mesh_folder(root, config=cfg, progress=False)
+    assert time.perf_counter() - t0 < 1
+    assert len(load_mesh_folder(root, config=MeshBuildConfig(workers=1), progress=False).objects) == 1
+
+
+def test_a_file_of_convex_pieces_keeps_them_as_its_parts(tmp_path):
+    pieces = trimesh.util.concatenate([trimesh.creation.box((0.3, 0.1, 0.1)),
+                                       trimesh.creation.box((0.1, 0.3, 0.1)).apply_translation((0, 0.25, 0))])
+    (tmp_path / "m" / "tee").mkdir(parents=True)
+    pieces.export(tmp_path / "m" / "tee" / "hulls.obj")
+    ts = load_mesh_folder(tmp_path / "m", config=MeshBuildConfig(workers=1), progress=False)
+    assert len(ts.objects[0].parts) == 2
+    assert ts.meta["repaired"] == [("tee/hulls.obj", "2 convex pieces kept as its parts")]
 
 
 def test_the_coacd_cache_serves_a_second_load(tmp_path):

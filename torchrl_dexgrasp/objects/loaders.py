@@ -14,6 +14,8 @@ with a time cap.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import logging
 import multiprocessing
 import multiprocessing.connection
@@ -30,8 +32,10 @@ from tqdm import tqdm
 from torchrl_dexgrasp.objects.meshes import (
     BadMeshError,
     ObjectRecord,
+    cache_dir,
     check_mesh,
     convex_parts,
+    is_nearly_convex,
     make_record,
     normalise,
     normalise_parts,
@@ -177,6 +181,10 @@ def build_object(path: str | Path, name: str, category: str, seed: int,
     check_mesh(mesh, require_watertight=False)
     mesh = normalise(mesh)
     check_thickness(mesh)
+    pieces = mesh.split(only_watertight=False) if mesh.body_count > 1 else []
+    if len(pieces) > 1 and all(is_nearly_convex(p) for p in pieces):  # a file of convex parts (a decomposition)
+        notes.append(f"{len(pieces)} convex pieces kept as its parts")
+        return make_record(name, category, [p.convex_hull for p in pieces][: config.max_parts * 4], seed), notes
     preprocess = "auto"
     if not mesh.is_watertight:
         preprocess = "on"  # CoACD remeshes it into a manifold before decomposing: a closed volume
@@ -207,7 +215,8 @@ def _child(fn: Callable, args: tuple, conn) -> None:
 def map_capped(fn: Callable, jobs: Sequence[tuple], workers: int, timeout_s: float, desc: str = "",
                progress: bool = True) -> list[tuple[str, object]]:  # fmt: skip
     """``fn(*job)`` for every job in up to ``workers`` forked processes, each killed after
-    ``timeout_s`` seconds; returns ``("ok", value)`` or ``("bad", reason)`` per job, in order."""
+    ``timeout_s`` seconds; returns ``("ok", value, seconds)`` or ``("bad", reason, seconds)`` per
+    job, in order."""
     ctx = multiprocessing.get_context("fork")
     results: list = [None] * len(jobs)
     pending, running = list(range(len(jobs))), {}
@@ -222,14 +231,17 @@ def map_capped(fn: Callable, jobs: Sequence[tuple], workers: int, timeout_s: flo
                 running[i] = (proc, recv, time.monotonic())
             ready = multiprocessing.connection.wait([r for _, r, _ in running.values()], timeout=0.2)
             for i, (proc, recv, start) in list(running.items()):
+                seconds = time.monotonic() - start
                 if recv in ready:
                     try:
-                        results[i] = recv.recv()
+                        results[i] = (*recv.recv(), seconds)
                     except EOFError:  # the process died without a word (a crash in native code)
-                        results[i] = ("bad", f"the build process died (exit code {proc.exitcode})")
-                elif time.monotonic() - start > timeout_s:
+                        proc.join()
+                        results[i] = ("bad", f"the build process died (exit code {proc.exitcode})", seconds)
+                elif seconds > timeout_s:
                     proc.kill()
-                    results[i] = ("bad", f"took longer than the {timeout_s:g} s cap (MeshBuildConfig.timeout_s)")
+                    results[i] = ("bad", f"took longer than the {timeout_s:g} s cap (MeshBuildConfig.timeout_s)",
+                                  seconds)  # fmt: skip
                 else:
                     continue
                 proc.join()
@@ -293,10 +305,26 @@ def load_mesh_folder(root: str | Path, scales: Sequence[float] = (0.06, 0.08, 0.
     jobs = [(str(p), names[k], p.parent.name, seed + k, config) for k, (p, _) in enumerate(files)]
     workers = config.workers or os.cpu_count() or 1
     t0 = time.perf_counter()
-    results = map_capped(build_object, jobs, workers, config.timeout_s, desc="building meshes", progress=progress)
-    objects, splits, skipped, repaired = [], [], [], []
-    for (path, file_split), (status, value) in zip(files, results):
+    # a file that ran past the cap before is not tried again under the same or a smaller cap
+    slow_path = cache_dir() / "mesh-timeouts.json"
+    slow = json.loads(slow_path.read_text()) if slow_path.is_file() else {}
+    keys = [hashlib.sha256(p.read_bytes() + repr((config.coacd_threshold, config.max_parts)).encode()).hexdigest()[:24]
+            for p, _ in files]  # fmt: skip
+    todo = [k for k, key in enumerate(keys) if slow.get(key, 0) < config.timeout_s]
+    results = [("bad", f"took longer than the {slow.get(key, 0):g} s cap in an earlier build (raise "
+                       f"MeshBuildConfig.timeout_s to try again)", 0.0) for key in keys]  # fmt: skip
+    for k, res in zip(todo, map_capped(build_object, [jobs[k] for k in todo], workers, config.timeout_s,
+                                       desc="building meshes", progress=progress)):  # fmt: skip
+        results[k] = res
+        if res[0] == "bad" and res[1].startswith("took longer than"):
+            slow[keys[k]] = config.timeout_s
+    if slow:
+        slow_path.parent.mkdir(parents=True, exist_ok=True)
+        slow_path.write_text(json.dumps(slow))
+    objects, splits, skipped, repaired, times = [], [], [], [], {}
+    for (path, file_split), (status, value, secs) in zip(files, results):
         rel = path.relative_to(root).as_posix()
+        times[rel] = round(secs, 2)
         if status == "ok":
             record, notes = value
             objects.append(record)
@@ -315,8 +343,10 @@ def load_mesh_folder(root: str | Path, scales: Sequence[float] = (0.06, 0.08, 0.
                          f"(first: {skipped[0][0]}: {skipped[0][1]})")  # fmt: skip
     rows = [(i, float(s), splits[i]) for i in range(len(objects)) for s in scales]
     obj, scale, task_split = zip(*rows)
+    slowest = max(times, key=times.get)
     meta = {"source": "folder", "root": str(root), "files": len(files), "skipped": skipped, "repaired": repaired,
-            "build_s": round(seconds, 2)}  # fmt: skip
+            "build_s": round(seconds, 2), "workers": workers, "slowest": [slowest, times[slowest]],
+            "file_s": times}  # fmt: skip
     return TaskSet(objects, obj, scale, task_split, meta)
 
 
