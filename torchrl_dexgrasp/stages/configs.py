@@ -128,7 +128,7 @@ class EvalConfig:
     """Deterministic evaluation during and after training (recipe group ``eval``)."""
 
     episodes_per_task: int = 10  # 0: no evaluation
-    max_tasks: int = 30  # first tasks of each unseen split (objects=procedural)
+    max_tasks: int = 30  # first tasks of each unseen split (not objects=builtin)
     every: int = 0  # frames between evaluations during training (0: only at the end)
     video: bool = False  # rollout.gif at the end (needs an offscreen GL context)
 
