@@ -160,7 +160,8 @@ class Runner:
         hooks: called after every batch as ``hook.on_batch(data, metrics)`` (or ``hook(data,
             metrics)``): a task sampler or curriculum reads per-task outcomes from ``data`` here
             and changes what the env samples next. A hook with ``state_dict``/``load_state_dict`` is
-            saved and restored with the checkpoint.
+            saved and restored with the checkpoint; one with ``bind(env, frames)`` is handed the
+            built env (and the frames done, on resume) before the first reset.
         config: the run's configuration, recorded in the checkpoint; a resumed run that differs
             (beyond ``collector.total_frames`` and ``device``) logs a warning.
         progress: a tqdm bar; ``desc`` names it.
@@ -266,6 +267,9 @@ class Runner:
             for hook, state in zip(self.hooks, ckpt.get("hooks", [])):
                 if state is not None:
                     hook.load_state_dict(state)
+        for hook in self.hooks:  # before the collector's first reset: a curriculum sets its sampler here
+            if hasattr(hook, "bind"):
+                hook.bind(env, frames)
         remaining = total - frames
         collector = None
         if remaining > 0:
