@@ -50,7 +50,9 @@ def test_ppo_recipe_trains_and_evaluate_reproduces_its_numbers(tmp_path):
 
 def _other_value(path: str, default, kind):
     """A valid value for ``path`` other than its default."""
-    choices = {"env.objects": "procedural", "loss.minibatches": 8, "env.reward": "paper", "optim.kl": "approx",
+    choices = {"env.objects": "procedural", "loss.minibatches": 8, "curriculum.kind": "ocl",
+               "curriculum.levels": [1, 8, 32],
+               "curriculum.stage_frames": [1000, 2000, 3000], "env.reward": "paper", "optim.kl": "approx",
                "optim.precision": "bf16",
                "logger.backend": "csv", "device": "cuda:1", "env.benchmark_preset": "tiny",
                "env.split": "unseen_object",
@@ -96,12 +98,14 @@ def _kind(schema, path):
     return typing.get_type_hints(cls)[leaf]
 
 
-def _context(path: str, folder) -> list[str]:
+def _context(path: str, folder, recipe: str) -> list[str]:
     """The ``objects`` a setting is read with (one that no other objects read is refused)."""
     group, _, leaf = path.partition(".")
     if group not in ("env", "tasks", "benchmark"):
         return []
     leaf = leaf.split(".")[0]
+    if recipe == "curriculum" and leaf in ("category", "scale"):  # its preset trains on the compare benchmark
+        return ["env.objects=builtin"]
     if leaf in ("mesh_scales", "meshes"):
         return [f"{group}.objects={folder}"]
     if group != "benchmark" and leaf in ("benchmark_preset", "benchmark_seed", "split", "num_tasks",
@@ -113,7 +117,8 @@ def _context(path: str, folder) -> list[str]:
 @pytest.mark.parametrize("recipe, schema, prog", [("ppo", configs.PPORecipeConfig, "ppo"),
                                                    ("evaluate", configs.EvaluateRecipeConfig, "evaluate"),
                                                    ("sac", configs.SACRecipeConfig, "sac"),
-                                                   ("autoencoder", configs.AutoencoderRecipeConfig, "ae")])
+                                                   ("autoencoder", configs.AutoencoderRecipeConfig, "ae"),
+                                                   ("curriculum", configs.CurriculumRecipeConfig, "curriculum")])
 def test_every_config_field_is_reachable_from_the_command_line(recipe, schema, prog, tmp_path):
     configs.register()
     leaves = _leaves(schema)
@@ -122,8 +127,8 @@ def test_every_config_field_is_reachable_from_the_command_line(recipe, schema, p
         for path in leaves:
             value = _other_value(path, _default(schema, path), _kind(schema, path))
             text = json.dumps(value) if not isinstance(value, str) else value
-            overrides = [f"{path}={text}", *_context(path, tmp_path)]
-            cfg = configs.to_object(compose(config_name=recipe, overrides=overrides), prog)
+            overrides = [f"{path}={text}", *_context(path, tmp_path, recipe)]
+            cfg = configs.to_object(compose(config_name=recipe, overrides=overrides), prog, overrides=overrides)
             got = cfg
             for part in path.split("."):
                 got = getattr(got, part)
@@ -146,6 +151,7 @@ def test_presets_share_one_group_name():
     ("loss.epochs=0", "ppo: loss.epochs must be an integer >= 1, got 0"),
     ("env.num_envs=2.5", "ppo: env.num_envs=2.5: Value '2.5' of type 'float' could not be converted to Integer"),
     ("env.scene.root_force=-1", "ppo: SceneConfig.root_force must be > 0, got -1"),
+    ("env.benchmark_preset=compare", "ppo: env.benchmark_preset='compare' is not read with env.objects=builtin"),
     ("env.objects=no/such/folder", "ppo: env.objects='no/such/folder' is not 'builtin', 'procedural', or an existing "
                                    "folder (of mesh files, or a UniDexGrasp root)"),
 ])  # fmt: skip
@@ -191,7 +197,7 @@ def test_a_bad_setting_is_refused_before_any_work_in_one_line(schema, prog, args
     configs.register()
     with initialize_config_dir(str(ROOT / "recipes" / "config" / recipe), version_base=None):
         with pytest.raises(SystemExit) as err:
-            configs.to_object(compose(config_name=recipe, overrides=args), prog)
+            configs.to_object(compose(config_name=recipe, overrides=args), prog, overrides=args)
     assert str(err.value).startswith(message) and "\n" not in str(err.value), str(err.value)
 
 
@@ -225,6 +231,22 @@ def test_recipes_train_and_evaluate_on_a_mesh_folder(tmp_path):
     again = json.loads((tmp_path / "eval" / "result.json").read_text())
     assert again["tasks"] == ["box/brick@0.06", "can/tin@0.06"] and again["objects"]["source"] == "folder"
     assert "has no unseen_object, unseen_category split" in proc.stdout
+
+
+def test_curriculum_recipe_walks_its_stages_and_records_them(tmp_path):
+    run = tmp_path / "run"
+    proc = _recipe("curriculum", f"hydra.run.dir={run}", "env.num_envs=8", "model.hidden=[32]", "logger.backend=csv",
+                   "env.benchmark_preset=tiny", "env.num_tasks=6", "collector.total_frames=384",
+                   "curriculum.levels=[1,3]", "curriculum.stage_frames=[64,128]", "curriculum.bank_samples=24",
+                   "eval.episodes_per_task=1", "eval.max_tasks=2",
+                   extra_env={"TORCHRL_DEXGRASP_CACHE": str(tmp_path / "cache")})  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads((run / "result.json").read_text())
+    cur = result["hooks"][0]
+    assert [s["name"] for s in cur["stages"]] == ["geo0:1", "geo1:3", "all"] and cur["stages"][2]["tasks"] == "all"
+    assert [(h["stage"], h["frames"]) for h in cur["history"]] == [("geo0:1", 64), ("geo1:3", 192)]
+    assert result["final"]["curriculum/stage"] == 2 and result["final"]["frames"] == 384
+    assert len(result["tasks"]["train"]) == 6
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the message of a machine without CUDA")

@@ -89,6 +89,12 @@ class Curriculum:
             self.stage, self.stage_frames, self.recent = self.stage + 1, 0, []
             self._apply()
 
+    def summary(self) -> dict:
+        """The stages (name, tasks, frame budget; ``"all"``/``"rest"`` for the final one) and the advances so far."""
+        return {"stages": [{"name": s.name, "tasks": "all" if s.entries is None else len(s.entries),
+                            "frames": s.frames if i + 1 < len(self.stages) else "rest"}
+                           for i, s in enumerate(self.stages)], "history": list(self.history)}  # fmt: skip
+
     def state_dict(self) -> dict:
         return {"stage": self.stage, "stage_frames": self.stage_frames, "recent": list(self.recent),
                 "history": list(self.history)}  # fmt: skip

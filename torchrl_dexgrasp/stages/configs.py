@@ -1,7 +1,7 @@
 """The recipes' configs, composed from the dataclasses of the parts they configure.
 
 Each recipe's schema is registered with hydra's ConfigStore (``ppo_schema``, ``sac_schema``,
-``evaluate_schema``, ``autoencoder_schema``);
+``evaluate_schema``, ``autoencoder_schema``, ``curriculum_schema``);
 its YAML file only picks a ``preset`` and sets the run directory. Every field of every part is a
 command-line setting (``loss.epochs=3``, ``optim.kl=approx``, ``env.scene.root_force=300``), typed
 and validated by the part's own dataclass.
@@ -10,7 +10,8 @@ and validated by the part's own dataclass.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from collections.abc import Sequence
+from typing import Any, ClassVar
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
@@ -23,6 +24,7 @@ from torchrl_dexgrasp.objects.tasks import SPLITS
 from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig
 from torchrl_dexgrasp.sim.scene import SceneConfig
 from torchrl_dexgrasp.stages.autoencoder import AECheckpointConfig, AEDataConfig, AEEvalConfig, AEOptimConfig
+from torchrl_dexgrasp.stages.curriculum import CurriculumConfig
 from torchrl_dexgrasp.stages.ppo import MLPConfig
 from torchrl_dexgrasp.stages.sac import SACModelConfig
 from torchrl_dexgrasp.utils.logging import LoggerConfig
@@ -52,7 +54,8 @@ OBJECT_SETTINGS: dict[str, tuple[str, ...]] = {
 class ObjectsConfig:
     """Which objects (shared by the ``env`` group of the training recipes and ``tasks`` of the
     evaluation): the built-in one, the procedural benchmark, or the user's meshes. A setting the
-    chosen ``objects`` does not read is refused (it would silently change nothing)."""
+    chosen ``objects`` does not read, given on the command line, is refused (it would silently change
+    nothing; :func:`to_object`)."""
 
     objects: str = "builtin"  # builtin | procedural | a folder of meshes (<category>/<file>) | a UniDexGrasp root
     category: str = "box"  # objects=builtin
@@ -62,27 +65,37 @@ class ObjectsConfig:
     mesh_scales: list = dataclasses.field(default_factory=lambda: [0.06, 0.08, 0.10])  # objects=<folder>
     meshes: MeshBuildConfig = dataclasses.field(default_factory=MeshBuildConfig)  # objects=<folder>
 
-    def check_objects(self, group: str, task_settings: tuple[str, ...] = ()) -> str:
-        """The kind of ``objects``; a ValueError for a setting that kind does not read (``task_settings``:
-        the group's own settings that every kind but ``builtin`` reads)."""
+    #: the group's own settings that every kind but ``builtin`` reads (set by the subclasses)
+    TASK_SETTINGS: ClassVar[tuple[str, ...]] = ()
+
+    def check_objects(self, group: str) -> str:
+        """The kind of ``objects`` (a ValueError naming ``group`` where it names nothing)."""
         if not isinstance(self.objects, str):
             raise TypeError(f"{group}.objects must be 'builtin', 'procedural' or a folder, got {self.objects!r}")
         try:
             kind = objects_kind(self.objects)
         except FileNotFoundError as err:
             raise ValueError(f"{group}.{err}") from None
-        used = set(OBJECT_SETTINGS[kind]) | (set() if kind == "builtin" else set(task_settings))
-        defaults = {f.name: f.default if f.default is not dataclasses.MISSING else f.default_factory()
-                    for f in dataclasses.fields(self)}  # fmt: skip
-        for name in [*(n for names in OBJECT_SETTINGS.values() for n in names), *task_settings]:
-            value = getattr(self, name)
-            if name not in used and value != defaults[name]:
-                shown = dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value
-                raise ValueError(f"{group}.{name}={shown!r} is not read with {group}.objects={self.objects} "
-                                 f"(it reads {', '.join(sorted(used)) or 'no other setting'}); drop it")  # fmt: skip
         if not self.scale > 0 or not self.mesh_scales or any(not float(s) > 0 for s in self.mesh_scales):
             raise ValueError(f"{group}.scale and {group}.mesh_scales must be > 0")
         return kind
+
+    def check_unread(self, group: str, given: set[str], names: dict[str, str] | None = None) -> None:
+        """Refuse a setting the user gave (a key of ``given``, e.g. ``"env.benchmark_preset"``) that the
+        chosen ``objects`` do not read: it would silently change nothing. A preset's values are not
+        refused (they are defaults for the objects the preset names). ``names`` renames fields in the
+        message (the autoencoder's ``preset`` is ``benchmark_preset`` here)."""
+        names = names or {}
+        kind = objects_kind(self.objects)
+        used = set(OBJECT_SETTINGS[kind]) | (set() if kind == "builtin" else set(self.TASK_SETTINGS))
+        for field in [*(n for group_names in OBJECT_SETTINGS.values() for n in group_names), *self.TASK_SETTINGS]:
+            key = f"{group}.{names.get(field, field)}"
+            if field not in used and any(g == key or g.startswith(key + ".") for g in given):
+                value = getattr(self, field)
+                shown = dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value
+                reads = ", ".join(sorted(names.get(u, u) for u in used)) or "no other setting"
+                raise ValueError(f"{key}={shown!r} is not read with {group}.objects={self.objects} (it reads "
+                                 f"{reads}); drop it")  # fmt: skip
 
     def load(self):
         """The task set (every kind but ``builtin``), through :func:`~torchrl_dexgrasp.objects.loaders.load_objects`."""
@@ -94,6 +107,7 @@ class ObjectsConfig:
 class EnvConfig(ObjectsConfig):
     """Which tasks, how many envs, which reward and physics (recipe group ``env``)."""
 
+    TASK_SETTINGS: ClassVar[tuple[str, ...]] = ("split", "num_tasks", "num_categories")
     split: str = "train"
     num_tasks: int | None = 30  # first tasks of the split (null: all); not objects=builtin
     num_categories: int | None = None  # num_tasks // num_categories of each first category
@@ -109,7 +123,7 @@ class EnvConfig(ObjectsConfig):
             value = getattr(self, name)
             if not (optional and value is None) and (isinstance(value, bool) or not isinstance(value, int)):
                 raise TypeError(f"env.{name} must be an integer{' or null' if optional else ''}, got {value!r}")
-        self.check_objects("env", ("split", "num_tasks", "num_categories"))
+        self.check_objects("env")
         if self.split not in SPLITS:
             raise ValueError(f"env.split must be one of {', '.join(SPLITS)}, got {self.split!r}")
         if self.reward not in ("paper", "reference"):
@@ -176,6 +190,22 @@ def _check_batch(cfg) -> None:
 
 
 @dataclasses.dataclass
+class CurriculumRecipeConfig(PPORecipeConfig):
+    """``recipes/curriculum.py``: the PPO recipe plus the ``curriculum`` group."""
+
+    curriculum: CurriculumConfig = dataclasses.field(default_factory=CurriculumConfig)
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.curriculum.kind != "none" and not self.env.latent:
+            raise ValueError(f"curriculum.kind={self.curriculum.kind} orders tasks by their latent: set env.latent "
+                             f"(an encoder file, recipes/train_autoencoder.py's encoder.pt)")  # fmt: skip
+        if self.curriculum.frames_before_the_last_stage() >= self.collector.total_frames:
+            raise ValueError(f"the curriculum's stages take {self.curriculum.frames_before_the_last_stage()} frames, "
+                             f"collector.total_frames={self.collector.total_frames} leaves none for the final stage")
+
+
+@dataclasses.dataclass
 class SACRecipeConfig(TrainRecipeConfig):
     """``recipes/sac.py``: every setting of the SAC stage (torchrl's SACLoss on the same env and evaluation)."""
 
@@ -198,18 +228,18 @@ class BenchmarkConfig:
     mesh_scales: list = dataclasses.field(default_factory=lambda: [0.06, 0.08, 0.10])  # objects=<folder>
 
     def __post_init__(self):
-        cfg = ObjectsConfig(objects=self.objects, benchmark_preset=self.preset, benchmark_seed=self.seed,
-                            mesh_scales=self.mesh_scales)  # fmt: skip
-        try:
-            kind = cfg.check_objects("benchmark")
-        except ValueError as err:
-            raise ValueError(str(err).replace("benchmark_preset", "preset").replace("benchmark_seed", "seed")) from None
-        if kind == "builtin":
+        if self._objects().check_objects("benchmark") == "builtin":
             raise ValueError("benchmark.objects=builtin is one object: the autoencoder needs a task set")
 
-    def load(self):
+    def _objects(self) -> ObjectsConfig:
         return ObjectsConfig(objects=self.objects, benchmark_preset=self.preset, benchmark_seed=self.seed,
-                             mesh_scales=self.mesh_scales).load()  # fmt: skip
+                             mesh_scales=self.mesh_scales)  # fmt: skip
+
+    def check_unread(self, group: str, given: set[str]) -> None:
+        self._objects().check_unread(group, given, {"benchmark_preset": "preset", "benchmark_seed": "seed"})
+
+    def load(self):
+        return self._objects().load()
 
 
 @dataclasses.dataclass
@@ -232,12 +262,13 @@ class AutoencoderRecipeConfig:
 class EvalTasksConfig(ObjectsConfig):
     """The tasks an evaluation runs (``tasks`` of ``recipes/evaluate.py``)."""
 
+    TASK_SETTINGS: ClassVar[tuple[str, ...]] = ("splits", "max_tasks", "num_categories")
     splits: list = dataclasses.field(default_factory=lambda: list(SPLITS))  # those the objects have
     max_tasks: int | None = 30  # first tasks of each split (null: all)
     num_categories: int | None = None  # train split: max_tasks // num_categories of each first category
 
     def __post_init__(self):
-        self.check_objects("tasks", ("splits", "max_tasks", "num_categories"))
+        self.check_objects("tasks")
         if not self.splits or any(s not in SPLITS for s in self.splits):
             raise ValueError(f"tasks.splits must be a non-empty list of {', '.join(SPLITS)}, got {self.splits}")
 
@@ -264,13 +295,29 @@ def register() -> None:
     cs.store(name="evaluate_schema", node=EvaluateRecipeConfig)
     cs.store(name="sac_schema", node=SACRecipeConfig)
     cs.store(name="autoencoder_schema", node=AutoencoderRecipeConfig)
+    cs.store(name="curriculum_schema", node=CurriculumRecipeConfig)
 
 
-def to_object(cfg: DictConfig, prog: str):
-    """The dataclass instance of a composed config; a bad value ends the recipe in one line."""
+def to_object(cfg: DictConfig, prog: str, overrides: Sequence[str] | None = None):
+    """The dataclass instance of a composed config; a bad value ends the recipe in one line, and so
+    does an object setting of ``overrides`` (the command line; hydra's when None) that the chosen
+    objects do not read."""
     try:
-        return OmegaConf.to_object(cfg)
+        obj = OmegaConf.to_object(cfg)
     except (ValueError, TypeError) as err:
         raise SystemExit(f"{prog}: {err}") from None
     except Exception as err:  # omegaconf's validation errors carry the full key in their first line
         raise SystemExit(f"{prog}: {str(err).splitlines()[0]}") from None
+    if overrides is None:
+        from hydra.core.hydra_config import HydraConfig
+
+        overrides = HydraConfig.get().overrides.task if HydraConfig.initialized() else []
+    given = {o.split("=", 1)[0].lstrip("+~") for o in overrides if "=" in o}
+    for group in ("env", "tasks", "benchmark"):
+        part = getattr(obj, group, None)
+        if hasattr(part, "check_unread"):
+            try:
+                part.check_unread(group, given)
+            except ValueError as err:
+                raise SystemExit(f"{prog}: {err}") from None
+    return obj

@@ -36,7 +36,8 @@ def observation_stack(env_cfg: configs.EnvConfig, obs_key: str, prog: str) -> li
     return latent_state_observation(encoder, append_scale=env_cfg.latent_size, out_key=obs_key)
 
 
-def run_training_recipe(cfg, raw: DictConfig, out: Path, prog: str, train: Callable[..., RunResult]) -> dict:
+def run_training_recipe(cfg, raw: DictConfig, out: Path, prog: str, train: Callable[..., RunResult],
+                        hooks: Callable[[list], list] | None = None) -> dict:  # fmt: skip
     """Train as ``cfg`` says and evaluate; write ``out/result.json`` and return it.
 
     Args:
@@ -47,6 +48,8 @@ def run_training_recipe(cfg, raw: DictConfig, out: Path, prog: str, train: Calla
         prog: the recipe's name, in error messages and the result file.
         train: ``train(make_env, observation=, log=, evaluator=, config=) -> RunResult``, the stage with
             the recipe's own groups bound (``train_ppo`` with ``loss``, ``optim``, ...).
+        hooks: ``hooks(training_tasks) -> [runner hooks]`` (a curriculum), passed to ``train`` as
+            ``hooks=``; each hook's ``summary()`` is recorded in the result.
     """
     if cfg.resume and not (out / "checkpoint.pt").exists():
         raise SystemExit(f"resume=true needs the run directory of the run to continue: pass "
@@ -80,9 +83,15 @@ def run_training_recipe(cfg, raw: DictConfig, out: Path, prog: str, train: Calla
     meta = run_metadata(cfg.seed, cfg.preset_name)  # at the start: the code that trains
     config = OmegaConf.to_container(raw, resolve=True)
     log = make_logger(cfg.logger.backend, out, cfg.logger.exp_name, cfg.logger.project, config)
+    extra = {}
+    if hooks is not None:
+        try:
+            extra["hooks"] = [h for h in hooks(tasks) if h is not None]
+        except ValueError as err:
+            raise SystemExit(f"{prog}: {err}") from None
     try:
         result = train(make_env, observation=observation, log=log, log_every=cfg.logger.every, config=config,
-                       evaluator=periodic if cfg.eval.every else None, eval_every=cfg.eval.every)  # fmt: skip
+                       evaluator=periodic if cfg.eval.every else None, eval_every=cfg.eval.every, **extra)  # fmt: skip
     except CheckpointError as err:  # resume=true on a corrupt or unsafe file
         hint = " (checkpoint.allow_pickle=true reads it)" if "pickled" in str(err) else ""
         raise SystemExit(f"{prog}: {err}{hint}") from None
@@ -96,6 +105,8 @@ def run_training_recipe(cfg, raw: DictConfig, out: Path, prog: str, train: Calla
     record = {"recipe": prog, **meta, "final": result.metrics, "evals": result.evals, "eval": evaluation,
               "objects": objects_meta, "tasks": task_names(eval_sets), "scene": dataclasses.asdict(scene),
               "config": config}  # fmt: skip
+    if extra.get("hooks"):
+        record["hooks"] = [h.summary() for h in extra["hooks"] if hasattr(h, "summary")]
     if hasattr(result.algorithm, "target_entropy"):
         record["target_entropy"] = result.algorithm.target_entropy
     (out / "result.json").write_text(json.dumps(record, indent=2))
