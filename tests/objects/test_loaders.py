@@ -19,11 +19,6 @@ from torchrl_dexgrasp.objects.loaders import (
 from torchrl_dexgrasp.objects.meshes import BadMeshError, convex_parts, normalise
 
 
-@pytest.fixture(autouse=True)
-def _cache(tmp_path, monkeypatch):
-    monkeypatch.setenv("TORCHRL_DEXGRASP_CACHE", str(tmp_path / "cache"))
-
-
 def _seamed(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     """``mesh`` as modelling tools export it: every face with its own vertices, texture coordinates
     and normals (closed, but split at every seam)."""

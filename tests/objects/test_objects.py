@@ -21,11 +21,6 @@ from torchrl_dexgrasp.objects.tasks import (
 from torchrl_dexgrasp.stages.evaluate import split_tasks
 
 
-@pytest.fixture(autouse=True)
-def _cache(tmp_path, monkeypatch):
-    monkeypatch.setenv("TORCHRL_DEXGRASP_CACHE", str(tmp_path / "cache"))
-
-
 @pytest.mark.parametrize("category", list(CATEGORIES))
 def test_every_category_is_valid_at_every_scale(category):
     parts = generate(category, np.random.default_rng(7))
