@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import os
 import sys
-from functools import partial
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # for the evaluation video, before mujoco is imported
@@ -30,7 +29,7 @@ from omegaconf import DictConfig  # noqa: E402
 from torchrl_dexgrasp.modules.pointnet import load_encoder  # noqa: E402
 from torchrl_dexgrasp.stages import configs  # noqa: E402
 from torchrl_dexgrasp.stages.curriculum import make_curriculum  # noqa: E402
-from torchrl_dexgrasp.stages.ppo import train_ppo  # noqa: E402
+from torchrl_dexgrasp.stages.ppo import recipe_trainer  # noqa: E402
 from torchrl_dexgrasp.stages.train import run_training_recipe  # noqa: E402
 from torchrl_dexgrasp.utils.config import check_overrides  # noqa: E402
 
@@ -42,8 +41,7 @@ def main(raw: DictConfig) -> None:
     cfg: configs.CurriculumRecipeConfig = configs.to_object(raw, "curriculum")
     torch.set_num_threads(cfg.threads or os.cpu_count())
     out = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
-    train = partial(train_ppo, out_dir=out, collector=cfg.collector, loss=cfg.loss, optim=cfg.optim, model=cfg.model,
-                    checkpoint=cfg.checkpoint, seed=cfg.seed, device=cfg.device, resume=cfg.resume)  # fmt: skip
+    train = recipe_trainer(cfg, out)
 
     def hooks(tasks):
         encoder = load_encoder(cfg.env.latent) if cfg.env.latent else None

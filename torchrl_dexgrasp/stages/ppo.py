@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 
 import torch
@@ -84,3 +85,12 @@ def train_ppo(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, collec
     runner = Runner(env_factory, make_ppo, out_dir, collector=collector, checkpoint=checkpoint, seed=seed,
                     device=device, **runner_kwargs)  # fmt: skip
     return runner.run(resume=resume)
+
+
+def recipe_trainer(cfg, out_dir: str | Path) -> Callable[..., RunResult]:
+    """:func:`train_ppo` with a recipe config's groups bound (``collector``, ``loss``, ``optim``,
+    ``model``, ``checkpoint``, ``seed``, ``device``, ``resume``): what the PPO and curriculum recipes
+    hand :func:`~torchrl_dexgrasp.stages.train.run_training_recipe`."""
+    return partial(train_ppo, out_dir=out_dir, collector=cfg.collector, loss=cfg.loss, optim=cfg.optim,
+                   model=cfg.model, checkpoint=cfg.checkpoint, seed=cfg.seed, device=cfg.device,
+                   resume=cfg.resume)  # fmt: skip
