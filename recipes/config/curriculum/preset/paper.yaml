@@ -15,4 +15,4 @@ curriculum:
   kind: geo
   levels: [1, 300, 900]  # the paper's 1 -> 300 -> 900 -> all; needs env.latent=<encoder of the default benchmark>
   stage_frames: [10000000, 10000000, 10000000]
-  bank_samples: 270000
+  bank_samples: 32768  # about 10 per task of the default preset (the paper: ~270k, ~85 per task); docs/curriculum.md
