@@ -12,7 +12,6 @@ from collections.abc import Sequence
 import numpy as np
 
 from torchrl_dexgrasp.curriculum.bank import TaskBank
-from torchrl_dexgrasp.runners.envstate import base_env
 
 logger = logging.getLogger(__name__)
 
@@ -58,7 +57,9 @@ class Curriculum:
         self.env = None
 
     def _apply(self) -> None:
-        env = base_env(self.env)
+        env = self.env
+        while hasattr(env, "base_env"):  # under any TransformedEnv layers
+            env = env.base_env
         if not hasattr(env, "task_sampler"):
             raise TypeError(f"{type(env).__name__} has no task_sampler: a curriculum needs a DexGraspEnv")
         stage = self.stages[self.stage]
