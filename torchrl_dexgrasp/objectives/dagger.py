@@ -76,16 +76,24 @@ class DAggerValueLoss(LossModule):
             return dist.deterministic_sample if hasattr(dist, "deterministic_sample") else dist.mean
         return net(td).get(self.tensor_keys.action_mean)
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+    def forward_actor(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """MSE between the student's mean and the teacher's (what trains the actor)."""
+        teacher = tensordict.get(self.tensor_keys.teacher_action)
+        return torch.nn.functional.mse_loss(self.student_mean(tensordict), teacher.detach())
+
+    def forward_critic(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """``value_coeff x`` the (clipped) value loss on the tensordict's own states."""
         keys = self.tensor_keys
-        teacher = tensordict.get(keys.teacher_action)
-        loss_actor = torch.nn.functional.mse_loss(self.student_mean(tensordict), teacher.detach())
         td = tensordict.select(*self.critic_network.in_keys, strict=False).copy()
         value = self.critic_network(td).get(keys.value)
         target = tensordict.get(keys.value_target).detach()
-        loss_value = (value - target).pow(2)
+        loss = (value - target).pow(2)
         old = tensordict.get(keys.old_value, None)
         if self.value_clip is not None and old is not None:
             clipped = old + (value - old).clamp(-self.value_clip, self.value_clip)
-            loss_value = torch.max(loss_value, (clipped - target).pow(2))
-        return TensorDict({"loss_actor": loss_actor, "loss_critic": self.value_coeff * loss_value.mean()}, [])
+            loss = torch.max(loss, (clipped - target).pow(2))
+        return self.value_coeff * loss.mean()
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        return TensorDict({"loss_actor": self.forward_actor(tensordict),
+                           "loss_critic": self.forward_critic(tensordict)}, [])  # fmt: skip

@@ -1,0 +1,90 @@
+"""Distillation (DAgger + value) through the runner: each env labelled by its routed teacher, the student
+moving toward its teachers, the buffer a ring of the last steps, exact resume."""
+
+import torch
+from torchrl.envs import TransformedEnv
+
+from torchrl_dexgrasp.algorithms import Distillation, DistillConfig
+from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
+from torchrl_dexgrasp.modules.ensemble import StackedModules
+from torchrl_dexgrasp.modules.mlp import make_actor_critic
+from torchrl_dexgrasp.objects.builtin import builtin_task
+from torchrl_dexgrasp.runners import CheckpointConfig, CollectorConfig, Runner
+
+
+def _env(one_task=False):
+    tasks = [builtin_task("box", 0.06)] + ([] if one_task else [builtin_task("sphere", 0.08)])
+    return TransformedEnv(DexGraspEnv(tasks, num_envs=4, seed=0, nthread=1, episode_length=5), state_observation())
+
+
+def _teachers(constant=False):
+    """Two random teachers, or two that answer the constant actions 0.5 and -0.3 everywhere."""
+    nets = []
+    for k in range(2):
+        torch.manual_seed(100 + k)
+        actor, _ = make_actor_critic(218, 24, hidden=(16,), obs_norm=False)
+        net = actor.module[0].module
+        if constant:
+            with torch.no_grad():
+                last = [m for m in net.modules() if isinstance(m, torch.nn.Linear)][-1]
+                last.weight.zero_()
+                last.bias.fill_(0.5 if k == 0 else -0.3)
+        nets.append(net)
+    return StackedModules(nets), nets
+
+
+def route_by_task(flat):
+    return flat["next", "info", "task_id"].reshape(-1)  # teacher k for task k
+
+
+def _make(cfg, log=None, constant=False):
+    def make(env, device):
+        torch.manual_seed(0)
+        actor, critic = make_actor_critic(218, 24, hidden=(32,))
+        algo = Distillation(actor, critic, _teachers(constant)[0], route_by_task, cfg, device=device)
+        if log is not None:
+            log.append(algo)
+        return algo
+
+    return make
+
+
+def _run(out, frames, cfg, resume=False, log=None):
+    return Runner(_env, _make(cfg, log), out, collector=CollectorConfig(frames, 2), checkpoint=CheckpointConfig(1),
+                  progress=False).run(resume=resume)  # fmt: skip
+
+
+def test_labels_come_from_each_envs_routed_teacher(tmp_path):
+    made = []
+    cfg = DistillConfig(buffer_steps=3, epochs=2, minibatches=2)
+    res = _run(tmp_path / "a", 8 * 4, cfg, log=made)
+    algo = made[0]
+    assert res.metrics["train/buffer"] == 3 * 4  # a ring of the last 3 steps of the 4 envs
+    _, nets = _teachers()
+    td = _env().rollout(3, algo.policy).reshape(-1)
+    labels = algo.label(td)
+    for i, task in enumerate(td["next", "info", "task_id"].reshape(-1).tolist()):
+        assert torch.allclose(labels[i], nets[task](td["observation"][i:i + 1])[0][0], atol=1e-5)
+
+
+def test_the_student_moves_toward_its_teacher_and_acts_with_its_mean(tmp_path):
+    made, losses = [], []
+    cfg = DistillConfig(buffer_steps=20, epochs=5, minibatches=2, lr=3e-3)
+    one = lambda: _env(one_task=True)  # noqa: E731 (every env runs the box: teacher 0, the constant 0.5)
+    Runner(one, _make(cfg, made, constant=True), tmp_path, collector=CollectorConfig(8 * 12, 2), progress=False,
+           hooks=[lambda data, metrics: losses.append(metrics["train/loss_actor"])]).run()  # fmt: skip
+    td = one().rollout(8, made[0].policy).reshape(-1)
+    assert torch.allclose(td["action"], td["loc"])  # the mean action, no exploration noise
+    error = (td["loc"] - 0.5).pow(2).mean().item()  # an untrained student (near 0) is 0.25 away
+    assert error < 0.01 and losses[-1] < 0.01, (error, losses)
+
+
+def test_distillation_resumes_exactly(tmp_path):
+    cfg = DistillConfig(buffer_steps=4, epochs=2, minibatches=2)
+    whole = _run(tmp_path / "whole", 8 * 6, cfg)
+    _run(tmp_path / "split", 8 * 3, cfg)
+    resumed = _run(tmp_path / "split", 8 * 6, cfg, resume=True)
+    for name in ("actor", "critic"):
+        for (k, a), b in zip(whole.algorithm.modules[name].state_dict().items(),
+                             resumed.algorithm.modules[name].state_dict().values()):  # fmt: skip
+            assert torch.equal(a, b), (name, k)

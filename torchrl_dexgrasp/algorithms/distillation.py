@@ -1,0 +1,152 @@
+"""DAgger with a value function: many teachers distilled into one student (method.md 5.2(a)), through
+the runner's algorithm interface, beside :class:`~torchrl_dexgrasp.algorithms.ppo.PPO`.
+
+The student acts with its mean action (the reference: "dagger only use mean!"); every collected
+transition is labelled with the mean action of the teacher its task is routed to (all teachers in
+one vmapped forward, :class:`~torchrl_dexgrasp.modules.ensemble.StackedModules`) and goes into a
+torchrl replay buffer holding the last ``buffer_steps`` steps of every env; each update runs
+``epochs`` x ``minibatches`` of :class:`~torchrl_dexgrasp.objectives.DAggerValueLoss` over the
+buffer for the actor, and over the fresh batch (GAE value targets of the student's own states) for
+the critic, each with its own Adam, as the reference.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import nn
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers import SamplerWithoutReplacement
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.objectives.value import GAE
+
+from torchrl_dexgrasp.algorithms.base import Algorithm
+from torchrl_dexgrasp.modules.ensemble import StackedModules
+from torchrl_dexgrasp.modules.mlp import find_norm
+from torchrl_dexgrasp.modules.specs import PolicySpec
+from torchrl_dexgrasp.objectives import DAggerValueLoss
+
+
+@dataclasses.dataclass
+class DistillConfig:
+    """DAgger + value settings (the reference's ``cfg/dagger_value/config.yaml`` by default)."""
+
+    buffer_steps: int = 2000  # steps per env kept as labels (a ring: the oldest are dropped)
+    epochs: int = 5
+    minibatches: int = 4
+    lr: float = 3e-4  # the actor's and the critic's Adam
+    value_clip: float | None = 0.2
+    value_coeff: float = 1.0
+    gamma: float = 0.96
+    gae_lambda: float = 0.95
+
+    def __post_init__(self):
+        for name in ("buffer_steps", "epochs", "minibatches"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
+                raise ValueError(f"distill.{name} must be an integer >= 1, got {getattr(self, name)}")
+        if not self.lr > 0:
+            raise ValueError(f"distill.lr must be > 0, got {self.lr}")
+
+
+class MeanActor(TensorDictModuleBase):
+    """``actor`` acting with its mean (deterministic) action whatever exploration the caller sets."""
+
+    def __init__(self, actor: TensorDictModuleBase):
+        super().__init__()
+        self.actor = actor
+        self.in_keys, self.out_keys = list(actor.in_keys), list(actor.out_keys)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            return self.actor(tensordict)
+
+
+class Distillation(Algorithm):
+    """Distil ``teachers`` into the student ``actor`` (and train its ``critic``), DAgger style.
+
+    Args:
+        actor, critic: the student (e.g. cloned from the current generalist), as PPO's.
+        teachers: the teachers' ``obs -> (loc, scale)`` networks, stacked.
+        route: ``batch -> [*batch]`` teacher index of every sample (e.g. the GeoCluster of its z, or
+            its task's cluster); read on the flattened batch.
+        config: the distiller's settings.
+        obs_key: the observation the teachers read (the student reads its own in-keys).
+        device, spec: as PPO's.
+    """
+
+    def __init__(self, actor: nn.Module, critic: nn.Module, teachers: StackedModules,
+                 route: Callable[[TensorDictBase], torch.Tensor], config: DistillConfig | None = None,
+                 obs_key: str = "observation", device: torch.device | str = "cpu",
+                 spec: PolicySpec | None = None):  # fmt: skip
+        self.cfg = config or DistillConfig()
+        self.device = torch.device(device)
+        self.actor, self.critic, self.teachers, self.route = actor, critic, teachers, route
+        self.obs_key = obs_key
+        self.policy = MeanActor(actor)
+        self.modules = {"actor": actor, "critic": critic}
+        self.spec = spec
+        c = self.cfg
+        self.loss_fn = DAggerValueLoss(actor, critic, value_clip=c.value_clip, value_coeff=c.value_coeff)
+        self.optim_actor = torch.optim.Adam(actor.parameters(), lr=c.lr)
+        self.optim_critic = torch.optim.Adam(critic.parameters(), lr=c.lr)
+        self.gae = GAE(gamma=c.gamma, lmbda=c.gae_lambda, value_network=critic, average_gae=False)
+        self.norm = find_norm(actor)
+        self.buffer: ReplayBuffer | None = None  # sized at the first batch (buffer_steps x envs)
+        self.capacity = 0
+
+    @torch.no_grad()
+    def label(self, flat: TensorDictBase) -> torch.Tensor:
+        """``[B, A]`` the routed teacher's mean action for every sample of a flat batch."""
+        loc, _ = self.teachers.routed(flat[self.obs_key], self.route(flat))
+        return loc
+
+    def update(self, data: TensorDictBase) -> dict[str, float]:
+        c = self.cfg
+        with torch.no_grad():
+            self.gae(data)  # value targets of the student's own states (and the value at collection)
+        flat = data.reshape(-1)
+        flat["teacher_action"] = self.label(flat)
+        flat["old_state_value"] = flat["state_value"]
+        if self.buffer is None:
+            self._make_buffer(c.buffer_steps * data.batch_size[:-1].numel())
+        keys = [*self.actor.in_keys, "teacher_action"]
+        self.buffer.extend(flat.select(*keys).detach())
+        stored = self.buffer[: len(self.buffer)]
+        actor_losses, critic_losses = [], []
+        for _ in range(c.epochs):
+            for idx in torch.randperm(len(stored)).to(self.device).chunk(c.minibatches):
+                loss = self.loss_fn.forward_actor(stored[idx])
+                self.optim_actor.zero_grad()
+                loss.backward()
+                self.optim_actor.step()
+                actor_losses.append(loss.item())
+            for idx in torch.randperm(len(flat)).to(self.device).chunk(c.minibatches):
+                loss = self.loss_fn.forward_critic(flat[idx])
+                self.optim_critic.zero_grad()
+                loss.backward()
+                self.optim_critic.step()
+                critic_losses.append(loss.item())
+        if self.norm is not None:  # after the epochs, as PPO: the losses saw the collecting normalisation
+            self.norm.update(flat[self.actor.module[0].in_keys[0]])
+        return {"train/loss_actor": actor_losses[-1], "train/loss_actor_mean": sum(actor_losses) / len(actor_losses),
+                "train/loss_critic": critic_losses[-1], "train/buffer": len(self.buffer)}  # fmt: skip
+
+    def state_dict(self) -> dict:
+        return {"optim_actor": self.optim_actor.state_dict(), "optim_critic": self.optim_critic.state_dict(),
+                "buffer": None if self.buffer is None else self.buffer.state_dict(), "capacity": self.capacity}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.optim_actor.load_state_dict(state["optim_actor"])
+        self.optim_critic.load_state_dict(state["optim_critic"])
+        if state.get("buffer") is not None:
+            self._make_buffer(state["capacity"])
+            self.buffer.load_state_dict(state["buffer"])
+
+    def _make_buffer(self, capacity: int) -> None:
+        self.capacity = int(capacity)
+        self.buffer = ReplayBuffer(storage=LazyTensorStorage(self.capacity, device=self.device),
+                                   sampler=SamplerWithoutReplacement(), batch_size=None)  # fmt: skip
