@@ -64,14 +64,15 @@ def main() -> None:
 
     files = write_folder(args.wheel, args.out, args.random)
     config = MeshBuildConfig(timeout_s=args.timeout, workers=args.workers)
-    runs = {}
+    runs, metas = {}, {}
     with tempfile.TemporaryDirectory() as tmp:
         os.environ["TORCHRL_DEXGRASP_CACHE"] = tmp  # a cold CoACD cache, then the same one warm
         for name in ("cold", "warm"):
             t0 = time.perf_counter()
             ts = load_mesh_folder(args.out, config=config)
             runs[name] = round(time.perf_counter() - t0, 2)
-    meta = ts.meta
+            metas[name] = ts.meta
+    meta = metas["cold"]  # per-file times of the build from scratch
     times = sorted(meta["file_s"].values())
     record = {
         "benchmark": "mesh_folder_build", **run_metadata(0, "pybullet_data"),
@@ -83,6 +84,7 @@ def main() -> None:
                                                                     "max": times[-1]},
         "slowest": meta["slowest"], "skipped": meta["skipped"], "repaired": meta["repaired"],
         "parts": {o.name: len(o.parts) for o in ts.objects}, "file_s": meta["file_s"],
+        "warm_file_s_max": max(metas["warm"]["file_s"].values()),
     }  # fmt: skip
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "mesh_folder_build.json").write_text(json.dumps(record, indent=2))
