@@ -1,0 +1,76 @@
+"""Specialists: clones of the generalist, each trained on its own cluster's tasks; the generalist is
+untouched; a killed stage resumes to the same specialists."""
+
+import numpy as np
+import torch
+from torchrl.envs import TransformedEnv
+
+from torchrl_dexgrasp.curriculum import TaskBank
+from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
+from torchrl_dexgrasp.modules.specs import mlp_policy_spec
+from torchrl_dexgrasp.objects.builtin import builtin_task
+from torchrl_dexgrasp.runners import CheckpointConfig, CollectorConfig
+from torchrl_dexgrasp.stages.specialists import train_specialists
+
+NAMES = ["box", "sphere", "cylinder"]
+
+
+def _env():
+    tasks = [builtin_task(n, 0.06) for n in NAMES]
+    return TransformedEnv(DexGraspEnv(tasks, num_envs=4, seed=0, nthread=1, episode_length=3), state_observation())
+
+
+def _bank():
+    return TaskBank(np.array([0, 1, 2, 0, 1, 2]), np.zeros(6, np.int64), np.zeros(6), np.zeros((6, 2), np.float32),
+                    np.array(NAMES * 2, dtype=object), np.array(NAMES * 2, dtype=object))  # fmt: skip
+
+
+def _generalist():
+    torch.manual_seed(0)
+    spec = mlp_policy_spec(218, 24, hidden=(16,))
+    m = spec.build()
+    return m["actor"], m["critic"], spec
+
+
+class _Tasks:
+    def __init__(self):
+        self.seen = set()
+
+    def on_batch(self, data, metrics):
+        self.seen |= set(data["next", "info", "task_id"].reshape(-1).tolist())
+
+
+def _stage(out, frames, resume=False, seen=None):
+    actor, critic, spec = _generalist()
+    labels = np.array([0, 1, 0, 0, 1, 0])  # cluster 0: tasks 0 and 2; cluster 1: task 1
+    res = train_specialists(_env, out, actor=actor, critic=critic, spec=spec, bank=_bank(), labels=labels,
+                            collector=CollectorConfig(frames, 2), checkpoint=CheckpointConfig(1), resume=resume,
+                            hooks=[seen] if seen else [], progress=False)  # fmt: skip
+    return res, actor
+
+
+def test_each_specialist_trains_on_its_cluster_and_the_generalist_is_untouched(tmp_path):
+    before = {k: v.clone() for k, v in _generalist()[0].state_dict().items()}
+    seen = _Tasks()
+    res, actor = _stage(tmp_path, 24, seen=seen)
+    assert sorted(res) == [0, 1] and (tmp_path / "specialist_1" / "policy.pt").exists()
+    for k, v in actor.state_dict().items():
+        assert torch.equal(v, before[k]), k
+    a0, a1 = res[0].algorithm.actor.state_dict(), res[1].algorithm.actor.state_dict()
+    assert any(not torch.equal(a0[k], before[k]) for k in a0) and any(not torch.equal(a0[k], a1[k]) for k in a0)
+    one = _Tasks()
+    actor, critic, spec = _generalist()
+    train_specialists(_env, tmp_path / "one", actor=actor, critic=critic, spec=spec, bank=_bank(),
+                      labels=np.array([0, 1, 0, 0, 1, 0]), clusters=[1], collector=CollectorConfig(24, 2),
+                      hooks=[one], progress=False)  # fmt: skip
+    assert one.seen == {1}  # cluster 1 runs task 1 only
+
+
+def test_a_killed_stage_resumes_to_the_same_specialists(tmp_path):
+    whole, _ = _stage(tmp_path / "whole", 24)
+    _stage(tmp_path / "split", 16)  # "killed" with both specialists at 16 of 24 frames
+    resumed, _ = _stage(tmp_path / "split", 24, resume=True)
+    for k in (0, 1):
+        a, b = whole[k].algorithm.actor.state_dict(), resumed[k].algorithm.actor.state_dict()
+        for name in a:
+            assert torch.equal(a[name], b[name]), (k, name)
