@@ -60,14 +60,38 @@ class StackedModules(nn.Module):
         return torch.vmap(call, (0, None), randomness="same")(self.params, x)
 
     def routed(self, x: torch.Tensor, member: torch.Tensor):
-        """Each sample's output from its own member: ``out[i] = module[member[i]](x[i])``."""
-        member = member.reshape(x.shape[:-1]).long()
+        """Each sample's output from its own member: ``out[i] = module[member[i]](x[i])``.
+
+        Samples are grouped by member and padded to the largest group, ``[K, G, ...]``, so one
+        vmapped call computes about one forward per sample (``K x G``; ``G = N / K`` when the
+        groups are even), not every member on every sample."""
+        lead = x.shape[:-1]
+        x, member = x.reshape(-1, x.shape[-1]), member.reshape(-1).long()
         if member.numel() and (member.min() < 0 or member.max() >= self.num):
             raise ValueError(f"member ids must lie in [0, {self.num}), got {member.unique().tolist()[:8]}")
-        out = self(x)
+        order = torch.argsort(member, stable=True)
+        counts = torch.bincount(member, minlength=self.num)
+        width = int(counts.max()) if member.numel() else 0
+        starts = torch.cumsum(counts, 0) - counts
+        rank = torch.arange(len(member)) - starts[member[order]]  # position of each sorted sample in its group
+        grouped = x.new_zeros(self.num, max(width, 1), x.shape[-1])
+        grouped[member[order], rank] = x[order]
+        out = self._grouped(grouped)
 
-        def pick(y):
-            return torch.gather(y, 0, member.reshape(1, *member.shape, *([1] * (y.dim() - member.dim() - 1)))
-                                .expand(1, *y.shape[1:])).squeeze(0)  # fmt: skip
+        def back(y):
+            flat = y[member[order], rank]
+            res = torch.empty_like(flat)
+            res[order] = flat
+            return res.reshape(*lead, *y.shape[2:])
 
-        return tuple(pick(y) for y in out) if isinstance(out, tuple) else pick(out)
+        return tuple(back(y) for y in out) if isinstance(out, tuple) else back(out)
+
+    def _grouped(self, x: torch.Tensor):
+        """``x`` ``[K, G, D]``: member ``k`` on ``x[k]``, one vmapped call."""
+        base = self._base[0]
+
+        def call(params, inp):
+            with params.to_module(base):
+                return base(inp)
+
+        return torch.vmap(call, (0, 0), randomness="same")(self.params, x)
