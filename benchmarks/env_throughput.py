@@ -1,5 +1,7 @@
 """Env-steps/s of DexGraspEnv under random actions, side by side with raw mujoco.batch stepping
-of the same model and substeps, and with gymnasium-robotics' HandManipulateBlock-v1 through
+of the same model and substeps (random controls from one start state), with a raw replay of the
+env's own physics work (its start state and the controls it applied, the same step call: env/replay
+is what the env adds and nothing else), and with gymnasium-robotics' HandManipulateBlock-v1 through
 torchrl's GymEnv; also compared per simulated second.
 
     python benchmarks/env_throughput.py            # N in {64, 256, 1024}, writes results/env_throughput.json
@@ -67,6 +69,47 @@ def bench_raw(env: DexGraspEnv, steps: int, rng: np.random.Generator) -> float:
         ctrl[:] = actions[k]
         batch.step(nstep=env.substeps)
     return env.num_envs * steps / (time.perf_counter() - start)
+
+
+def bench_replay(env: DexGraspEnv, steps: int, gen: torch.Generator) -> tuple[float, float, float]:
+    """The env against a raw replay of its own physics work: ``(env steps/s, replay steps/s, max |qpos
+    difference| at the end)``.
+
+    All episodes start together, so a window shorter than an episode has no reset in it. The env is
+    timed over the window while the controls it applies are recorded; then a raw persistent
+    ``mujoco.batch.Batch`` of the same model, objects and start state replays those controls with the
+    env's own step call (``step(nstep=substeps, stage=mjSTAGE_VEL)``). The ratio is what the env adds:
+    action mapping, observation, reward, success, tensor conversion, torchrl's step machinery.
+    """
+    steps = min(steps, env.episode_length - 1)
+    td = env.reset()
+    start = env.physics.get_state()
+    ctrls = np.empty((steps, env.num_envs, env.scene.model.nu))
+    actions = [torch.rand(env.num_envs, 24, generator=gen) * 2 - 1 for _ in range(steps)]
+    t0 = time.perf_counter()
+    for k in range(steps):
+        td["action"] = actions[k]
+        _, td = env.step_and_maybe_reset(td)
+        ctrls[k] = env.physics.ctrl
+    ours = env.num_envs * steps / (time.perf_counter() - t0)
+    final = env.physics.qpos.copy()
+
+    batch = mujoco.batch.Batch(env.scene.model, env.num_envs, env.physics.nthread, persistent=True)
+    for name in _OBJECT_FIELDS:
+        batch.expand(name)[:] = env.physics.batch.expanded(name)
+    batch.set_const()
+    for name in _AFTER_SETCONST:
+        batch.expand(name)[:] = env.physics.batch.expanded(name)
+    for name in env.physics.STATE_FIELDS:
+        batch.bind(name)[...] = start[name]
+    batch.forward()
+    ctrl, stage = batch.bind("ctrl"), int(mujoco.mjtStage.mjSTAGE_VEL)
+    t0 = time.perf_counter()
+    for k in range(steps):
+        ctrl[:] = ctrls[k]
+        batch.step(nstep=env.substeps, stage=stage)
+    replay = env.num_envs * steps / (time.perf_counter() - t0)
+    return ours, replay, float(np.abs(batch.bind("qpos") - final).max())
 
 
 def _patch_gymnasium_robotics_joint_helpers() -> None:
@@ -160,6 +203,8 @@ def main() -> None:
     control_dt = envs[args.sizes[0]].scene.config.timestep * envs[args.sizes[0]].substeps
     runs: dict[str, list[float]] = {}
     ratios: dict[int, list[float]] = {n: [] for n in args.sizes}
+    replay_ratios: dict[int, list[float]] = {n: [] for n in args.sizes}
+    replay_diff: dict[int, float] = {}
     for _ in range(args.rounds):
         for n, env in envs.items():
             steps = max(10, args.frames // n)
@@ -168,6 +213,11 @@ def main() -> None:
             runs.setdefault(f"dexgrasp_N{n}", []).append(ours)
             runs.setdefault(f"raw_batch_N{n}", []).append(raw)
             ratios[n].append(ours / raw)
+            env_w, replay, diff = bench_replay(env, steps, gen)
+            runs.setdefault(f"dexgrasp_window_N{n}", []).append(env_w)
+            runs.setdefault(f"raw_replay_N{n}", []).append(replay)
+            replay_ratios[n].append(env_w / replay)
+            replay_diff[n] = max(replay_diff.get(n, 0.0), diff)
         gym_run = bench_gym(max(200, args.frames // 20))
         if gym_run is not None:
             runs.setdefault("gym_block", []).append(gym_run[0])
@@ -179,6 +229,9 @@ def main() -> None:
         raw = statistics.median(runs[f"raw_batch_N{n}"])
         rows.append({"N": n, "dexgrasp_env_steps_per_s": ours, "raw_batch_env_steps_per_s": raw,
                      "ratio_env_over_raw": statistics.median(ratios[n]),
+                     "raw_replay_env_steps_per_s": statistics.median(runs[f"raw_replay_N{n}"]),
+                     "ratio_env_over_raw_replay": statistics.median(replay_ratios[n]),
+                     "replay_max_qpos_diff": replay_diff[n],
                      "dexgrasp_sim_seconds_per_s": ours * control_dt})  # fmt: skip
     gym = None
     if "gym_block" in runs:
@@ -189,10 +242,12 @@ def main() -> None:
     print(f"\nDexGraspEnv vs raw mujoco.batch ({envs[args.sizes[0]].physics.nthread} threads, "
           f"{envs[args.sizes[0]].substeps} substeps of {envs[args.sizes[0]].scene.config.timestep:.5f} s; "
           f"median of {args.rounds} rounds)")  # fmt: skip
-    print(f"{'N':>6}{'env steps/s':>14}{'raw steps/s':>14}{'env/raw':>9}{'sim s/s':>10}")
+    print(f"{'N':>6}{'env steps/s':>14}{'raw steps/s':>14}{'env/raw':>9}{'replay/s':>12}{'env/replay':>11}"
+          f"{'sim s/s':>10}")  # fmt: skip
     for r in rows:
         print(f"{r['N']:>6}{r['dexgrasp_env_steps_per_s']:>14,.0f}{r['raw_batch_env_steps_per_s']:>14,.0f}"
-              f"{r['ratio_env_over_raw']:>9.2f}{r['dexgrasp_sim_seconds_per_s']:>10.1f}")  # fmt: skip
+              f"{r['ratio_env_over_raw']:>9.2f}{r['raw_replay_env_steps_per_s']:>12,.0f}"
+              f"{r['ratio_env_over_raw_replay']:>11.2f}{r['dexgrasp_sim_seconds_per_s']:>10.1f}")  # fmt: skip
     if gym:
         best = max(rows, key=lambda r: r["dexgrasp_sim_seconds_per_s"])
         speedup = best["dexgrasp_sim_seconds_per_s"] / gym["sim_seconds_per_s"]
