@@ -192,6 +192,7 @@ def main() -> None:
     parser.add_argument("--distinct", type=int, nargs="+", default=[1, 16, 300],
                         help="distinct objects in the model for the many-objects run (N=256)")
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--name", default="env_throughput", help="results/<name>.json")
     args = parser.parse_args()
     if args.quick:
         args.sizes, args.rounds, args.frames, args.distinct = [16, 64], 1, 2_000, [1, 4]
@@ -264,7 +265,7 @@ def main() -> None:
         out = {"benchmark": "env_throughput", **run_metadata(args.seed, "default"), "rounds": args.rounds,
                "frames_per_measurement": args.frames, "policy": "uniform random actions in [-1, 1]",
                "results": rows, "gym_baseline": gym, "distinct_objects": distinct, "raw_runs": runs}  # fmt: skip
-        path = RESULTS / "env_throughput.json"
+        path = RESULTS / f"{args.name}.json"
         path.write_text(json.dumps(out, indent=2))
         print(f"wrote {path}")
 
