@@ -201,6 +201,19 @@ def test_a_bad_setting_is_refused_before_any_work_in_one_line(schema, prog, args
     assert str(err.value).startswith(message) and "\n" not in str(err.value), str(err.value)
 
 
+def test_a_presets_object_settings_are_not_refused_with_other_objects(tmp_path):
+    """The curriculum preset sets env.benchmark_preset for its procedural default; a user who names a
+    mesh folder must not be told to drop a setting they never gave."""
+    configs.register()
+    args = [f"env.objects={tmp_path}", "curriculum.kind=none"]
+    with initialize_config_dir(str(ROOT / "recipes" / "config" / "curriculum"), version_base=None):
+        cfg = configs.to_object(compose(config_name="curriculum", overrides=args), "curriculum", overrides=args)
+        assert cfg.env.objects == str(tmp_path) and cfg.env.benchmark_preset == "compare"  # the preset's, unread
+        with pytest.raises(SystemExit, match="env.benchmark_preset='tiny' is not read with env.objects="):
+            more = [*args, "env.benchmark_preset=tiny"]
+            configs.to_object(compose(config_name="curriculum", overrides=more), "curriculum", overrides=more)
+
+
 def _mesh_folder(root):
     import trimesh
 
