@@ -75,6 +75,22 @@ def test_geo_clustering_routes_a_new_task_to_its_nearest_centre():
     assert again.route(new).tolist() == expected.tolist()
 
 
+def test_latent_routing_reads_z_from_the_end_of_the_observation():
+    from tensordict import TensorDict
+
+    from torchrl_dexgrasp.curriculum import latent_router
+
+    z = _blobs(CORNERS)
+    cl = Clustering("geo", n=4, seed=0)
+    cl.fit(z, np.array(["a"] * len(z)), np.arange(len(z)).astype(str))
+    new = np.array([[9.0, 11.0], [-12.0, -9.0], [0.5, 8.0], [-9.5, 10.5]])
+    obs = torch.cat([torch.randn(4, 7), torch.as_tensor(new, dtype=torch.float32)], dim=1)  # state, then z
+    route = latent_router(cl)
+    assert route(TensorDict({"observation": obs}, [4])).tolist() == cl.route(new).tolist()
+    with pytest.raises(ValueError, match="needs a fitted geo clustering"):
+        latent_router(Clustering("category", n=2))
+
+
 def test_category_and_random_clustering_split_evenly_and_route_by_name():
     cats = np.array([f"c{i}" for i in range(6) for _ in range(3)], dtype=object)
     objs = np.array([f"o{i}" for i in range(18)], dtype=object)

@@ -68,3 +68,23 @@ class Clustering:
         out.centres = None if state["centres"] is None else np.asarray(state["centres"], np.float64)
         out.table = dict(state["table"])
         return out
+
+
+def latent_router(clustering: Clustering, obs_key: str = "observation", latent_dims: int | None = None):
+    """``batch -> [B]`` cluster of every sample, read online from the latent in its observation (the
+    paper's routing of a newly sampled task): the last ``latent_dims`` entries of ``batch[obs_key]``
+    (``z`` and the size, as :func:`~torchrl_dexgrasp.modules.specs.latent_state_observation` appends
+    them; by default as many as the clustering's centres have), routed to the nearest centre. For
+    :class:`~torchrl_dexgrasp.algorithms.Distillation` ``route``."""
+    import torch
+
+    if clustering.kind != "geo" or clustering.centres is None:
+        raise ValueError("latent routing needs a fitted geo clustering (random and category clusterings route by name)")
+    dims = clustering.centres.shape[1] if latent_dims is None else int(latent_dims)
+    centres = torch.as_tensor(clustering.centres, dtype=torch.float32)
+
+    def route(batch) -> torch.Tensor:
+        z = batch[obs_key][..., -dims:].reshape(-1, dims).float()
+        return torch.cdist(z, centres.to(z.device)).argmin(dim=1)
+
+    return route
