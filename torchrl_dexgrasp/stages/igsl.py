@@ -96,8 +96,9 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
 
         distill_dir = it_dir / "distill"
         frames = CollectorConfig(cfg.distill_frames, cfg.distill_rollout_steps)
-        result = Runner(env_factory, make, distill_dir, collector=frames, checkpoint=checkpoint, seed=cfg.seed + 100 * i + 99, device=device, progress=progress,
-                        desc=f"distil {i}").run(resume=resume and (distill_dir / CHECKPOINT_FILE).exists())  # fmt: skip
+        runner = Runner(env_factory, make, distill_dir, collector=frames, checkpoint=checkpoint,
+                        seed=cfg.seed + 100 * i + 99, device=device, progress=progress, desc=f"distil {i}")
+        result = runner.run(resume=resume and (distill_dir / CHECKPOINT_FILE).exists())
         actor, critic = result.algorithm.actor, result.algorithm.critic
         value = score(actor)
         gain = value - previous
