@@ -118,22 +118,23 @@ class Distillation(Algorithm):
         stored = self.buffer[: len(self.buffer)]
         actor_losses, critic_losses = [], []
         for _ in range(c.epochs):
-            for idx in torch.randperm(len(stored)).to(self.device).chunk(c.minibatches):
-                loss = self.loss_fn.forward_actor(stored[idx])
-                self.optim_actor.zero_grad()
-                loss.backward()
-                self.optim_actor.step()
-                actor_losses.append(loss.item())
-            for idx in torch.randperm(len(flat)).to(self.device).chunk(c.minibatches):
-                loss = self.loss_fn.forward_critic(flat[idx])
-                self.optim_critic.zero_grad()
-                loss.backward()
-                self.optim_critic.step()
-                critic_losses.append(loss.item())
+            actor_losses += self._epoch(self.loss_fn.forward_actor, self.optim_actor, stored)
+            critic_losses += self._epoch(self.loss_fn.forward_critic, self.optim_critic, flat)
         if self.norm is not None:  # after the epochs, as PPO: the losses saw the collecting normalisation
             self.norm.update(flat[self.actor.module[0].in_keys[0]])
         return {"train/loss_actor": actor_losses[-1], "train/loss_actor_mean": sum(actor_losses) / len(actor_losses),
                 "train/loss_critic": critic_losses[-1], "train/buffer": len(self.buffer)}  # fmt: skip
+
+    def _epoch(self, loss_of, optim: torch.optim.Optimizer, data: TensorDictBase) -> list[float]:
+        """One shuffled pass of ``minibatches`` optimiser steps on ``loss_of(minibatch)``."""
+        losses = []
+        for idx in torch.randperm(len(data)).to(self.device).chunk(self.cfg.minibatches):
+            loss = loss_of(data[idx])
+            optim.zero_grad()
+            loss.backward()
+            optim.step()
+            losses.append(loss.item())
+        return losses
 
     def state_dict(self) -> dict:
         return {"optim_actor": self.optim_actor.state_dict(), "optim_critic": self.optim_critic.state_dict(),

@@ -25,7 +25,7 @@ from tqdm import tqdm
 from torchrl_dexgrasp.envs.grasp import PoseTaskSampler, initial_quat
 from torchrl_dexgrasp.objects.meshes import cache_dir
 from torchrl_dexgrasp.objects.tasks import Task
-from torchrl_dexgrasp.transforms.geometry import SIZE_UNIT
+from torchrl_dexgrasp.transforms.geometry import size_feature
 
 logger = logging.getLogger(__name__)
 
@@ -125,8 +125,7 @@ def encode_entries(tasks: Sequence[Task], task: np.ndarray, pose: np.ndarray, ya
         clouds = torch.from_numpy(np.stack([initial_cloud(tasks[task[i]], int(pose[i]), float(yaw[i])) for i in ids]))
         z = encoder(clouds)
         if append_scale:
-            centre = (clouds.amax(dim=-2, keepdim=True) + clouds.amin(dim=-2, keepdim=True)) / 2
-            z = torch.cat([z, (clouds - centre).norm(dim=-1).amax(dim=-1, keepdim=True) / SIZE_UNIT], dim=-1)
+            z = torch.cat([z, size_feature(clouds)], dim=-1)
         out.append(z.float().numpy())
     return np.concatenate(out)
 

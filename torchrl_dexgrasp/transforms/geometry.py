@@ -13,6 +13,13 @@ from torchrl_dexgrasp.transforms._episode import EpisodeConstant
 SIZE_UNIT = 0.15
 
 
+def size_feature(clouds: torch.Tensor) -> torch.Tensor:
+    """``[..., 1]`` the object's size: the bounding radius of ``clouds`` ``[..., P, 3]`` about their
+    bounding-box centre, divided by :data:`SIZE_UNIT`."""
+    centre = (clouds.amax(dim=-2, keepdim=True) + clouds.amin(dim=-2, keepdim=True)) / 2
+    return (clouds - centre).norm(dim=-1).amax(dim=-1, keepdim=True) / SIZE_UNIT
+
+
 class GeometryFeature(EpisodeConstant):
     """Encode P_0 with a frozen encoder on every reset; every step carries the episode's latent.
 
@@ -55,9 +62,7 @@ class GeometryFeature(EpisodeConstant):
             latent = self.encoder(clouds) * self.scale
         if not self.append_scale:
             return latent
-        centre = (clouds.amax(dim=-2, keepdim=True) + clouds.amin(dim=-2, keepdim=True)) / 2
-        radius = (clouds - centre).norm(dim=-1).amax(dim=-1, keepdim=True)
-        return torch.cat([latent, radius / SIZE_UNIT], dim=-1)
+        return torch.cat([latent, size_feature(clouds)], dim=-1)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         observation_spec[self.out_keys[0]] = Unbounded((*observation_spec.shape, *self.value_shape),
