@@ -4,6 +4,7 @@ is under min_gain; every iteration recorded; a killed loop resumes to the same g
 import json
 
 import numpy as np
+import pytest
 import torch
 from torchrl.envs import TransformedEnv
 
@@ -34,28 +35,61 @@ def _setup(tmp_path, monkeypatch):
     return env, bank, spec
 
 
-def _loop(tmp_path, env, bank, spec, resume=False):
+class _Scripted:
+    """Scripted held rates, one per call: the first generalist on each of the 2 clusters, then per
+    iteration the 2 specialists on their own clusters and the next generalist on both."""
+
+    def __init__(self, values):
+        self.values, self.calls = iter(values), []
+
+    def __call__(self, policy, entries):
+        self.calls.append(len(entries))
+        return {"success": 0.0, "success_held": next(self.values)}
+
+
+def _loop(tmp_path, env, bank, spec, mode, evaluate, resume=False, criterion="specialists"):
     torch.manual_seed(1)
     m = spec.build()
-    scores = iter([0.0, 0.1, 0.101])
-    cfg = IGSLConfig(clusters=2, specialist_frames=16, distill_frames=8, rollout_steps=2, max_iterations=4,
-                     min_gain=0.005)  # fmt: skip
+    cfg = IGSLConfig(clusters=2, mode=mode, specialist_frames=16, distill_frames=8, rollout_steps=2, max_iterations=4,
+                     min_gain=0.005, criterion=criterion, eval_entries=3)  # fmt: skip
     return igsl_loop(env, tmp_path / "loop", actor=m["actor"], critic=m["critic"], spec=spec, bank=bank,
-                     score=lambda policy: next(scores), config=cfg, distill=DistillConfig(buffer_steps=4, epochs=1),
-                     checkpoint=CheckpointConfig(1), resume=resume, progress=False)  # fmt: skip
+                     evaluate=evaluate, splits=lambda policy: {"train": {"success_held": 0.5}}, config=cfg,
+                     distill=DistillConfig(buffer_steps=4, epochs=1), checkpoint=CheckpointConfig(1), resume=resume,
+                     progress=False)  # fmt: skip
 
 
-def test_the_loop_stops_when_the_gain_is_small_and_records_every_iteration(tmp_path, monkeypatch):
+@pytest.mark.parametrize("mode", ["sequential", "stacked"])
+def test_the_loop_stops_when_the_gain_is_small_and_records_every_iteration(tmp_path, monkeypatch, mode):
     env, bank, spec = _setup(tmp_path, monkeypatch)
-    record = _loop(tmp_path, env, bank, spec)
-    assert [it["iteration"] for it in record["iterations"]] == [0, 1]  # +0.1, then +0.001 < 0.005: stop
-    assert np.isclose(record["iterations"][1]["gain"], 0.001) and sum(record["cluster_sizes"]) == len(bank)
+    # initial G; iteration 0: SS_1 [0.5, 0.7], G_2; iteration 1: SS_2 [0.6, 0.602] (+0.001 < 0.005: stop)
+    scripted = _Scripted([0.1, 0.2, 0.5, 0.7, 0.4, 0.6, 0.6, 0.602, 0.5, 0.6])
+    record = _loop(tmp_path, env, bank, spec, mode, scripted)
+    its = record["iterations"]
+    assert [it["iteration"] for it in its] == [0, 1] and its[0]["gain"] is None
+    assert np.isclose(its[1]["gain"], 0.001) and sum(record["cluster_sizes"]) == len(bank)
+    assert its[0]["specialists"]["own_cluster_held"] == [0.5, 0.7] and its[0]["generalist"]["mean_held"] == 0.5
+    assert np.isclose(its[0]["generalist_over_specialists"], 0.5 / 0.6)
+    assert record["initial"]["per_cluster_held"] == [0.1, 0.2] and its[1]["generalist"]["splits"]["train"]
+    assert set(scripted.calls) <= {3} and len(scripted.calls) == 10  # eval_entries per cluster
+    runs = ["specialist_0", "specialist_1"] if mode == "sequential" else ["stacked"]
     for i in (0, 1):
-        for k in (0, 1):
-            assert (tmp_path / "loop" / f"iter_{i}" / "specialists" / f"specialist_{k}" / "policy.pt").exists()
+        for run in runs:
+            assert (tmp_path / "loop" / f"iter_{i}" / "specialists" / run / "policy.pt").exists()
         assert (tmp_path / "loop" / f"iter_{i}" / "distill" / "policy.pt").exists()
     saved = json.loads((tmp_path / "loop" / "igsl.json").read_text())
-    assert [it["score"] for it in saved["iterations"]] == [0.1, 0.101]
-    again = _loop(tmp_path, env, bank, spec, resume=True)  # every run finished: all read back
+    assert [it["score"] for it in saved["iterations"]] == [0.6, 0.601]
+
+    def never(policy, entries):
+        raise AssertionError("a resumed loop reuses the recorded evaluations")
+
+    again = _loop(tmp_path, env, bank, spec, mode, never, resume=True)  # every run finished: all read back
     for (k, a), b in zip(record["final"]["actor"].state_dict().items(), again["final"]["actor"].state_dict().values()):
         assert torch.equal(a, b), k
+
+
+def test_the_generalist_criterion_compares_generalists(tmp_path, monkeypatch):
+    env, bank, spec = _setup(tmp_path, monkeypatch)
+    # initial G 0.3; iteration 0: G_2 0.5 (+0.2); iteration 1: G_3 0.502 (+0.002: stop)
+    scripted = _Scripted([0.3, 0.3, 0.9, 0.9, 0.5, 0.5, 0.9, 0.9, 0.502, 0.502])
+    record = _loop(tmp_path, env, bank, spec, "sequential", scripted, criterion="generalist")
+    assert [round(it["gain"], 6) for it in record["iterations"]] == [0.2, 0.002]

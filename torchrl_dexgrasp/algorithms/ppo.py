@@ -109,6 +109,7 @@ class PPO(Algorithm):
         optim: optimiser settings.
         device: the learner's device (the modules must already be there).
         spec: the modules' spec, saved with every checkpoint.
+        generator: a torch generator for the minibatch shuffles (None: the global RNG).
 
     Examples:
         >>> from torchrl_dexgrasp.modules.specs import mlp_policy_spec
@@ -120,8 +121,9 @@ class PPO(Algorithm):
 
     def __init__(self, actor: nn.Module, critic: nn.Module, loss: PPOLossConfig | None = None,
                  optim: PPOOptimConfig | None = None, device: torch.device | str = "cpu",
-                 spec: PolicySpec | None = None):  # fmt: skip
+                 spec: PolicySpec | None = None, generator: torch.Generator | None = None):  # fmt: skip
         self.cfg_loss = loss or PPOLossConfig()
+        self.generator = generator
         self.cfg_optim = optim or PPOOptimConfig()
         self.device = torch.device(device)
         self.actor, self.critic = actor, critic
@@ -150,7 +152,7 @@ class PPO(Algorithm):
         kls, lrs = [], []
         for _ in range(lc.epochs):
             # CPU draws, the same on any device
-            for idx in torch.randperm(len(flat)).to(self.device).split(minibatch):
+            for idx in torch.randperm(len(flat), generator=self.generator).to(self.device).split(minibatch):
                 loss = minibatch_step(self.loss_fn, self.optim, flat[idx], oc.max_grad_norm, self.autocast)
                 kl = self.gaussian_kl(flat[idx]) if oc.kl == "analytic" else loss["kl_approx"].detach()
                 lrs.append(self.optim.param_groups[0]["lr"])
@@ -175,11 +177,16 @@ class PPO(Algorithm):
         return kl.sum(-1).mean()
 
     def state_dict(self) -> dict:
-        return {"optim": self.optim.state_dict(), "schedule": self.schedule.state_dict()}
+        out = {"optim": self.optim.state_dict(), "schedule": self.schedule.state_dict()}
+        if self.generator is not None:
+            out["generator"] = self.generator.get_state()
+        return out
 
     def load_state_dict(self, state: dict) -> None:
         self.optim.load_state_dict(state["optim"])
         self.schedule.load_state_dict(state["schedule"])
+        if self.generator is not None and "generator" in state:
+            self.generator.set_state(state["generator"])
 
 
 def policy_std(actor: nn.Module) -> float:

@@ -22,7 +22,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from torchrl_dexgrasp.envs.grasp import PoseTaskSampler, initial_quat
+from torchrl_dexgrasp.envs.grasp import PoseTaskSampler, TaskDraw, initial_quat, register_task_sampler
 from torchrl_dexgrasp.objects.meshes import cache_dir
 from torchrl_dexgrasp.objects.tasks import Task
 from torchrl_dexgrasp.transforms.geometry import size_feature
@@ -35,6 +35,30 @@ def _quat_matrix(q: np.ndarray) -> np.ndarray:
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])  # fmt: skip
+
+
+def env_groups(num_envs: int, groups: int) -> np.ndarray:
+    """``[num_envs]`` the group of each env when a batch is split into ``groups`` contiguous equal
+    blocks (env ``i`` in group ``i * groups // num_envs``)."""
+    return np.arange(num_envs) * groups // num_envs
+
+
+@register_task_sampler
+class GroupedPoseSampler:
+    """Pose-level tasks per env group: env ``i`` of group ``g = env_groups(num_envs, G)[i]`` draws
+    uniformly from the triples ``offsets[g]:offsets[g + 1]`` (:meth:`TaskBank.grouped_sampler`)."""
+
+    def __init__(self, tasks: np.ndarray, poses: np.ndarray, yaws: np.ndarray, offsets: np.ndarray, num_envs: int):
+        self.tasks, self.poses = np.asarray(tasks, np.int64), np.asarray(poses, np.int64)
+        self.yaws, self.offsets = np.asarray(yaws, np.float64), np.asarray(offsets, np.int64)
+        self.group = env_groups(int(num_envs), len(self.offsets) - 1)
+
+    def __call__(self, env_ids: np.ndarray, generators: Sequence[np.random.Generator]) -> TaskDraw:
+        if len(env_ids) and int(np.max(env_ids)) >= len(self.group):
+            raise ValueError(f"the grouped sampler was made for {len(self.group)} envs, got env {int(np.max(env_ids))}")
+        lo, hi = self.offsets[self.group[env_ids]], self.offsets[self.group[env_ids] + 1]
+        pick = np.array([lo[j] + generators[i].integers(hi[j] - lo[j]) for j, i in enumerate(env_ids)], np.int64)
+        return TaskDraw(self.tasks[pick], self.poses[pick], self.yaws[pick])
 
 
 def object_frame_cloud(task: Task) -> np.ndarray:
@@ -80,6 +104,18 @@ class TaskBank:
         """A task sampler over ``entries`` (all if None): each reset draws one of them."""
         idx = np.arange(len(self)) if entries is None else np.asarray(entries, np.int64)
         return PoseTaskSampler(self.task[idx], self.pose[idx], self.yaw[idx], mode=mode)
+
+    def grouped_sampler(self, groups: Sequence[Sequence[int]], num_envs: int) -> GroupedPoseSampler:
+        """A sampler giving env group ``g`` (:func:`env_groups`) the entries ``groups[g]``: the K
+        specialists trained at once, each on its cluster's share of the env batch."""
+        if num_envs % len(groups):
+            raise ValueError(f"{num_envs} envs do not split into {len(groups)} equal groups")
+        entries = [np.asarray(g, np.int64) for g in groups]
+        if any(not len(e) for e in entries):
+            raise ValueError(f"group {[len(e) for e in entries].index(0)} has no bank entry")
+        idx = np.concatenate(entries)
+        return GroupedPoseSampler(self.task[idx], self.pose[idx], self.yaw[idx],
+                                  np.cumsum([0] + [len(e) for e in entries]), num_envs)  # fmt: skip
 
     def save(self, path: str | Path) -> None:
         path = Path(path)

@@ -19,11 +19,13 @@ logger = logging.getLogger(__name__)
 @dataclasses.dataclass
 class Stage:
     """One curriculum stage: bank ``entries`` (None: every task of the env, poses and yaws drawn per
-    reset) for at most ``frames`` frames."""
+    reset) for at most ``frames`` frames; or, with ``groups``, env group ``g``
+    (:func:`~torchrl_dexgrasp.curriculum.env_groups`) on the entries ``groups[g]`` (``entries`` unused)."""
 
     name: str
     entries: np.ndarray | None
     frames: int
+    groups: Sequence[np.ndarray] | None = None
 
     def __post_init__(self):
         if self.frames < 1:
@@ -63,7 +65,9 @@ class Curriculum:
         if not hasattr(env, "task_sampler"):
             raise TypeError(f"{type(env).__name__} has no task_sampler: a curriculum needs a DexGraspEnv")
         stage = self.stages[self.stage]
-        if stage.entries is None:
+        if stage.groups is not None:
+            env.task_sampler = self.bank.grouped_sampler(stage.groups, env.num_envs)
+        elif stage.entries is None:
             env.set_tasks(range(len(env.tasks)))
         else:
             env.task_sampler = self.bank.sampler(stage.entries)
@@ -92,7 +96,12 @@ class Curriculum:
 
     def summary(self) -> dict:
         """The stages (name, tasks, frame budget; ``"all"``/``"rest"`` for the final one) and the advances so far."""
-        return {"stages": [{"name": s.name, "tasks": "all" if s.entries is None else len(s.entries),
+        def tasks(s: Stage):
+            if s.groups is not None:
+                return [len(g) for g in s.groups]
+            return "all" if s.entries is None else len(s.entries)
+
+        return {"stages": [{"name": s.name, "tasks": tasks(s),
                             "frames": s.frames if i + 1 < len(self.stages) else "rest"}
                            for i, s in enumerate(self.stages)], "history": list(self.history)}  # fmt: skip
 

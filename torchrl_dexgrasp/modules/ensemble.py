@@ -13,7 +13,8 @@ import copy
 from collections.abc import Sequence
 
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 
@@ -86,6 +87,18 @@ class StackedModules(nn.Module):
 
         return tuple(back(y) for y in out) if isinstance(out, tuple) else back(out)
 
+    def apply_member(self, k: int, fn) -> None:
+        """``fn(module)`` with member ``k``'s parameters and buffers in place of the architecture's:
+        what ``fn`` changes in place (e.g. running statistics) is changed in the stack."""
+        base = self._base[0]
+        with self.params[k].to_module(base):
+            fn(base)
+
+    def write_member(self, k: int, module: nn.Module) -> None:
+        """Copy member ``k``'s parameters and buffers into ``module`` (of the members' architecture)."""
+        state = self.params[k].detach().flatten_keys(".").to_dict()
+        module.load_state_dict(state, strict=True)
+
     def _grouped(self, x: torch.Tensor):
         """``x`` ``[K, G, D]``: member ``k`` on ``x[k]``, one vmapped call."""
         base = self._base[0]
@@ -95,3 +108,74 @@ class StackedModules(nn.Module):
                 return base(inp)
 
         return torch.vmap(call, (0, 0), randomness="same")(self.params, x)
+
+
+class RoutedModule(TensorDictModuleBase):
+    """A TensorDict module over :class:`StackedModules`: reads ``in_key`` and the member id under
+    ``member_key`` and writes each sample's own member's outputs to ``out_keys`` (the K
+    specialists' actor head or critic, updated in one step).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> routed = RoutedModule(StackedModules([nn.Linear(4, 1) for _ in range(2)]), "obs", ["value"])
+        >>> td = routed(TensorDict({"obs": torch.randn(3, 4), "member": torch.tensor([0, 1, 1])}, [3]))
+        >>> td["value"].shape
+        torch.Size([3, 1])
+    """
+
+    def __init__(self, stacked: StackedModules, in_key, out_keys: Sequence, member_key: str = "member"):
+        super().__init__()
+        self.stacked, self.member_key = stacked, member_key
+        self.in_keys, self.out_keys = [in_key, member_key], list(out_keys)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        out = self.stacked.routed(tensordict.get(self.in_keys[0]), tensordict.get(self.member_key))
+        for key, value in zip(self.out_keys, out if isinstance(out, tuple) else (out,), strict=True):
+            tensordict.set(key, value)
+        return tensordict
+
+
+class MemberByPosition(TensorDictModuleBase):
+    """Writes ``member_key``: sample ``i`` of a ``[N]`` batch belongs to member ``i * K // N``, the
+    env groups of :func:`~torchrl_dexgrasp.curriculum.env_groups` (what the K specialists' collector
+    acts with: each env group has its cluster's tasks and its specialist)."""
+
+    def __init__(self, num: int, member_key: str = "member"):
+        super().__init__()
+        self.num, self.member_key = int(num), member_key
+        self.in_keys, self.out_keys = [], [member_key]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if tensordict.batch_dims != 1:
+            raise ValueError(f"members by position need a flat [N] env batch, got {tuple(tensordict.batch_size)}")
+        n = tensordict.batch_size[0]
+        tensordict.set(self.member_key, torch.arange(n, device=tensordict.device) * self.num // n)
+        return tensordict
+
+
+def stacked_actor_critic(actors: Sequence[nn.Module], critics: Sequence[nn.Module],
+                         member_key: str = "member") -> tuple[nn.Module, RoutedModule]:  # fmt: skip
+    """K Gaussian actors and critics (as :func:`~torchrl_dexgrasp.modules.mlp.make_actor_critic`
+    builds them) as one stacked actor and one stacked critic: each sample is answered by the
+    member named by its ``member_key`` (``[*batch]`` ints).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from torchrl_dexgrasp.modules.mlp import make_actor_critic
+        >>> pairs = [make_actor_critic(6, 2, hidden=(8,)) for _ in range(2)]
+        >>> actor, critic = stacked_actor_critic([a for a, _ in pairs], [c for _, c in pairs])
+        >>> td = actor(TensorDict({"observation": torch.zeros(3, 6), "member": torch.tensor([0, 1, 1])}, [3]))
+        >>> td["action"].shape, critic(td)["state_value"].shape
+        (torch.Size([3, 2]), torch.Size([3, 1]))
+    """
+    from torchrl.envs.utils import ExplorationType
+    from torchrl.modules import IndependentNormal, ProbabilisticActor
+
+    if len(actors) != len(critics) or not actors:
+        raise ValueError(f"one critic per actor: got {len(actors)} actors and {len(critics)} critics")
+    obs_key = actors[0].module[0].in_keys[0]
+    head = RoutedModule(StackedModules([a.module[0].module for a in actors]), obs_key, ["loc", "scale"], member_key)
+    actor = ProbabilisticActor(head, in_keys=["loc", "scale"], distribution_class=IndependentNormal,
+                               return_log_prob=True, default_interaction_type=ExplorationType.RANDOM)  # fmt: skip
+    critic = RoutedModule(StackedModules([c.module for c in critics]), obs_key, ["state_value"], member_key)
+    return actor, critic

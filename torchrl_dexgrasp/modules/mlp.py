@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 
@@ -71,6 +72,13 @@ class RunningNorm(nn.Module):
 def find_norm(module: nn.Module) -> RunningNorm | None:
     """The (first) :class:`RunningNorm` inside ``module``, or None."""
     return next((m for m in module.modules() if isinstance(m, RunningNorm)), None)
+
+
+def clone_actor_critic(actor: nn.Module, critic: nn.Module) -> tuple[nn.Module, nn.Module]:
+    """Deep copies of an actor and its critic that keep what they share shared (the
+    :class:`RunningNorm` of :func:`make_actor_critic`); two separate ``deepcopy`` calls would give
+    the critic a copy of the statistics that the actor's updates never reach."""
+    return copy.deepcopy((actor, critic))
 
 
 def make_actor_critic(

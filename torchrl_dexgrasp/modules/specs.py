@@ -225,6 +225,24 @@ def _mlp_actor_critic(obs_dim: int, action_dim: int, hidden: Sequence[int], init
     return {"actor": actor, "critic": critic}
 
 
+@register_policy("stacked_actor_critic")
+def _stacked_actor_critic(member: dict, num: int) -> dict[str, nn.Module]:
+    from torchrl_dexgrasp.modules.ensemble import stacked_actor_critic
+
+    spec = PolicySpec.from_dict(member)
+    pairs = [spec.build() for _ in range(int(num))]
+    actor, critic = stacked_actor_critic([p["actor"] for p in pairs], [p["critic"] for p in pairs])
+    return {"actor": actor, "critic": critic}
+
+
+def stacked_spec(member: PolicySpec, num: int) -> PolicySpec:
+    """The spec of ``num`` members of spec ``member`` stacked
+    (:func:`~torchrl_dexgrasp.modules.ensemble.stacked_actor_critic`): the actor also reads ``"member"``."""
+    return PolicySpec("stacked_actor_critic", {"member": member.to_dict(), "num": int(num)},
+                      in_keys=[*member.in_keys, "member"], out_keys=list(member.out_keys),
+                      observation=list(member.observation))  # fmt: skip
+
+
 @register_policy("mlp_sac")
 def _mlp_sac(obs_dim: int, action_dim: int, hidden: Sequence[int], obs_key="observation") -> dict[str, nn.Module]:
     from torchrl_dexgrasp.modules.mlp import make_sac_actor_qvalue

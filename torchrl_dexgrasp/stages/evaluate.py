@@ -223,6 +223,35 @@ def evaluate(
                       [float(t.scale) for t in tasks])  # fmt: skip
 
 
+def evaluate_entries(policy: Callable, tasks: Sequence[Task], bank, entries: Sequence[int], *, num_envs: int = 256,
+                     env_transform: Callable[[], Transform] | None = None, reward: str = "paper", seed: int = 0,
+                     scene_config: SceneConfig | None = None, nthread: int = 0) -> dict:  # fmt: skip
+    """One deterministic episode of each task-bank entry (task, resting pose and yaw as the bank
+    gives them): the rates of a policy on a cluster of pose-level tasks (the specialists' "own
+    cluster"). ``tasks`` are the env's tasks the bank's task ids index.
+
+    Returns:
+        ``{"entries": M, "success": rate, "success_held": rate}``.
+    """
+    entries = np.asarray(entries, np.int64)
+    if not len(entries):
+        raise ValueError("no bank entries to evaluate")
+    n = min(num_envs, len(entries))
+    base = DexGraspEnv(list(tasks), num_envs=n, reward=reward, seed=seed, scene_config=scene_config, nthread=nthread,
+                       device=_policy_device(policy))  # fmt: skip
+    env: EnvBase = TransformedEnv(base, (env_transform or state_observation)())
+    reached, held = [], []
+    for i in range(0, len(entries), n):
+        chunk = entries[i : i + n]
+        base.task_sampler = bank.sampler(np.resize(chunk, n), mode="fixed")  # env j runs entry j
+        r, h = _run_chunk(env, base, policy, None, [])
+        reached.append(r[: len(chunk)])
+        held.append(h[: len(chunk)])
+    base.close()
+    return {"entries": len(entries), "success": float(np.concatenate(reached).mean()),
+            "success_held": float(np.concatenate(held).mean())}  # fmt: skip
+
+
 def policy_scene(source) -> SceneConfig:
     """The scene constants a policy was trained in: evaluate it in the same physics. ``source`` is a
     :class:`~torchrl_dexgrasp.modules.specs.LoadedPolicy` (its file is not read again) or the path of

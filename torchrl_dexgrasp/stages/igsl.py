@@ -2,22 +2,28 @@
 state policies: from a generalist, K specialists (one per GeoCluster) fine-tuned with PPO, distilled
 back into the next generalist with DAgger + value, repeated until the gain is under ``min_gain``.
 
-Each iteration lives in ``out_dir/iter_<i>/`` (``specialists/specialist_<k>/``, ``distill/``); with
-``resume`` every run that has a checkpoint continues from it (a finished one is read back), so a
-killed loop picks up in the run it stopped in. Routing is online, by the latent in each sample's observation
+Each iteration lives in ``out_dir/iter_<i>/`` (``specialists/``, ``distill/``); with ``resume`` every
+run that has a checkpoint continues from it (a finished one is read back) and the evaluations
+already in ``igsl.json`` are reused, so a killed loop picks up in the run it stopped in. Routing is
+online, by the latent in each sample's observation
 (:func:`~torchrl_dexgrasp.curriculum.latent_router`), so the policies' observation must end with z
 (``env.latent``).
+
+The stop rule (``criterion``): ``"specialists"`` (the paper's state stage) compares the mean success
+of the specialists SS_n, each on its own cluster, with SS_{n-1}'s; ``"generalist"`` (the paper's
+vision stage) compares the generalist G_{n+1} with G_n on all clusters.
 """
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import json
 import logging
+import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 from torch import nn
 from torchrl.envs import EnvBase
 
@@ -25,33 +31,52 @@ from torchrl_dexgrasp.algorithms.distillation import Distillation, DistillConfig
 from torchrl_dexgrasp.algorithms.ppo import PPOLossConfig, PPOOptimConfig
 from torchrl_dexgrasp.curriculum import Clustering, TaskBank, latent_router
 from torchrl_dexgrasp.modules.ensemble import StackedModules
+from torchrl_dexgrasp.modules.mlp import clone_actor_critic
 from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, PolicySpec
 from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig, Runner
-from torchrl_dexgrasp.stages.specialists import train_specialists
+from torchrl_dexgrasp.stages.specialists import MODES, train_specialists
 
 logger = logging.getLogger(__name__)
+
+CRITERIA = ("specialists", "generalist")
 
 
 @dataclasses.dataclass
 class IGSLConfig:
-    """The loop's settings (the paper: 20 clusters; stop when the gain is under 0.5%)."""
+    """The loop's settings (recipe group ``igsl``; the paper: 20 clusters, stop under a 0.5% gain)."""
 
     clusters: int = 4
+    mode: str = "sequential"  # the specialists: "sequential" or "stacked" (all K in one vmapped update)
     specialist_frames: int = 2_000_000  # per specialist and iteration
     distill_frames: int = 2_000_000  # per iteration
     rollout_steps: int = 8  # the specialists' PPO
     distill_rollout_steps: int = 1  # env steps per distillation update (the reference: 1)
     max_iterations: int = 5
     min_gain: float = 0.005
+    criterion: str = "specialists"  # what the gain compares: "specialists" (the paper's state stage) or "generalist"
+    eval_entries: int = 128  # bank entries per cluster each evaluation runs (one episode each)
+    bank_samples: int = 4096  # the task bank the clusters are fitted on (as the curriculum's: the same cache)
+    bank_seed: int = 0
     seed: int = 0
 
     def __post_init__(self):
         if self.clusters < 1 or self.max_iterations < 1 or self.specialist_frames < 1 or self.distill_frames < 1:
             raise ValueError("igsl: clusters, max_iterations, specialist_frames and distill_frames must be >= 1")
+        if self.mode not in MODES:
+            raise ValueError(f"igsl.mode must be one of {MODES}, got {self.mode!r}")
+        if self.criterion not in CRITERIA:
+            raise ValueError(f"igsl.criterion must be one of {CRITERIA}, got {self.criterion!r}")
+        if self.eval_entries < 1 or self.bank_samples < 1:
+            raise ValueError("igsl.eval_entries and igsl.bank_samples must be >= 1")
+
+
+#: ``evaluate(policy, bank_entries) -> {"success": ..., "success_held": ...}`` (one episode per entry)
+EntryEvaluator = Callable[[nn.Module, np.ndarray], dict]
 
 
 def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor: nn.Module, critic: nn.Module,
-              spec: PolicySpec, bank: TaskBank, score: Callable[[nn.Module], float], config: IGSLConfig | None = None,
+              spec: PolicySpec, bank: TaskBank, evaluate: EntryEvaluator,
+              splits: Callable[[nn.Module], dict] | None = None, config: IGSLConfig | None = None,
               loss: PPOLossConfig | None = None, optim: PPOOptimConfig | None = None,
               distill: DistillConfig | None = None, checkpoint: CheckpointConfig | None = None,
               device: str = "cpu", resume: bool = False, progress: bool = True) -> dict:  # fmt: skip
@@ -62,55 +87,96 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
         out_dir: the loop's directory; ``igsl.json`` there records every iteration.
         actor, critic, spec: the first generalist (copied, never changed).
         bank: the task bank the GeoClusters are fitted on.
-        score: ``policy -> success rate`` of a generalist (e.g. a deterministic evaluation on the
-            training tasks); the loop stops when an iteration gains less than ``min_gain``.
+        evaluate: a policy's rates on bank entries (deterministic; e.g.
+            :func:`~torchrl_dexgrasp.stages.evaluate.evaluate_entries`); every generalist is
+            evaluated on each cluster's first ``eval_entries`` entries, every specialist on its own.
+        splits: optional ``policy -> {split: rates}`` of every generalist (train / unseen splits).
         config, loss, optim, distill, checkpoint: the settings of the loop and of its runs.
 
     Returns:
-        The record written to ``igsl.json``: the clustering, and per iteration the specialists'
-        frames, the generalist's score and the gain.
+        The record written to ``igsl.json`` (clusters, the first generalist's rates, and per
+        iteration the specialists' and the next generalist's rates, the score, the gain, frames and
+        seconds), with ``"final"``: the last generalist's ``{"actor", "critic"}`` (not written).
     """
     cfg = config or IGSLConfig()
     out_dir = Path(out_dir)
     clustering = Clustering("geo", n=cfg.clusters, seed=cfg.seed)
     labels = clustering.fit(bank.z, bank.category, bank.object_id)
     route = latent_router(clustering)
-    actor, critic = copy.deepcopy(actor), copy.deepcopy(critic)
-    record = {"clusters": cfg.clusters, "cluster_sizes": [int((labels == k).sum()) for k in range(cfg.clusters)],
-              "initial_score": score(actor), "iterations": [], "config": dataclasses.asdict(cfg)}  # fmt: skip
-    previous = record["initial_score"]
+    members = [np.flatnonzero(labels == k) for k in range(cfg.clusters)]
+    probe = [m[np.random.default_rng(cfg.seed + k).permutation(len(m))[: cfg.eval_entries]]
+             for k, m in enumerate(members)]  # fmt: skip
+    saved = _read_record(out_dir) if resume else None
+    actor, critic = clone_actor_critic(actor, critic)
+
+    def rates(policy: nn.Module) -> list[float]:
+        return [float(evaluate(policy, p)["success_held"]) for p in probe]
+
+    record = {"clusters": cfg.clusters, "cluster_sizes": [len(m) for m in members], "config": dataclasses.asdict(cfg),
+              "centres": clustering.centres.tolist(), "iterations": []}  # fmt: skip
+    if saved is not None and "initial" in saved:
+        record["initial"] = saved["initial"]
+    else:
+        record["initial"] = _generalist_record(actor, rates, splits)
+    previous = record["initial"]["mean_held"] if cfg.criterion == "generalist" else None
     for i in range(cfg.max_iterations):
+        start = time.perf_counter()
         it_dir = out_dir / f"iter_{i}"
         specialists = train_specialists(env_factory, it_dir / "specialists", actor=actor, critic=critic, spec=spec,
-                                        bank=bank, labels=labels,
+                                        bank=bank, labels=labels, mode=cfg.mode,
                                         collector=CollectorConfig(cfg.specialist_frames, cfg.rollout_steps),
                                         loss=loss, optim=optim, checkpoint=checkpoint, seed=cfg.seed + 100 * i,
                                         device=device, resume=resume, progress=progress)  # fmt: skip
-        teachers = StackedModules([specialists[k].algorithm.actor.module[0].module.eval()
-                                   for k in range(cfg.clusters)])  # fmt: skip
-        student, student_critic = copy.deepcopy(actor), copy.deepcopy(critic)
+        teachers = StackedModules([a.module[0].module.eval() for a in specialists.actors])
+        student, student_critic = clone_actor_critic(actor, critic)
 
         def make(env, dev, student=student, student_critic=student_critic, teachers=teachers):
             return Distillation(student.to(dev), student_critic.to(dev), teachers, route, distill, device=dev,
                                 spec=spec)  # fmt: skip
 
         distill_dir = it_dir / "distill"
-        frames = CollectorConfig(cfg.distill_frames, cfg.distill_rollout_steps)
-        runner = Runner(env_factory, make, distill_dir, collector=frames, checkpoint=checkpoint,
-                        seed=cfg.seed + 100 * i + 99, device=device, progress=progress, desc=f"distil {i}")
+        runner = Runner(env_factory, make, distill_dir, collector=CollectorConfig(cfg.distill_frames,
+                                                                                  cfg.distill_rollout_steps),
+                        checkpoint=checkpoint, seed=cfg.seed + 100 * i + 99, device=device, progress=progress,
+                        desc=f"distil {i}")  # fmt: skip
         result = runner.run(resume=resume and (distill_dir / CHECKPOINT_FILE).exists())
         actor, critic = result.algorithm.actor, result.algorithm.critic
-        value = score(actor)
-        gain = value - previous
-        record["iterations"].append({"iteration": i, "score": value, "gain": gain,
-                                     "specialist_frames": cfg.specialist_frames * cfg.clusters,
-                                     "distill_frames": cfg.distill_frames,
-                                     "distill_loss_actor": result.metrics.get("train/loss_actor")})  # fmt: skip
-        logger.info("igsl iteration %d: score %.4f (gain %+.4f)", i, value, gain)
+        done = saved["iterations"][i] if saved is not None and i < len(saved["iterations"]) else None
+        if done is None:
+            own = [float(evaluate(a, p)["success_held"]) for a, p in zip(specialists.actors, probe, strict=True)]
+            entry = {"iteration": i, "specialists": {"own_cluster_held": own, "mean_held": float(np.mean(own))},
+                     "generalist": _generalist_record(actor, rates, splits),
+                     "specialist_frames": cfg.specialist_frames * cfg.clusters, "distill_frames": cfg.distill_frames,
+                     "specialist_seconds": specialists.seconds, "seconds": time.perf_counter() - start,
+                     "distill_loss_actor": result.metrics.get("train/loss_actor")}  # fmt: skip
+            spec_mean, gen_mean = entry["specialists"]["mean_held"], entry["generalist"]["mean_held"]
+            entry["generalist_over_specialists"] = gen_mean / spec_mean if spec_mean > 0 else None
+            entry["score"] = spec_mean if cfg.criterion == "specialists" else gen_mean
+            entry["gain"] = None if previous is None else entry["score"] - previous
+        else:
+            entry = done
+        record["iterations"].append(entry)
+        gain = entry["gain"]
+        logger.info("igsl iteration %d: score %.4f (gain %s)", i, entry["score"],
+                    "n/a" if gain is None else f"{gain:+.4f}")  # fmt: skip
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "igsl.json").write_text(json.dumps(record, indent=2))
-        if gain < cfg.min_gain:
+        if gain is not None and gain < cfg.min_gain:
             break
-        previous = value
+        previous = entry["score"]
     record["final"] = {"actor": actor, "critic": critic}
     return record
+
+
+def _generalist_record(actor: nn.Module, rates: Callable[[nn.Module], list[float]],
+                       splits: Callable[[nn.Module], dict] | None) -> dict:  # fmt: skip
+    per_cluster = rates(actor)
+    out = {"per_cluster_held": per_cluster, "mean_held": float(np.mean(per_cluster))}
+    if splits is not None:
+        out["splits"] = splits(actor)
+    return out
+
+
+def _read_record(out_dir: Path) -> dict | None:
+    path = out_dir / "igsl.json"
+    return json.loads(path.read_text()) if path.exists() else None

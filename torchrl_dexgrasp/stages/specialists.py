@@ -1,35 +1,62 @@
 """Stage: K specialists cloned from a generalist, each fine-tuned with PPO on the tasks of its cluster
-(method.md 5.5; supplementary Algorithm A), one after another.
+(method.md 5.5; supplementary Algorithm A), in one of two modes:
 
-Each specialist is a copy of the generalist's actor and critic (observation statistics included)
-trained through the runner in its own run directory, with a
-:class:`~torchrl_dexgrasp.curriculum.Curriculum` of one stage that hands the env its cluster's bank
-entries; a killed stage resumes with the specialist it stopped in (finished ones are read back).
+* ``"sequential"``: one after another, each a PPO run on the whole env batch with a
+  :class:`~torchrl_dexgrasp.curriculum.Curriculum` of one stage that hands the env its cluster's
+  bank entries (``out_dir/specialist_<k>``);
+* ``"stacked"``: all K at once in one run (``out_dir/stacked``): the env batch split into K groups,
+  group ``k`` on cluster ``k``'s entries, and the K actor-critics updated in one vmapped step
+  (:class:`~torchrl_dexgrasp.algorithms.stacked_ppo.StackedPPO`). Each specialist then learns from
+  ``num_envs / K`` envs; give the env K times the envs for the sequential mode's batches.
+
+Each specialist starts as a copy of the generalist's actor and critic (observation statistics
+included); ``collector.total_frames`` is each specialist's budget in both modes. A killed stage
+resumes in the run it stopped in (finished sequential specialists are read back).
 """
 
 from __future__ import annotations
 
-import copy
+import dataclasses
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
+import torch
 from torch import nn
 from torchrl.envs import EnvBase
 
-from torchrl_dexgrasp.algorithms.ppo import PPOLossConfig, PPOOptimConfig
+from torchrl_dexgrasp.algorithms.ppo import PPOLossConfig, PPOOptimConfig, check_minibatches
+from torchrl_dexgrasp.algorithms.stacked_ppo import StackedPPO
 from torchrl_dexgrasp.curriculum import Curriculum, Stage, TaskBank
+from torchrl_dexgrasp.modules.mlp import clone_actor_critic
 from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, PolicySpec
-from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig, RunResult
+from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig, Runner, RunResult
 from torchrl_dexgrasp.stages.ppo import train_ppo
+
+MODES = ("sequential", "stacked")
+
+
+@dataclasses.dataclass
+class Specialists:
+    """The trained specialists: ``actors[i]``/``critics[i]`` for cluster ``clusters[i]``; the runs'
+    results (``"specialist_<k>"`` or ``"stacked"``) and the stage's wall-clock seconds."""
+
+    clusters: list[int]
+    actors: list[nn.Module]
+    critics: list[nn.Module]
+    results: dict[str, RunResult]
+    mode: str
+    seconds: float
 
 
 def train_specialists(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor: nn.Module, critic: nn.Module,
                       spec: PolicySpec, bank: TaskBank, labels: np.ndarray, clusters: Sequence[int] | None = None,
-                      collector: CollectorConfig | None = None, loss: PPOLossConfig | None = None,
-                      optim: PPOOptimConfig | None = None, checkpoint: CheckpointConfig | None = None, seed: int = 0,
-                      device: str = "cpu", resume: bool = False, **runner_kwargs) -> dict[int, RunResult]:  # fmt: skip
-    """Fine-tune one specialist per cluster, one after another; ``out_dir/specialist_<k>`` each.
+                      mode: str = "sequential", collector: CollectorConfig | None = None,
+                      loss: PPOLossConfig | None = None, optim: PPOOptimConfig | None = None,
+                      checkpoint: CheckpointConfig | None = None, seed: int = 0, device: str = "cpu",
+                      resume: bool = False, **runner_kwargs) -> Specialists:  # fmt: skip
+    """Fine-tune one specialist per cluster.
 
     Args:
         env_factory: builds the env (its tasks are the bank's task ids).
@@ -38,28 +65,59 @@ def train_specialists(env_factory: Callable[[], EnvBase], out_dir: str | Path, *
         bank: the task bank; ``labels`` ``[M]`` the cluster of each bank entry
             (:meth:`~torchrl_dexgrasp.curriculum.Clustering.fit`).
         clusters: which clusters get a specialist (all, in order, by default).
-        collector: each specialist's frames (``total_frames`` per specialist).
+        mode: ``"sequential"`` or ``"stacked"`` (see the module's docs).
+        collector: each specialist's frames (``total_frames`` per specialist) and rollout steps.
         loss, optim, checkpoint, seed, device: as :func:`~torchrl_dexgrasp.stages.ppo.train_ppo`.
-        resume: continue a killed stage: a specialist with a checkpoint resumes (or, finished, is read back).
-
-    Returns:
-        ``{cluster: RunResult}``.
+        resume: continue a killed stage: a run with a checkpoint resumes (or, finished, is read back).
+        runner_kwargs: ``progress``, ``log``, ``hooks``, ... of the runner(s).
     """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     labels = np.asarray(labels)
     if len(labels) != len(bank):
         raise ValueError(f"labels has {len(labels)} entries, the bank {len(bank)}")
     clusters = sorted(set(labels.tolist())) if clusters is None else list(clusters)
+    entries = {k: np.flatnonzero(labels == k) for k in clusters}
+    empty = [k for k, e in entries.items() if not len(e)]
+    if empty:
+        raise ValueError(f"cluster {empty[0]} has no task in the bank")
+    collector = collector or CollectorConfig()
     hooks = list(runner_kwargs.pop("hooks", []))
-    out: dict[int, RunResult] = {}
-    for k in clusters:
-        entries = np.flatnonzero(labels == k)
-        if not len(entries):
-            raise ValueError(f"cluster {k} has no task in the bank")
-        run_dir = Path(out_dir) / f"specialist_{k}"
-        hook = Curriculum(bank, [Stage(f"cluster{k}", entries, 1 << 62)])
-        out[k] = train_ppo(env_factory, run_dir, collector=collector, loss=loss, optim=optim, checkpoint=checkpoint,
-                           seed=seed + k, device=device, actor=copy.deepcopy(actor), critic=copy.deepcopy(critic),
-                           spec=spec, hooks=[hook, *hooks],
-                           resume=resume and (run_dir / CHECKPOINT_FILE).exists(),
-                           desc=f"specialist {k}", **runner_kwargs)  # fmt: skip
-    return out
+    start = time.perf_counter()
+    if mode == "sequential":
+        results, actors, critics = {}, [], []
+        for k in clusters:
+            run_dir = Path(out_dir) / f"specialist_{k}"
+            hook = Curriculum(bank, [Stage(f"cluster{k}", entries[k], 1 << 62)])
+            a, c = clone_actor_critic(actor, critic)
+            res = train_ppo(env_factory, run_dir, collector=collector, loss=loss, optim=optim, checkpoint=checkpoint,
+                            seed=seed + k, device=device, actor=a, critic=c, spec=spec, hooks=[hook, *hooks],
+                            resume=resume and (run_dir / CHECKPOINT_FILE).exists(), desc=f"specialist {k}",
+                            **runner_kwargs)  # fmt: skip
+            results[f"specialist_{k}"] = res
+            actors.append(res.algorithm.actor)
+            critics.append(res.algorithm.critic)
+        return Specialists(clusters, actors, critics, results, mode, time.perf_counter() - start)
+
+    loss, optim = loss or PPOLossConfig(), optim or PPOOptimConfig()
+    pairs = [clone_actor_critic(actor, critic) for _ in clusters]
+    hook = Curriculum(bank, [Stage("clusters", None, 1 << 62, groups=[entries[k] for k in clusters])])
+
+    def make(env: EnvBase, dev: torch.device) -> StackedPPO:
+        n = env.batch_size.numel()
+        if n % len(clusters):
+            raise ValueError(f"the stacked specialists split the {n} envs into {len(clusters)} equal groups: "
+                             f"use a multiple of {len(clusters)} envs")  # fmt: skip
+        check_minibatches(n // len(clusters) * collector.rollout_steps, loss.minibatches)
+        return StackedPPO([a.to(dev) for a, _ in pairs], [c.to(dev) for _, c in pairs], loss, optim, device=dev,
+                          spec=spec)  # fmt: skip
+
+    run_dir = Path(out_dir) / "stacked"
+    frames = dataclasses.replace(collector, total_frames=collector.total_frames * len(clusters))
+    runner_kwargs.setdefault("desc", f"{len(clusters)} specialists")
+    runner = Runner(env_factory, make, run_dir, collector=frames, checkpoint=checkpoint, seed=seed, device=device,
+                    hooks=[hook, *hooks], **runner_kwargs)  # fmt: skip
+    res = runner.run(resume=resume and (run_dir / CHECKPOINT_FILE).exists())
+    actors, critics = [a for a, _ in pairs], [c for _, c in pairs]
+    res.algorithm.members(actors, critics)
+    return Specialists(clusters, actors, critics, {"stacked": res}, mode, time.perf_counter() - start)
