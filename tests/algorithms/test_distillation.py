@@ -1,10 +1,12 @@
 """Distillation (DAgger + value) through the runner: each env labelled by its routed teacher, the student
 moving toward its teachers, the buffer a ring of the last steps, exact resume."""
 
+import pytest
 import torch
 from torchrl.envs import TransformedEnv
 
 from torchrl_dexgrasp.algorithms import Distillation, DistillConfig
+from torchrl_dexgrasp.algorithms.distillation import MeanActor
 from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
 from torchrl_dexgrasp.modules.ensemble import StackedModules
 from torchrl_dexgrasp.modules.mlp import make_actor_critic
@@ -88,3 +90,31 @@ def test_distillation_resumes_exactly(tmp_path):
         for (k, a), b in zip(whole.algorithm.modules[name].state_dict().items(),
                              resumed.algorithm.modules[name].state_dict().values()):  # fmt: skip
             assert torch.equal(a, b), (name, k)
+
+
+def test_behaviour_cloning_collects_with_the_teachers_and_learns_the_same_labels(tmp_path):
+    made, losses = [], []
+    cfg = DistillConfig(buffer_steps=20, epochs=5, minibatches=2, lr=3e-3, act="teacher")
+    teachers, _ = _teachers(constant=True)
+
+    def make(env, device):
+        torch.manual_seed(0)
+        actor, critic = make_actor_critic(218, 24, hidden=(32,))
+        made.append(Distillation(actor, critic, teachers, lambda flat: torch.zeros(flat.numel(), dtype=torch.long),
+                                 cfg, device=device))  # fmt: skip
+        return made[-1]
+
+    batches = []
+
+    def seen(data, metrics):
+        losses.append(metrics["train/loss_actor"])
+        batches.append(data.clone())
+        assert torch.allclose(data["action"], torch.full_like(data["action"], 0.5))  # teacher 0 acted
+
+    one = lambda: _env(one_task=True)  # noqa: E731
+    Runner(one, make, tmp_path, collector=CollectorConfig(8 * 12, 2), progress=False, hooks=[seen]).run()
+    with torch.no_grad():  # on the teacher's states (on its own, a BC student drifts: covariate shift)
+        td = MeanActor(made[0].actor)(batches[-1].reshape(-1).exclude("loc", "scale", "action"))
+    assert (td["loc"] - 0.5).pow(2).mean().item() < 0.01 and losses[-1] < 0.01
+    with pytest.raises(ValueError, match="distill.act"):
+        DistillConfig(act="expert")

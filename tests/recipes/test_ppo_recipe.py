@@ -60,7 +60,9 @@ def _other_value(path: str, default, kind):
                "env.scene.hand_start": [0.0, 0.0, 0.25], "env.scene.target": [0.0, 0.0, 0.35],
                "scene.hand_start": [0.0, 0.0, 0.25], "scene.target": [0.0, 0.0, 0.35],
                "tasks.splits": ["train"], "env.latent": "runs/ae/encoder.pt", "benchmark.objects": "procedural",
-               "data.rotation": "so3", "model.normalize": "fixed", "benchmark.preset": "tiny"}  # fmt: skip
+               "data.rotation": "so3", "model.normalize": "fixed", "benchmark.preset": "tiny", "start": "a/run",
+               "igsl.mode": "stacked", "igsl.criterion": "generalist", "igsl.distiller": "bc",
+               "distill.act": "teacher"}  # fmt: skip
     if path in choices:
         return choices[path]
     if path.split(".")[-1] in ("substeps", "max_parts"):
@@ -100,6 +102,8 @@ def _kind(schema, path):
 
 def _context(path: str, folder, recipe: str) -> list[str]:
     """The ``objects`` a setting is read with (one that no other objects read is refused)."""
+    if recipe == "igsl" and path != "start":  # it needs a generalist to start from
+        return ["start=a/run", *_context(path, folder, "curriculum")]  # its preset: the curriculum's objects
     group, _, leaf = path.partition(".")
     if group not in ("env", "tasks", "benchmark"):
         return []
@@ -118,7 +122,8 @@ def _context(path: str, folder, recipe: str) -> list[str]:
                                                    ("evaluate", configs.EvaluateRecipeConfig, "evaluate"),
                                                    ("sac", configs.SACRecipeConfig, "sac"),
                                                    ("autoencoder", configs.AutoencoderRecipeConfig, "ae"),
-                                                   ("curriculum", configs.CurriculumRecipeConfig, "curriculum")])
+                                                   ("curriculum", configs.CurriculumRecipeConfig, "curriculum"),
+                                                   ("igsl", configs.IGSLRecipeConfig, "igsl")])
 def test_every_config_field_is_reachable_from_the_command_line(recipe, schema, prog, tmp_path):
     configs.register()
     leaves = _leaves(schema)
@@ -260,6 +265,38 @@ def test_curriculum_recipe_walks_its_stages_and_records_them(tmp_path):
     assert [(h["stage"], h["frames"]) for h in cur["history"]] == [("geo0:1", 64), ("geo1:3", 192)]
     assert result["final"]["curriculum/stage"] == 2 and result["final"]["frames"] == 384
     assert len(result["tasks"]["train"]) == 6
+
+
+def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path):
+    from torchrl_dexgrasp.modules.pointnet import PointNetEncoder, save_encoder
+
+    torch.manual_seed(0)
+    save_encoder(PointNetEncoder(), tmp_path / "encoder.pt")
+    tasks = ["env.objects=procedural", "env.benchmark_preset=tiny", "env.num_tasks=6", "env.num_envs=8",
+             f"env.latent={tmp_path}/encoder.pt"]  # fmt: skip
+    cache = {"TORCHRL_DEXGRASP_CACHE": str(tmp_path / "cache")}
+    proc = _recipe("ppo", f"hydra.run.dir={tmp_path / 'sg1'}", *tasks, "collector.total_frames=128",
+                   "model.hidden=[32]", "logger.backend=csv", "eval.episodes_per_task=0", extra_env=cache)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    run = tmp_path / "igsl"
+    loop = [f"hydra.run.dir={run}", f"start={tmp_path / 'sg1'}", *tasks, "igsl.clusters=2", "igsl.mode=stacked",
+            "igsl.specialist_frames=64", "igsl.distill_frames=32", "igsl.rollout_steps=2", "igsl.max_iterations=1",
+            "igsl.eval_entries=2", "igsl.bank_samples=24", "distill.buffer_steps=4", "distill.epochs=1",
+            "eval.episodes_per_task=1", "eval.max_tasks=1"]  # fmt: skip
+    proc = _recipe("igsl", *loop, extra_env=cache)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads((run / "result.json").read_text())
+    its = result["igsl"]["iterations"]
+    assert len(its) == 1 and result["frames"] == 2 * 64 + 32
+    assert len(its[0]["specialists"]["own_cluster_held"]) == 2 and "unseen_category" in its[0]["generalist"]["splits"]
+    names = [[e["name"] for e in load_policy(p).spec.observation] for p in (run / "policy.pt", tmp_path / "sg1")]
+    assert names[0] == names[1] and names[0][-1] == "state_observation"
+    proc = _recipe("igsl", *loop, "resume=true", extra_env=cache)  # finished: every run and evaluation read back
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    again = json.loads((run / "result.json").read_text())
+    assert again["igsl"]["iterations"] == its
+    proc = _recipe("igsl", f"hydra.run.dir={tmp_path / 'bad'}", *tasks)
+    assert proc.returncode != 0 and "start=" in proc.stderr.strip().splitlines()[-1]
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the message of a machine without CUDA")

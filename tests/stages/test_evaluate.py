@@ -110,3 +110,28 @@ def test_a_policy_without_its_scene_is_evaluated_in_the_default_one_with_a_warni
     with caplog.at_level(logging.WARNING):
         assert policy_scene(tmp_path / "without.pt") == SceneConfig()
     assert "records no scene" in caplog.text
+
+
+def test_bank_entries_run_at_their_pose_and_yaw_one_episode_each(monkeypatch):
+    from torchrl_dexgrasp.curriculum import TaskBank
+    from torchrl_dexgrasp.stages import evaluate as ev
+    from torchrl_dexgrasp.stages.evaluate import evaluate_entries
+
+    tasks = [builtin_task("box", 0.06), builtin_task("sphere", 0.06)]
+    bank = TaskBank(np.array([0, 1, 0]), np.zeros(3, np.int64), np.array([0.0, 0.5, 1.0]), np.zeros((3, 2)),
+                    np.array(["box", "sphere", "box"], object), np.array(["b", "s", "b"], object))  # fmt: skip
+    seen = []
+    run_chunk = ev._run_chunk
+
+    def spy(env, base, policy, recorder, frames):
+        out = run_chunk(env, base, policy, recorder, frames)
+        seen.append((base.task_of.tolist(), base.task_sampler.yaws[np.arange(base.num_envs)].tolist()))
+        return out
+
+    monkeypatch.setattr(ev, "_run_chunk", spy)
+    res = evaluate_entries(ScriptedGraspPolicy(), tasks, bank, [2, 1, 0], num_envs=2, env_transform=StepCounter)
+    assert res["entries"] == 3 and 0.0 <= res["success_held"] <= res["success"] <= 1.0
+    assert [s[0] for s in seen] == [[0, 1], [0, 0]]  # chunks of 2 envs: entries 2, 1 then 0 (padded)
+    assert seen[0][1] == [1.0, 0.5] and seen[1][1][0] == 0.0
+    with pytest.raises(ValueError, match="no bank entries"):
+        evaluate_entries(ScriptedGraspPolicy(), tasks, bank, [], env_transform=StepCounter)

@@ -9,6 +9,7 @@ import torch
 from torchrl.envs import TransformedEnv
 
 from torchrl_dexgrasp.algorithms import DistillConfig
+from torchrl_dexgrasp.algorithms.dapg import DAPGConfig
 from torchrl_dexgrasp.curriculum import build_bank
 from torchrl_dexgrasp.envs import DexGraspEnv
 from torchrl_dexgrasp.modules.pointnet import PointNetEncoder
@@ -47,15 +48,16 @@ class _Scripted:
         return {"success": 0.0, "success_held": next(self.values)}
 
 
-def _loop(tmp_path, env, bank, spec, mode, evaluate, resume=False, criterion="specialists"):
+def _loop(tmp_path, env, bank, spec, mode, evaluate, resume=False, criterion="specialists", **kw):
     torch.manual_seed(1)
     m = spec.build()
-    cfg = IGSLConfig(clusters=2, mode=mode, specialist_frames=16, distill_frames=8, rollout_steps=2, max_iterations=4,
-                     min_gain=0.005, criterion=criterion, eval_entries=3)  # fmt: skip
+    cfg = IGSLConfig(clusters=2, mode=mode, specialist_frames=16, distill_frames=kw.pop("distill_frames", 8),
+                     rollout_steps=2, max_iterations=kw.pop("max_iterations", 4), min_gain=0.005, criterion=criterion,
+                     eval_entries=3, **kw)  # fmt: skip
     return igsl_loop(env, tmp_path / "loop", actor=m["actor"], critic=m["critic"], spec=spec, bank=bank,
                      evaluate=evaluate, splits=lambda policy: {"train": {"success_held": 0.5}}, config=cfg,
-                     distill=DistillConfig(buffer_steps=4, epochs=1), checkpoint=CheckpointConfig(1), resume=resume,
-                     progress=False)  # fmt: skip
+                     distill=DistillConfig(buffer_steps=4, epochs=1), dapg=DAPGConfig(demo_frames=8, demo_minibatch=4),
+                     checkpoint=CheckpointConfig(1), resume=resume, progress=False)  # fmt: skip
 
 
 @pytest.mark.parametrize("mode", ["sequential", "stacked"])
@@ -93,3 +95,14 @@ def test_the_generalist_criterion_compares_generalists(tmp_path, monkeypatch):
     scripted = _Scripted([0.3, 0.3, 0.9, 0.9, 0.5, 0.5, 0.9, 0.9, 0.502, 0.502])
     record = _loop(tmp_path, env, bank, spec, "sequential", scripted, criterion="generalist")
     assert [round(it["gain"], 6) for it in record["iterations"]] == [0.2, 0.002]
+
+
+@pytest.mark.parametrize("distiller", ["bc", "dapg"])
+def test_the_table_d_distillers_run_in_the_loop(tmp_path, monkeypatch, distiller):
+    env, bank, spec = _setup(tmp_path, monkeypatch)
+    record = _loop(tmp_path, env, bank, spec, "sequential", _Scripted([0.5] * 6), distiller=distiller,
+                   distill_frames=16, max_iterations=1)  # fmt: skip
+    assert len(record["iterations"]) == 1 and record["config"]["distiller"] == distiller
+    saved = torch.load(tmp_path / "loop" / "iter_0" / "distill" / "checkpoint.pt", weights_only=True)
+    assert saved["frames"] == (8 if distiller == "dapg" else 16)  # DAPG's 8 demonstration frames are in the budget
+    assert ("updates" in saved["algorithm"]) == (distiller == "dapg")

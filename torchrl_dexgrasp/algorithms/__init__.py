@@ -1,7 +1,10 @@
 """Learning algorithms: each owns its update and its state; a runner owns the loop."""
 
 from torchrl_dexgrasp.algorithms.base import Algorithm
+from torchrl_dexgrasp.algorithms.dapg import DAPG, DAPGConfig
 from torchrl_dexgrasp.algorithms.distillation import Distillation, DistillConfig
 from torchrl_dexgrasp.algorithms.ppo import PPO, PPOLossConfig, PPOOptimConfig
+from torchrl_dexgrasp.algorithms.stacked_ppo import StackedPPO
 
-__all__ = ["Algorithm", "DistillConfig", "Distillation", "PPO", "PPOLossConfig", "PPOOptimConfig"]
+__all__ = ["DAPG", "Algorithm", "DAPGConfig", "DistillConfig", "Distillation", "PPO", "PPOLossConfig",
+           "PPOOptimConfig", "StackedPPO"]

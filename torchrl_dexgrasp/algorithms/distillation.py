@@ -43,8 +43,11 @@ class DistillConfig:
     value_coeff: float = 1.0
     gamma: float = 0.96
     gae_lambda: float = 0.95
+    act: str = "student"  # who acts: "student" (DAgger, the paper's) or "teacher" (BC + value on teacher rollouts)
 
     def __post_init__(self):
+        if self.act not in ("student", "teacher"):
+            raise ValueError(f"distill.act must be 'student' (DAgger) or 'teacher' (BC), got {self.act!r}")
         for name in ("buffer_steps", "epochs", "minibatches"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
                 raise ValueError(f"distill.{name} must be an integer >= 1, got {getattr(self, name)}")
@@ -65,8 +68,28 @@ class MeanActor(TensorDictModuleBase):
             return self.actor(tensordict)
 
 
+class TeacherActor(TensorDictModuleBase):
+    """Acts with the routed teacher's mean action: behaviour cloning's data collection (the states
+    are the teachers', not the student's)."""
+
+    def __init__(self, teachers: StackedModules, route: Callable[[TensorDictBase], torch.Tensor], obs_key,
+                 action_key: str = "action"):  # fmt: skip
+        super().__init__()
+        self.teachers, self.route, self.obs_key = teachers, route, obs_key
+        self.in_keys, self.out_keys = [obs_key], [action_key]
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        flat = tensordict.reshape(-1)
+        loc, _ = self.teachers.routed(flat[self.obs_key], self.route(flat))
+        tensordict.set(self.out_keys[0], loc.reshape(*tensordict.batch_size, -1))
+        return tensordict
+
+
 class Distillation(Algorithm):
-    """Distil ``teachers`` into the student ``actor`` (and train its ``critic``), DAgger style.
+    """Distil ``teachers`` into the student ``actor`` (and train its ``critic``), DAgger style; with
+    ``config.act="teacher"`` the teachers act instead (behaviour cloning + value on their rollouts,
+    the paper's Table D baseline), all else equal.
 
     Args:
         actor, critic: the student (e.g. cloned from the current generalist), as PPO's.
@@ -86,7 +109,7 @@ class Distillation(Algorithm):
         self.device = torch.device(device)
         self.actor, self.critic, self.teachers, self.route = actor, critic, teachers, route
         self.obs_key = obs_key
-        self.policy = MeanActor(actor)
+        self.policy = MeanActor(actor) if self.cfg.act == "student" else TeacherActor(teachers, route, obs_key)
         self.modules = {"actor": actor, "critic": critic}
         self.spec = spec
         c = self.cfg

@@ -79,12 +79,14 @@ def check_minibatches(frames: int, minibatches: int) -> None:
 
 
 def minibatch_step(loss_fn: ClipPPOLoss, optim: torch.optim.Optimizer, batch: TensorDictBase, max_grad_norm: float,
-                   autocast) -> TensorDictBase:  # fmt: skip
-    """One PPO minibatch step: loss (under ``autocast``), backward, grad-norm clip, optimiser step.
-    Returns the loss tensordict."""
+                   autocast, extra=None) -> TensorDictBase:  # fmt: skip
+    """One PPO minibatch step: loss (under ``autocast``) plus ``extra()`` if given (e.g. DAPG's
+    behaviour-cloning term), backward, grad-norm clip, optimiser step. Returns the loss tensordict."""
     with autocast:
         loss = loss_fn(batch)
         total = loss["loss_objective"] + loss["loss_critic"] + loss.get("loss_entropy", 0.0)
+        if extra is not None:
+            total = total + extra()
     optim.zero_grad()
     total.backward()
     torch.nn.utils.clip_grad_norm_(loss_fn.parameters(), max_grad_norm)
@@ -153,7 +155,8 @@ class PPO(Algorithm):
         for _ in range(lc.epochs):
             # CPU draws, the same on any device
             for idx in torch.randperm(len(flat), generator=self.generator).to(self.device).split(minibatch):
-                loss = minibatch_step(self.loss_fn, self.optim, flat[idx], oc.max_grad_norm, self.autocast)
+                loss = minibatch_step(self.loss_fn, self.optim, flat[idx], oc.max_grad_norm, self.autocast,
+                                      self.auxiliary_loss)  # fmt: skip
                 kl = self.gaussian_kl(flat[idx]) if oc.kl == "analytic" else loss["kl_approx"].detach()
                 lrs.append(self.optim.param_groups[0]["lr"])
                 self.schedule.step(kl)
@@ -165,6 +168,9 @@ class PPO(Algorithm):
                 "train/kl": sum(kls) / len(kls), "train/kl_last": kls[-1], "train/lr": self.optim.param_groups[0]["lr"],
                 "train/lr_mean": sum(lrs) / len(lrs), "train/std": policy_std(self.actor),
                 "train/loc_abs": flat["loc"].abs().mean().item()}  # fmt: skip
+
+    #: a callable adding a term to every minibatch's loss (None for PPO; DAPG's behaviour cloning)
+    auxiliary_loss = None
 
     @torch.no_grad()
     def gaussian_kl(self, batch: TensorDictBase) -> torch.Tensor:

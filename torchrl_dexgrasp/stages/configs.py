@@ -16,6 +16,8 @@ from typing import Any, ClassVar
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
+from torchrl_dexgrasp.algorithms.dapg import DAPGConfig
+from torchrl_dexgrasp.algorithms.distillation import DistillConfig
 from torchrl_dexgrasp.algorithms.ppo import PPOLossConfig, PPOOptimConfig, check_minibatches
 from torchrl_dexgrasp.algorithms.sac import SACConfig
 from torchrl_dexgrasp.modules.pointnet import AutoencoderConfig
@@ -25,6 +27,7 @@ from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig
 from torchrl_dexgrasp.sim.scene import SceneConfig
 from torchrl_dexgrasp.stages.autoencoder import AECheckpointConfig, AEDataConfig, AEEvalConfig, AEOptimConfig
 from torchrl_dexgrasp.stages.curriculum import CurriculumConfig
+from torchrl_dexgrasp.stages.igsl import IGSLConfig
 from torchrl_dexgrasp.stages.ppo import MLPConfig
 from torchrl_dexgrasp.stages.sac import SACModelConfig
 from torchrl_dexgrasp.utils.logging import LoggerConfig
@@ -206,6 +209,40 @@ class CurriculumRecipeConfig(PPORecipeConfig):
 
 
 @dataclasses.dataclass
+class IGSLRecipeConfig(TrainRecipeConfig):
+    """``recipes/igsl.py``: the loop (``igsl``), the specialists' PPO (``loss``, ``optim``), the
+    distiller (``distill``), from the generalist ``start`` (its networks and observation)."""
+
+    start: str | None = None  # SG_1: a run directory or policy.pt (e.g. the curriculum recipe's)
+    igsl: IGSLConfig = dataclasses.field(default_factory=IGSLConfig)
+    loss: PPOLossConfig = dataclasses.field(default_factory=PPOLossConfig)
+    optim: PPOOptimConfig = dataclasses.field(default_factory=PPOOptimConfig)
+    distill: DistillConfig = dataclasses.field(default_factory=DistillConfig)
+    dapg: DAPGConfig = dataclasses.field(default_factory=DAPGConfig)
+    checkpoint: CheckpointConfig = dataclasses.field(default_factory=CheckpointConfig)
+
+    def required(self) -> None:
+        """Refuse a config without the settings the recipe cannot run without (``start``, ``env.latent``)."""
+        if not self.start:
+            raise ValueError("start=<the generalist to start from> is required: a run directory or policy.pt "
+                             "(e.g. the curriculum recipe's run)")  # fmt: skip
+        if not self.env.latent:
+            raise ValueError("the clusters and the routing read the latent: set env.latent (the encoder the start "
+                             "policy was trained with)")  # fmt: skip
+
+    def __post_init__(self):
+        k = self.igsl.clusters
+        if self.igsl.mode == "stacked" and self.env.num_envs % k:
+            raise ValueError(f"igsl.mode=stacked splits env.num_envs={self.env.num_envs} into igsl.clusters={k} "
+                             f"equal groups: use a multiple of {k}")  # fmt: skip
+        per = self.env.num_envs // (k if self.igsl.mode == "stacked" else 1)
+        check_minibatches(per * self.igsl.rollout_steps, self.loss.minibatches)
+        if self.igsl.distiller == "dapg" and self.dapg.demo_frames >= self.igsl.distill_frames:
+            raise ValueError(f"dapg.demo_frames={self.dapg.demo_frames} are part of igsl.distill_frames="
+                             f"{self.igsl.distill_frames} and leave none for PPO")  # fmt: skip
+
+
+@dataclasses.dataclass
 class SACRecipeConfig(TrainRecipeConfig):
     """``recipes/sac.py``: every setting of the SAC stage (torchrl's SACLoss on the same env and evaluation)."""
 
@@ -296,6 +333,7 @@ def register() -> None:
     cs.store(name="sac_schema", node=SACRecipeConfig)
     cs.store(name="autoencoder_schema", node=AutoencoderRecipeConfig)
     cs.store(name="curriculum_schema", node=CurriculumRecipeConfig)
+    cs.store(name="igsl_schema", node=IGSLRecipeConfig)
 
 
 def to_object(cfg: DictConfig, prog: str, overrides: Sequence[str] | None = None):

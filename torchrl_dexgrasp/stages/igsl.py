@@ -27,6 +27,7 @@ import numpy as np
 from torch import nn
 from torchrl.envs import EnvBase
 
+from torchrl_dexgrasp.algorithms.dapg import DAPG, DAPGConfig, collect_demos
 from torchrl_dexgrasp.algorithms.distillation import Distillation, DistillConfig
 from torchrl_dexgrasp.algorithms.ppo import PPOLossConfig, PPOOptimConfig
 from torchrl_dexgrasp.curriculum import Clustering, TaskBank, latent_router
@@ -39,6 +40,9 @@ from torchrl_dexgrasp.stages.specialists import MODES, train_specialists
 logger = logging.getLogger(__name__)
 
 CRITERIA = ("specialists", "generalist")
+#: the distillers of the paper's Table D: DAgger + value (the paper's), BC + value on the teachers'
+#: rollouts, DAPG (PPO with a decaying BC term on the teachers' demonstrations)
+DISTILLERS = ("dagger", "bc", "dapg")
 
 
 @dataclasses.dataclass
@@ -54,6 +58,7 @@ class IGSLConfig:
     max_iterations: int = 5
     min_gain: float = 0.005
     criterion: str = "specialists"  # what the gain compares: "specialists" (the paper's state stage) or "generalist"
+    distiller: str = "dagger"  # specialists -> generalist: "dagger" (the paper's), "bc" or "dapg" (Table D)
     eval_entries: int = 128  # bank entries per cluster each evaluation runs (one episode each)
     bank_samples: int = 4096  # the task bank the clusters are fitted on (as the curriculum's: the same cache)
     bank_seed: int = 0
@@ -64,6 +69,8 @@ class IGSLConfig:
             raise ValueError("igsl: clusters, max_iterations, specialist_frames and distill_frames must be >= 1")
         if self.mode not in MODES:
             raise ValueError(f"igsl.mode must be one of {MODES}, got {self.mode!r}")
+        if self.distiller not in DISTILLERS:
+            raise ValueError(f"igsl.distiller must be one of {DISTILLERS}, got {self.distiller!r}")
         if self.criterion not in CRITERIA:
             raise ValueError(f"igsl.criterion must be one of {CRITERIA}, got {self.criterion!r}")
         if self.eval_entries < 1 or self.bank_samples < 1:
@@ -78,8 +85,9 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
               spec: PolicySpec, bank: TaskBank, evaluate: EntryEvaluator,
               splits: Callable[[nn.Module], dict] | None = None, config: IGSLConfig | None = None,
               loss: PPOLossConfig | None = None, optim: PPOOptimConfig | None = None,
-              distill: DistillConfig | None = None, checkpoint: CheckpointConfig | None = None,
-              device: str = "cpu", resume: bool = False, progress: bool = True) -> dict:  # fmt: skip
+              distill: DistillConfig | None = None, dapg: DAPGConfig | None = None,
+              checkpoint: CheckpointConfig | None = None, device: str = "cpu", resume: bool = False,
+              progress: bool = True) -> dict:  # fmt: skip
     """Run the loop from the generalist ``actor``/``critic`` (e.g. the curriculum's SG_1).
 
     Args:
@@ -91,7 +99,9 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
             :func:`~torchrl_dexgrasp.stages.evaluate.evaluate_entries`); every generalist is
             evaluated on each cluster's first ``eval_entries`` entries, every specialist on its own.
         splits: optional ``policy -> {split: rates}`` of every generalist (train / unseen splits).
-        config, loss, optim, distill, checkpoint: the settings of the loop and of its runs.
+        config, loss, optim, distill, dapg, checkpoint: the settings of the loop and of its runs
+            (``distill`` for the DAgger and BC distillers, ``loss``/``optim`` for the specialists' and
+            DAPG's PPO, ``dapg`` for DAPG's demonstrations).
 
     Returns:
         The record written to ``igsl.json`` (clusters, the first generalist's rates, and per
@@ -129,16 +139,11 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
                                         device=device, resume=resume, progress=progress)  # fmt: skip
         teachers = StackedModules([a.module[0].module.eval() for a in specialists.actors])
         student, student_critic = clone_actor_critic(actor, critic)
-
-        def make(env, dev, student=student, student_critic=student_critic, teachers=teachers):
-            return Distillation(student.to(dev), student_critic.to(dev), teachers, route, distill, device=dev,
-                                spec=spec)  # fmt: skip
-
+        make, frames = _distiller(cfg, student, student_critic, teachers, route, spec, loss, optim, distill, dapg)
         distill_dir = it_dir / "distill"
-        runner = Runner(env_factory, make, distill_dir, collector=CollectorConfig(cfg.distill_frames,
-                                                                                  cfg.distill_rollout_steps),
-                        checkpoint=checkpoint, seed=cfg.seed + 100 * i + 99, device=device, progress=progress,
-                        desc=f"distil {i}")  # fmt: skip
+        runner = Runner(env_factory, make, distill_dir, collector=frames, checkpoint=checkpoint,
+                        seed=cfg.seed + 100 * i + 99, device=device, progress=progress,
+                        desc=f"distil {i} ({cfg.distiller})")  # fmt: skip
         result = runner.run(resume=resume and (distill_dir / CHECKPOINT_FILE).exists())
         actor, critic = result.algorithm.actor, result.algorithm.critic
         done = saved["iterations"][i] if saved is not None and i < len(saved["iterations"]) else None
@@ -166,6 +171,28 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
         previous = entry["score"]
     record["final"] = {"actor": actor, "critic": critic}
     return record
+
+
+def _distiller(cfg: IGSLConfig, student, student_critic, teachers, route, spec, loss, optim,
+               distill: DistillConfig | None, dapg: DAPGConfig | None):  # fmt: skip
+    """The distillation run's ``make_algorithm`` and its frames (DAPG's demonstrations are part of
+    ``distill_frames``)."""
+    if cfg.distiller in ("dagger", "bc"):
+        d = dataclasses.replace(distill or DistillConfig(), act="student" if cfg.distiller == "dagger" else "teacher")
+
+        def make(env, dev):
+            return Distillation(student.to(dev), student_critic.to(dev), teachers, route, d, device=dev, spec=spec)
+
+        return make, CollectorConfig(cfg.distill_frames, cfg.distill_rollout_steps)
+    d = dapg or DAPGConfig()
+    if d.demo_frames >= cfg.distill_frames:
+        raise ValueError(f"dapg.demo_frames={d.demo_frames} leaves none of igsl.distill_frames={cfg.distill_frames}")
+
+    def make(env, dev):  # the demonstrations come from the run's env before training (again on resume)
+        demos = collect_demos(env, teachers, route, d.demo_frames)
+        return DAPG(student.to(dev), student_critic.to(dev), demos, loss, optim, d, device=dev, spec=spec)
+
+    return make, CollectorConfig(cfg.distill_frames - d.demo_frames, cfg.rollout_steps)
 
 
 def _generalist_record(actor: nn.Module, rates: Callable[[nn.Module], list[float]],

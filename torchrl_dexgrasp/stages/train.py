@@ -36,6 +36,58 @@ def observation_stack(env_cfg: configs.EnvConfig, obs_key: str, prog: str) -> li
     return latent_state_observation(encoder, append_scale=env_cfg.latent_size, out_key=obs_key)
 
 
+@dataclasses.dataclass
+class RecipeSetup:
+    """What a training recipe's ``env``/``eval`` groups give: the training tasks, the evaluation
+    sets, the scene, the observation stack, the env factory and the deterministic evaluation."""
+
+    cfg: object
+    tasks: list
+    eval_sets: dict
+    objects_meta: dict
+    scene: object
+    observation: list
+
+    @property
+    def env_kwargs(self) -> dict:
+        return {"reward": self.cfg.env.reward, "scene_config": self.scene, "nthread": self.cfg.env.nthread}
+
+    def make_env(self) -> TransformedEnv:
+        """The training env: every training task, ``env.num_envs`` envs, the observation stack."""
+        return TransformedEnv(DexGraspEnv(self.tasks, num_envs=self.cfg.env.num_envs, seed=self.cfg.seed,
+                                          **self.env_kwargs), build_observation(self.observation))  # fmt: skip
+
+    def transform(self):
+        return build_observation(self.observation)
+
+    def evaluate(self, policy, video=None) -> EvalResult:
+        """Deterministic episodes of every evaluation set (other initial poses than training's first)."""
+        every = [t for ts in self.eval_sets.values() for t in ts]
+        return evaluate(policy, every, episodes_per_task=self.cfg.eval.episodes_per_task,
+                        num_envs=self.cfg.env.num_envs, env_transform=self.transform, seed=self.cfg.seed + 1,
+                        video=video, progress=False, **self.env_kwargs)  # fmt: skip
+
+    def periodic(self, policy) -> dict:
+        """``{split}/{success, success_held}`` of :meth:`evaluate`, for the runner's ``evaluator``."""
+        return {f"{split}/{m}": s[m] for split, s in self.evaluate(policy).summary().items()
+                for m in ("success", "success_held")}  # fmt: skip
+
+
+def recipe_setup(cfg, prog: str, obs_key: str = "observation") -> RecipeSetup:
+    """The :class:`RecipeSetup` of a recipe config (``env``, ``eval``, ``seed``, ``device``); a bad
+    value, an unusable device or objects without a usable task end the recipe in one line."""
+    try:
+        scene = configs.scene_from(cfg.env.scene)
+        learner_device(cfg.device)
+    except ValueError as err:
+        raise SystemExit(f"{prog}: {err}") from None
+    try:
+        tasks, eval_sets, objects_meta = training_eval_sets(cfg.env, cfg.eval.max_tasks)
+    except (ValueError, FileNotFoundError) as err:  # e.g. a folder in which no mesh is usable
+        raise SystemExit(f"{prog}: {err}") from None
+    return RecipeSetup(cfg, tasks, eval_sets, objects_meta, scene, observation_stack(cfg.env, obs_key, prog))
+
+
 def run_training_recipe(cfg, raw: DictConfig, out: Path, prog: str, train: Callable[..., RunResult],
                         hooks: Callable[[list], list] | None = None) -> dict:  # fmt: skip
     """Train as ``cfg`` says and evaluate; write ``out/result.json`` and return it.
@@ -54,31 +106,9 @@ def run_training_recipe(cfg, raw: DictConfig, out: Path, prog: str, train: Calla
     if cfg.resume and not (out / "checkpoint.pt").exists():
         raise SystemExit(f"resume=true needs the run directory of the run to continue: pass "
                          f"hydra.run.dir=<that directory> (no checkpoint.pt in {out})")  # fmt: skip
-    try:  # a bad value or an unusable device ends the run before any work, in one line
-        scene = configs.scene_from(cfg.env.scene)
-        learner_device(cfg.device)
-    except ValueError as err:
-        raise SystemExit(f"{prog}: {err}") from None
-    try:
-        tasks, eval_sets, objects_meta = training_eval_sets(cfg.env, cfg.eval.max_tasks)
-    except (ValueError, FileNotFoundError) as err:  # e.g. a folder in which no mesh is usable
-        raise SystemExit(f"{prog}: {err}") from None
-    env_kwargs = {"reward": cfg.env.reward, "scene_config": scene, "nthread": cfg.env.nthread}
-    observation = observation_stack(cfg.env, cfg.model.obs_key, prog)
-
-    def make_env():
-        return TransformedEnv(DexGraspEnv(tasks, num_envs=cfg.env.num_envs, seed=cfg.seed, **env_kwargs),
-                              build_observation(observation))  # fmt: skip
-
-    def run_eval(policy, video=None) -> EvalResult:
-        every = [t for ts in eval_sets.values() for t in ts]
-        return evaluate(policy, every, episodes_per_task=cfg.eval.episodes_per_task, num_envs=cfg.env.num_envs,
-                        env_transform=lambda: build_observation(observation), seed=cfg.seed + 1,
-                        video=video, progress=False, **env_kwargs)  # other initial poses than training's first
-
-    def periodic(policy) -> dict:
-        return {f"{split}/{m}": s[m] for split, s in run_eval(policy).summary().items()
-                for m in ("success", "success_held")}  # fmt: skip
+    setup = recipe_setup(cfg, prog, cfg.model.obs_key)
+    tasks, eval_sets, objects_meta, scene = setup.tasks, setup.eval_sets, setup.objects_meta, setup.scene
+    observation, make_env, run_eval, periodic = setup.observation, setup.make_env, setup.evaluate, setup.periodic
 
     meta = run_metadata(cfg.seed, cfg.preset_name)  # at the start: the code that trains
     config = OmegaConf.to_container(raw, resolve=True)
@@ -114,3 +144,75 @@ def run_training_recipe(cfg, raw: DictConfig, out: Path, prog: str, train: Calla
     if log is not None and hasattr(log, "experiment") and hasattr(log.experiment, "finish"):
         log.experiment.finish()
     return record
+
+
+def run_igsl_recipe(cfg, raw: DictConfig, out: Path, prog: str = "igsl") -> dict:
+    """``recipes/igsl.py``: the iGSL loop from ``cfg.start`` on the recipe's tasks; writes
+    ``out/igsl.json`` (every iteration, as it ends), ``out/policy.pt`` (the last generalist) and
+    ``out/result.json``, and returns the result."""
+    from torchrl_dexgrasp.curriculum import build_bank
+    from torchrl_dexgrasp.modules.specs import load_policy, save_policy
+    from torchrl_dexgrasp.stages.evaluate import evaluate_entries
+    from torchrl_dexgrasp.stages.igsl import igsl_loop
+
+    try:
+        cfg.required()
+    except ValueError as err:
+        raise SystemExit(f"{prog}: {err}") from None
+    setup = recipe_setup(cfg, prog)
+    try:
+        start = load_policy(cfg.start)
+    except (OSError, ValueError, KeyError, CheckpointError) as err:
+        raise SystemExit(f"{prog}: start={cfg.start!r}: {err}") from None
+    if not _same(start.spec.observation, setup.observation) or "critic" not in start.modules:
+        raise SystemExit(f"{prog}: start={cfg.start!r} is not an actor-critic on this recipe's observation "
+                         f"(env.latent and env.latent_size must be the ones it was trained with)")  # fmt: skip
+    encoder = load_encoder(cfg.env.latent)
+    ic = cfg.igsl
+    bank = build_bank(setup.tasks, encoder, max(ic.bank_samples, len(setup.tasks)), ic.bank_seed,
+                      append_scale=cfg.env.latent_size)  # fmt: skip
+
+    def on_entries(policy, entries) -> dict:
+        return evaluate_entries(policy, setup.tasks, bank, entries, num_envs=cfg.env.num_envs,
+                                env_transform=setup.transform, seed=cfg.seed + 1, **setup.env_kwargs)  # fmt: skip
+
+    def on_splits(policy) -> dict:
+        return {split: {m: s[m] for m in ("tasks", "success", "success_held", "per_scale")}
+                for split, s in setup.evaluate(policy).summary().items()}  # fmt: skip
+
+    meta = run_metadata(cfg.seed, cfg.preset_name)
+    config = OmegaConf.to_container(raw, resolve=True)
+    try:
+        record = igsl_loop(setup.make_env, out, actor=start.modules["actor"], critic=start.modules["critic"],
+                           spec=start.spec, bank=bank, evaluate=on_entries,
+                           splits=on_splits if cfg.eval.episodes_per_task > 0 else None, config=ic, loss=cfg.loss,
+                           optim=cfg.optim, distill=cfg.distill, dapg=cfg.dapg, checkpoint=cfg.checkpoint,
+                           device=cfg.device, resume=cfg.resume)  # fmt: skip
+    except CheckpointError as err:
+        raise SystemExit(f"{prog}: {err}") from None
+    final = record.pop("final")
+    save_policy(out / "policy.pt", start.spec, {k: v.cpu() for k, v in final.items()}, meta)
+    frames = sum(it["specialist_frames"] + it["distill_frames"] for it in record["iterations"])
+    result = {"recipe": prog, **meta, "start": cfg.start, "start_meta": start.meta, "frames": frames,
+              "igsl": record, "objects": setup.objects_meta, "tasks": task_names(setup.eval_sets),
+              "scene": dataclasses.asdict(setup.scene), "config": config}  # fmt: skip
+    (out / "result.json").write_text(json.dumps(result, indent=2))
+    print(json.dumps({f"iteration {it['iteration']}": {"specialists": it["specialists"]["mean_held"],
+                                                       "generalist": it["generalist"]["mean_held"],
+                                                       "gain": it["gain"]} for it in record["iterations"]},
+                     indent=2))  # fmt: skip
+    print(f"run directory: {out}")
+    return result
+
+
+def _same(a, b) -> bool:
+    """Equality of plain containers that may hold tensors (an observation stack with its encoder)."""
+    import torch
+
+    if isinstance(a, torch.Tensor) or isinstance(b, torch.Tensor):
+        return isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor) and a.shape == b.shape and torch.equal(a, b)
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    return a == b

@@ -1,0 +1,16 @@
+# @package _global_
+# iGSL on a laptop CPU: the compare benchmark and its committed encoder (as the curriculum's cpu preset),
+# 4 clusters, 2M frames per specialist and 2M of distillation per iteration.
+preset_name: cpu
+env:
+  objects: procedural
+  benchmark_preset: compare
+  num_tasks: 64
+  latent: benchmarks/results/ae_compare_encoder.pt
+  num_envs: 256
+  scene:
+    root_force: 277.8  # as the start policy's training (the cpu presets)
+igsl:
+  clusters: 4
+  specialist_frames: 2000000
+  distill_frames: 2000000

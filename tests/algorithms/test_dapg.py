@@ -1,0 +1,70 @@
+"""DAPG: PPO plus a decaying behaviour-cloning term on the teachers' demonstrations; exact resume."""
+
+import pytest
+import torch
+from test_distillation import _env, _teachers  # the tests' directory is on sys.path
+
+from torchrl_dexgrasp.algorithms.dapg import DAPG, DAPGConfig, collect_demos
+from torchrl_dexgrasp.algorithms.ppo import PPOLossConfig
+from torchrl_dexgrasp.modules.mlp import make_actor_critic
+from torchrl_dexgrasp.runners import CheckpointConfig, CollectorConfig, Runner
+
+
+def _zero(flat):
+    return torch.zeros(flat.numel(), dtype=torch.long)
+
+
+def _make(cfg, made):
+    def make(env, device):
+        teachers, _ = _teachers(constant=True)  # teacher 0 answers 0.5 everywhere
+        demos = collect_demos(env, teachers, _zero, 40)
+        torch.manual_seed(0)
+        actor, critic = make_actor_critic(218, 24, hidden=(32,))
+        made.append(DAPG(actor, critic, demos, PPOLossConfig(epochs=2, minibatches=2), config=cfg, device=device))
+        return made[-1]
+
+    return make
+
+
+def _one():
+    return _env(one_task=True)
+
+
+def test_demonstrations_are_the_teachers_actions_and_pull_the_policy_toward_them(tmp_path):
+    teachers, _ = _teachers(constant=True)
+    demos = collect_demos(_one(), teachers, _zero, 10)
+    assert len(demos) == 12 and torch.allclose(demos["action"], torch.full_like(demos["action"], 0.5))  # 3 steps x 4
+    made, seen = [], []
+    cfg = DAPGConfig(demo_frames=40, bc_coeff=1.0, bc_decay=0.5, demo_minibatch=16)
+    Runner(_one, _make(cfg, made), tmp_path, collector=CollectorConfig(8 * 6, 2), progress=False,
+           hooks=[lambda data, m: seen.append((m["train/bc_coeff"], m["train/bc_nll"]))]).run()  # fmt: skip
+    assert [c for c, _ in seen] == [1.0 * 0.5**k for k in range(6)]  # lambda_0 lambda_1^k
+    strong = []
+    cfg = DAPGConfig(demo_frames=40, bc_coeff=50.0, bc_decay=1.0, demo_minibatch=16)
+    Runner(_one, _make(cfg, strong), tmp_path / "strong", collector=CollectorConfig(8 * 12, 2), progress=False).run()
+    torch.manual_seed(0)
+    fresh, _ = make_actor_critic(218, 24, hidden=(32,))
+    obs = strong[0].demos.select("observation")
+    with torch.no_grad():
+        before = (fresh.module[0](obs.clone())["loc"] - 0.5).abs().mean()
+        after = (strong[0].actor.module[0](obs.clone())["loc"] - 0.5).abs().mean()
+    assert after < 0.5 * before, (before, after)
+    with pytest.raises(ValueError, match="bc_decay"):
+        DAPGConfig(bc_decay=0.0)
+
+
+def test_dapg_resumes_exactly(tmp_path):
+    cfg = DAPGConfig(demo_frames=40, demo_minibatch=16)
+
+    def run(out, frames, resume=False):
+        return Runner(_one, _make(cfg, []), out, collector=CollectorConfig(frames, 2), checkpoint=CheckpointConfig(1),
+                      progress=False).run(resume=resume)  # fmt: skip
+
+    whole = run(tmp_path / "whole", 8 * 4)
+    run(tmp_path / "split", 8 * 2)
+    resumed = run(tmp_path / "split", 8 * 4, resume=True)
+    assert resumed.algorithm.updates == 4
+    for name in ("actor", "critic"):
+        for (k, a), b in zip(whole.algorithm.modules[name].state_dict().items(),
+                             resumed.algorithm.modules[name].state_dict().values()):  # fmt: skip
+            assert torch.equal(a, b), (name, k)

@@ -1,0 +1,98 @@
+"""DAPG (Rajeswaran et al., 2018) as a distiller for the paper's Table D: PPO whose every minibatch
+also maximises the likelihood of demonstrations, weighted ``bc_coeff * bc_decay ** k`` at update k
+(the demonstrations' pull fades as the policy improves on its own reward).
+
+The demonstrations are the teachers' own rollouts (their mean actions, each env's state routed to
+its teacher, :func:`collect_demos`), gathered before training from the run's env.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+from torchrl.envs import EnvBase
+
+from torchrl_dexgrasp.algorithms.distillation import TeacherActor
+from torchrl_dexgrasp.algorithms.ppo import PPO, PPOLossConfig, PPOOptimConfig
+from torchrl_dexgrasp.modules.ensemble import StackedModules
+from torchrl_dexgrasp.modules.specs import PolicySpec
+
+
+@dataclasses.dataclass
+class DAPGConfig:
+    """The behaviour-cloning term of DAPG (recipe group ``dapg``)."""
+
+    demo_frames: int = 200_000  # teacher transitions gathered before training (part of the frame budget)
+    bc_coeff: float = 0.1  # lambda_0
+    bc_decay: float = 0.99  # lambda_1, per update
+    demo_minibatch: int = 512  # demonstrations per PPO minibatch
+
+    def __post_init__(self):
+        if self.demo_frames < 1 or self.demo_minibatch < 1:
+            raise ValueError("dapg.demo_frames and dapg.demo_minibatch must be >= 1")
+        if self.bc_coeff < 0 or not 0 < self.bc_decay <= 1:
+            raise ValueError(f"dapg.bc_coeff must be >= 0 and dapg.bc_decay in (0, 1], got {self.bc_coeff}, "
+                             f"{self.bc_decay}")  # fmt: skip
+
+
+@torch.no_grad()
+def collect_demos(env: EnvBase, teachers: StackedModules, route: Callable[[TensorDictBase], torch.Tensor],
+                  frames: int, obs_key="observation") -> TensorDictBase:  # fmt: skip
+    """``frames`` (rounded up to whole env steps) transitions of the routed teachers acting with their
+    mean actions on ``env``: a flat tensordict of ``obs_key`` and ``"action"``."""
+    n = env.batch_size.numel()
+    steps = -(-int(frames) // n)
+    data = env.rollout(steps, TeacherActor(teachers, route, obs_key), break_when_any_done=False)
+    return data.reshape(-1).select(obs_key, "action").clone()
+
+
+class DAPG(PPO):
+    """PPO plus DAPG's decaying behaviour-cloning term on ``demos`` (``obs_key`` and ``"action"``).
+
+    Args:
+        actor, critic, loss, optim, device, spec: as :class:`~torchrl_dexgrasp.algorithms.PPO`.
+        demos: the demonstrations (:func:`collect_demos`).
+        config: the term's weight, decay and minibatch.
+    """
+
+    def __init__(self, actor: nn.Module, critic: nn.Module, demos: TensorDictBase, loss: PPOLossConfig | None = None,
+                 optim: PPOOptimConfig | None = None, config: DAPGConfig | None = None,
+                 device: torch.device | str = "cpu", spec: PolicySpec | None = None):  # fmt: skip
+        super().__init__(actor, critic, loss, optim, device=device, spec=spec)
+        self.cfg_dapg = config or DAPGConfig()
+        self.demos = demos.to(self.device)
+        self.obs_key = actor.module[0].in_keys[0]
+        self.updates = 0
+        self.bc_losses: list[float] = []
+
+    def coefficient(self) -> float:
+        c = self.cfg_dapg
+        return c.bc_coeff * c.bc_decay**self.updates
+
+    def auxiliary_loss(self) -> torch.Tensor:
+        """``coefficient * mean(-log pi(a_demo | s_demo))`` over a random minibatch of demonstrations."""
+        idx = torch.randint(len(self.demos), (self.cfg_dapg.demo_minibatch,)).to(self.device)
+        demo = self.demos[idx]
+        dist = self.actor.get_dist(demo.select(self.obs_key).clone())
+        nll = -dist.log_prob(demo["action"]).mean()
+        self.bc_losses.append(nll.item())
+        return self.coefficient() * nll
+
+    def update(self, data: TensorDictBase) -> dict[str, float]:
+        self.bc_losses = []
+        metrics = super().update(data)
+        metrics.update({"train/bc_coeff": self.coefficient(), "train/bc_nll": sum(self.bc_losses) / len(self.bc_losses),
+                        "train/demos": len(self.demos)})  # fmt: skip
+        self.updates += 1
+        return metrics
+
+    def state_dict(self) -> dict:
+        return {**super().state_dict(), "updates": self.updates}
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        self.updates = int(state["updates"])
