@@ -75,9 +75,13 @@ def main() -> None:
                                     checkpoint=CheckpointConfig(10_000), progress=False)  # fmt: skip
             seconds = time.perf_counter() - t0
         frames = args.frames * k
+        collect = sum(r.metrics["time/collect_s"] for r in res.results.values())
+        update = sum(r.metrics["time/update_s"] for r in res.results.values())
         rows.append({"mode": mode, "envs": envs, "member_batch": (envs // (1 if mode == "sequential" else k))
                      * args.rollout_steps, "frames": frames, "seconds": round(seconds, 2),
-                     "frames_per_s": round(frames / seconds, 1), "stage_seconds": round(res.seconds, 2)})  # fmt: skip
+                     "frames_per_s": round(frames / seconds, 1), "collect_s": round(collect, 2),
+                     "update_s": round(update, 2), "updates_per_member": args.frames // (
+                         (envs // (1 if mode == "sequential" else k)) * args.rollout_steps)})  # fmt: skip
         print(rows[-1], flush=True)
     base = rows[0]["seconds"]
     for row in rows:
