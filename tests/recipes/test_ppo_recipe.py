@@ -61,7 +61,7 @@ def _other_value(path: str, default, kind):
                "scene.hand_start": [0.0, 0.0, 0.25], "scene.target": [0.0, 0.0, 0.35],
                "tasks.splits": ["train"], "env.latent": "runs/ae/encoder.pt", "benchmark.objects": "procedural",
                "data.rotation": "so3", "model.normalize": "fixed", "benchmark.preset": "tiny", "start": "a/run",
-               "igsl.mode": "stacked", "igsl.criterion": "generalist", "igsl.distiller": "bc",
+               "igsl.mode": "stacked", "igsl.criterion": "generalist", "igsl.distiller": "bc", "gail.hidden": [7, 5],
                "distill.act": "teacher"}  # fmt: skip
     if path in choices:
         return choices[path]

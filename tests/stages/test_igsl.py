@@ -10,6 +10,7 @@ from torchrl.envs import TransformedEnv
 
 from torchrl_dexgrasp.algorithms import DistillConfig
 from torchrl_dexgrasp.algorithms.dapg import DAPGConfig
+from torchrl_dexgrasp.algorithms.gail import GAILConfig
 from torchrl_dexgrasp.curriculum import build_bank
 from torchrl_dexgrasp.envs import DexGraspEnv
 from torchrl_dexgrasp.modules.pointnet import PointNetEncoder
@@ -57,6 +58,7 @@ def _loop(tmp_path, env, bank, spec, mode, evaluate, resume=False, criterion="sp
     return igsl_loop(env, tmp_path / "loop", actor=m["actor"], critic=m["critic"], spec=spec, bank=bank,
                      evaluate=evaluate, splits=lambda policy: {"train": {"success_held": 0.5}}, config=cfg,
                      distill=DistillConfig(buffer_steps=4, epochs=1), dapg=DAPGConfig(demo_frames=8, demo_minibatch=4),
+                     gail=GAILConfig(demo_frames=8, hidden=(8,), minibatch=4),
                      checkpoint=CheckpointConfig(1), resume=resume, progress=False)  # fmt: skip
 
 
@@ -97,12 +99,14 @@ def test_the_generalist_criterion_compares_generalists(tmp_path, monkeypatch):
     assert [round(it["gain"], 6) for it in record["iterations"]] == [0.2, 0.002]
 
 
-@pytest.mark.parametrize("distiller", ["bc", "dapg"])
+@pytest.mark.parametrize("distiller", ["bc", "dapg", "gail"])
 def test_the_table_d_distillers_run_in_the_loop(tmp_path, monkeypatch, distiller):
     env, bank, spec = _setup(tmp_path, monkeypatch)
     record = _loop(tmp_path, env, bank, spec, "sequential", _Scripted([0.5] * 6), distiller=distiller,
                    distill_frames=16, max_iterations=1)  # fmt: skip
     assert len(record["iterations"]) == 1 and record["config"]["distiller"] == distiller
     saved = torch.load(tmp_path / "loop" / "iter_0" / "distill" / "checkpoint.pt", weights_only=True)
-    assert saved["frames"] == (8 if distiller == "dapg" else 16)  # DAPG's 8 demonstration frames are in the budget
+    demos = distiller in ("dapg", "gail")
+    assert saved["frames"] == (8 if demos else 16)  # the 8 demonstration frames are in the budget
     assert ("updates" in saved["algorithm"]) == (distiller == "dapg")
+    assert ("discriminator" in saved["algorithm"]) == (distiller == "gail")

@@ -18,6 +18,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from torchrl_dexgrasp.algorithms.dapg import DAPGConfig
 from torchrl_dexgrasp.algorithms.distillation import DistillConfig
+from torchrl_dexgrasp.algorithms.gail import GAILConfig
 from torchrl_dexgrasp.algorithms.ppo import PPOLossConfig, PPOOptimConfig, check_minibatches
 from torchrl_dexgrasp.algorithms.sac import SACConfig
 from torchrl_dexgrasp.modules.pointnet import AutoencoderConfig
@@ -219,6 +220,7 @@ class IGSLRecipeConfig(TrainRecipeConfig):
     optim: PPOOptimConfig = dataclasses.field(default_factory=PPOOptimConfig)
     distill: DistillConfig = dataclasses.field(default_factory=DistillConfig)
     dapg: DAPGConfig = dataclasses.field(default_factory=DAPGConfig)
+    gail: GAILConfig = dataclasses.field(default_factory=GAILConfig)
     checkpoint: CheckpointConfig = dataclasses.field(default_factory=CheckpointConfig)
 
     def required(self) -> None:
@@ -237,8 +239,9 @@ class IGSLRecipeConfig(TrainRecipeConfig):
                              f"equal groups: use a multiple of {k}")  # fmt: skip
         per = self.env.num_envs // (k if self.igsl.mode == "stacked" else 1)
         check_minibatches(per * self.igsl.rollout_steps, self.loss.minibatches)
-        if self.igsl.distiller == "dapg" and self.dapg.demo_frames >= self.igsl.distill_frames:
-            raise ValueError(f"dapg.demo_frames={self.dapg.demo_frames} are part of igsl.distill_frames="
+        demos = {"dapg": self.dapg, "gail": self.gail}.get(self.igsl.distiller)
+        if demos is not None and demos.demo_frames >= self.igsl.distill_frames:
+            raise ValueError(f"{self.igsl.distiller}.demo_frames={demos.demo_frames} are part of igsl.distill_frames="
                              f"{self.igsl.distill_frames} and leave none for PPO")  # fmt: skip
 
 

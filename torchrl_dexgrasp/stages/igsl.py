@@ -29,6 +29,7 @@ from torchrl.envs import EnvBase
 
 from torchrl_dexgrasp.algorithms.dapg import DAPG, DAPGConfig, collect_demos
 from torchrl_dexgrasp.algorithms.distillation import Distillation, DistillConfig
+from torchrl_dexgrasp.algorithms.gail import GAIL, GAILConfig
 from torchrl_dexgrasp.algorithms.ppo import PPOLossConfig, PPOOptimConfig
 from torchrl_dexgrasp.curriculum import Clustering, TaskBank, latent_router
 from torchrl_dexgrasp.modules.ensemble import StackedModules
@@ -41,8 +42,9 @@ logger = logging.getLogger(__name__)
 
 CRITERIA = ("specialists", "generalist")
 #: the distillers of the paper's Table D: DAgger + value (the paper's), BC + value on the teachers'
-#: rollouts, DAPG (PPO with a decaying BC term on the teachers' demonstrations)
-DISTILLERS = ("dagger", "bc", "dapg")
+#: rollouts, DAPG (PPO with a decaying BC term on the teachers' demonstrations), GAIL (PPO on a
+#: discriminator's reward)
+DISTILLERS = ("dagger", "bc", "dapg", "gail")
 
 
 @dataclasses.dataclass
@@ -58,7 +60,7 @@ class IGSLConfig:
     max_iterations: int = 5
     min_gain: float = 0.005
     criterion: str = "specialists"  # what the gain compares: "specialists" (the paper's state stage) or "generalist"
-    distiller: str = "dagger"  # specialists -> generalist: "dagger" (the paper's), "bc" or "dapg" (Table D)
+    distiller: str = "dagger"  # specialists -> generalist: "dagger" (the paper's), "bc", "dapg", "gail" (Table D)
     eval_entries: int = 128  # bank entries per cluster each evaluation runs (one episode each)
     bank_samples: int = 4096  # the task bank the clusters are fitted on (as the curriculum's: the same cache)
     bank_seed: int = 0
@@ -85,7 +87,7 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
               spec: PolicySpec, bank: TaskBank, evaluate: EntryEvaluator,
               splits: Callable[[nn.Module], dict] | None = None, config: IGSLConfig | None = None,
               loss: PPOLossConfig | None = None, optim: PPOOptimConfig | None = None,
-              distill: DistillConfig | None = None, dapg: DAPGConfig | None = None,
+              distill: DistillConfig | None = None, dapg: DAPGConfig | None = None, gail: GAILConfig | None = None,
               checkpoint: CheckpointConfig | None = None, device: str = "cpu", resume: bool = False,
               progress: bool = True) -> dict:  # fmt: skip
     """Run the loop from the generalist ``actor``/``critic`` (e.g. the curriculum's SG_1).
@@ -99,9 +101,9 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
             :func:`~torchrl_dexgrasp.stages.evaluate.evaluate_entries`); every generalist is
             evaluated on each cluster's first ``eval_entries`` entries, every specialist on its own.
         splits: optional ``policy -> {split: rates}`` of every generalist (train / unseen splits).
-        config, loss, optim, distill, dapg, checkpoint: the settings of the loop and of its runs
-            (``distill`` for the DAgger and BC distillers, ``loss``/``optim`` for the specialists' and
-            DAPG's PPO, ``dapg`` for DAPG's demonstrations).
+        config, loss, optim, distill, dapg, gail, checkpoint: the settings of the loop and of its
+            runs (``distill`` for the DAgger and BC distillers, ``loss``/``optim`` for the
+            specialists' PPO and DAPG's and GAIL's, ``dapg``/``gail`` for those two).
 
     Returns:
         The record written to ``igsl.json`` (clusters, the first generalist's rates, and per
@@ -139,7 +141,7 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
                                         device=device, resume=resume, progress=progress)  # fmt: skip
         teachers = StackedModules([a.module[0].module.eval() for a in specialists.actors])
         student, student_critic = clone_actor_critic(actor, critic)
-        make, frames = _distiller(cfg, student, student_critic, teachers, route, spec, loss, optim, distill, dapg)
+        make, frames = _distiller(cfg, student, student_critic, teachers, route, spec, loss, optim, distill, dapg, gail)
         distill_dir = it_dir / "distill"
         runner = Runner(env_factory, make, distill_dir, collector=frames, checkpoint=checkpoint,
                         seed=cfg.seed + 100 * i + 99, device=device, progress=progress,
@@ -174,9 +176,9 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
 
 
 def _distiller(cfg: IGSLConfig, student, student_critic, teachers, route, spec, loss, optim,
-               distill: DistillConfig | None, dapg: DAPGConfig | None):  # fmt: skip
-    """The distillation run's ``make_algorithm`` and its frames (DAPG's demonstrations are part of
-    ``distill_frames``)."""
+               distill: DistillConfig | None, dapg: DAPGConfig | None, gail: GAILConfig | None):  # fmt: skip
+    """The distillation run's ``make_algorithm`` and its frames (DAPG's and GAIL's demonstrations are
+    part of ``distill_frames``)."""
     if cfg.distiller in ("dagger", "bc"):
         d = dataclasses.replace(distill or DistillConfig(), act="student" if cfg.distiller == "dagger" else "teacher")
 
@@ -184,13 +186,15 @@ def _distiller(cfg: IGSLConfig, student, student_critic, teachers, route, spec, 
             return Distillation(student.to(dev), student_critic.to(dev), teachers, route, d, device=dev, spec=spec)
 
         return make, CollectorConfig(cfg.distill_frames, cfg.distill_rollout_steps)
-    d = dapg or DAPGConfig()
+    d = (dapg or DAPGConfig()) if cfg.distiller == "dapg" else (gail or GAILConfig())
     if d.demo_frames >= cfg.distill_frames:
-        raise ValueError(f"dapg.demo_frames={d.demo_frames} leaves none of igsl.distill_frames={cfg.distill_frames}")
+        raise ValueError(f"{cfg.distiller}.demo_frames={d.demo_frames} leaves none of igsl.distill_frames="
+                         f"{cfg.distill_frames}")  # fmt: skip
+    kind = DAPG if cfg.distiller == "dapg" else GAIL
 
     def make(env, dev):  # the demonstrations come from the run's env before training (again on resume)
         demos = collect_demos(env, teachers, route, d.demo_frames)
-        return DAPG(student.to(dev), student_critic.to(dev), demos, loss, optim, d, device=dev, spec=spec)
+        return kind(student.to(dev), student_critic.to(dev), demos, loss, optim, d, device=dev, spec=spec)
 
     return make, CollectorConfig(cfg.distill_frames - d.demo_frames, cfg.rollout_steps)
 

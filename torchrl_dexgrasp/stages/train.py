@@ -186,7 +186,8 @@ def run_igsl_recipe(cfg, raw: DictConfig, out: Path, prog: str = "igsl") -> dict
         record = igsl_loop(setup.make_env, out, actor=start.modules["actor"], critic=start.modules["critic"],
                            spec=start.spec, bank=bank, evaluate=on_entries,
                            splits=on_splits if cfg.eval.episodes_per_task > 0 else None, config=ic, loss=cfg.loss,
-                           optim=cfg.optim, distill=cfg.distill, dapg=cfg.dapg, checkpoint=cfg.checkpoint,
+                           optim=cfg.optim, distill=cfg.distill, dapg=cfg.dapg, gail=cfg.gail,
+                           checkpoint=cfg.checkpoint,
                            device=cfg.device, resume=cfg.resume)  # fmt: skip
     except CheckpointError as err:
         raise SystemExit(f"{prog}: {err}") from None
