@@ -24,17 +24,10 @@ from tqdm import tqdm
 
 from torchrl_dexgrasp.envs.grasp import PoseTaskSampler, TaskDraw, initial_quat, register_task_sampler
 from torchrl_dexgrasp.objects.meshes import cache_dir
-from torchrl_dexgrasp.objects.tasks import Task
+from torchrl_dexgrasp.objects.tasks import Task, quat_to_mat
 from torchrl_dexgrasp.transforms.geometry import size_feature
 
 logger = logging.getLogger(__name__)
-
-
-def _quat_matrix(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])  # fmt: skip
 
 
 def env_groups(num_envs: int, groups: int) -> np.ndarray:
@@ -66,12 +59,12 @@ def object_frame_cloud(task: Task) -> np.ndarray:
     given in the first resting pose)."""
     if task.point_cloud is None:
         raise ValueError(f"task {task.name!r} has no point cloud; build tasks from a TaskSet")
-    return task.point_cloud.astype(np.float64) @ _quat_matrix(np.asarray(task.rest_quats[0], np.float64))
+    return task.point_cloud.astype(np.float64) @ quat_to_mat(np.asarray(task.rest_quats[0], np.float64))
 
 
 def initial_cloud(task: Task, pose: int, yaw: float) -> np.ndarray:
     """P_0 of ``task`` spawned in resting pose ``pose`` turned by ``yaw``: ``[1024, 3]`` float32."""
-    rot = _quat_matrix(initial_quat(task.rest_quats[pose], yaw))
+    rot = quat_to_mat(initial_quat(task.rest_quats[pose], yaw))
     return (object_frame_cloud(task) @ rot.T).astype(np.float32)
 
 

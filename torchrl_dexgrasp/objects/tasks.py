@@ -108,7 +108,8 @@ class Task:
                                  f"(or be None: uniform)")  # fmt: skip
 
 
-def _quat_to_mat(q: np.ndarray) -> np.ndarray:
+def quat_to_mat(q: np.ndarray) -> np.ndarray:
+    """The rotation matrix ``[3, 3]`` of a unit quaternion ``(w, x, y, z)`` (MuJoCo's order)."""
     return trimesh.transformations.quaternion_matrix(q)[:3, :3]
 
 
@@ -151,7 +152,7 @@ class TaskSet:
     def __getitem__(self, i: int) -> Task:
         obj = self.objects[int(self.task_object[i])]
         s = float(self.task_scale[i])
-        r0 = _quat_to_mat(obj.rest_quats[0])
+        r0 = quat_to_mat(obj.rest_quats[0])
         return Task(
             name=f"{obj.name}@{s:.2f}",
             category=obj.category,
