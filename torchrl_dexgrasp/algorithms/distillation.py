@@ -26,7 +26,7 @@ from torchrl.objectives.value import GAE
 
 from torchrl_dexgrasp.algorithms.base import Algorithm
 from torchrl_dexgrasp.modules.ensemble import StackedModules
-from torchrl_dexgrasp.modules.mlp import find_norm
+from torchrl_dexgrasp.modules.mlp import find_norm, norm_key
 from torchrl_dexgrasp.modules.specs import PolicySpec
 from torchrl_dexgrasp.objectives import DAggerValueLoss
 
@@ -144,7 +144,7 @@ class Distillation(Algorithm):
             actor_losses += self._epoch(self.loss_fn.forward_actor, self.optim_actor, stored)
             critic_losses += self._epoch(self.loss_fn.forward_critic, self.optim_critic, flat)
         if self.norm is not None:  # after the epochs, as PPO: the losses saw the collecting normalisation
-            self.norm.update(flat[self.actor.module[0].in_keys[0]])
+            self.norm.update(flat[norm_key(self.actor)])
         return {"train/loss_actor": actor_losses[-1], "train/loss_actor_mean": sum(actor_losses) / len(actor_losses),
                 "train/loss_critic": critic_losses[-1], "train/buffer": len(self.buffer)}  # fmt: skip
 

@@ -13,7 +13,7 @@ from torchrl.objectives import ClipPPOLoss, KLAdaptiveLR
 from torchrl.objectives.value import GAE
 
 from torchrl_dexgrasp.algorithms.base import Algorithm
-from torchrl_dexgrasp.modules.mlp import find_norm
+from torchrl_dexgrasp.modules.mlp import find_norm, norm_key
 from torchrl_dexgrasp.modules.specs import PolicySpec
 
 
@@ -162,8 +162,7 @@ class PPO(Algorithm):
                 self.schedule.step(kl)
                 kls.append(float(kl))
         if self.norm is not None:  # after the epochs: the loss saw the collecting policy's normalisation
-            obs_key = self.actor.module[0].in_keys[0]
-            self.norm.update(flat[obs_key])
+            self.norm.update(flat[norm_key(self.actor)])
         return {"train/loss_objective": loss["loss_objective"].item(), "train/loss_critic": loss["loss_critic"].item(),
                 "train/kl": sum(kls) / len(kls), "train/kl_last": kls[-1], "train/lr": self.optim.param_groups[0]["lr"],
                 "train/lr_mean": sum(lrs) / len(lrs), "train/std": policy_std(self.actor),

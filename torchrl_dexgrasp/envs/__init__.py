@@ -9,7 +9,14 @@ from torchrl_dexgrasp.envs.grasp import (
     default_tasks,
     initial_quat,
 )
-from torchrl_dexgrasp.envs.observations import STATE_DIM, STATE_KEYS, state_observation
+from torchrl_dexgrasp.envs.observations import (
+    ROBOT_STATE_DIM,
+    ROBOT_STATE_KEYS,
+    STATE_DIM,
+    STATE_KEYS,
+    robot_observation,
+    state_observation,
+)
 
 __all__ = [
     "DexGraspEnv",
@@ -21,5 +28,8 @@ __all__ = [
     "default_tasks",
     "STATE_DIM",
     "STATE_KEYS",
+    "ROBOT_STATE_DIM",
+    "ROBOT_STATE_KEYS",
+    "robot_observation",
     "state_observation",
 ]

@@ -42,6 +42,10 @@ STATE_KEYS: tuple = (
     GOAL_KEY,
 )
 STATE_DIM = sum(d for d, _ in ROBOT_KEYS.values()) + sum(d for d, _ in OBJECT_KEYS.values()) + 3
+#: What the vision policy may read besides its point cloud: the robot's own state R_t, nothing
+#: derived from the simulator's object state (method.md 2.2; the reference leaks the object pose).
+ROBOT_STATE_KEYS: tuple = tuple(("robot", k) for k in ROBOT_KEYS)
+ROBOT_STATE_DIM = sum(d for d, _ in ROBOT_KEYS.values())
 
 
 def state_observation(in_keys: Sequence = STATE_KEYS, out_key: str = "observation") -> Compose:
@@ -56,3 +60,19 @@ def state_observation(in_keys: Sequence = STATE_KEYS, out_key: str = "observatio
     """
     # sort=False: CatTensors sorts its keys by default, which would scramble the documented order
     return Compose(CatTensors(in_keys=list(in_keys), out_key=out_key, del_keys=False, sort=False))
+
+
+def robot_observation(out_key: str = "robot_state", leak_object_pose: bool = False) -> Compose:
+    """The vision policy's honest state R_t: the robot keys concatenated into ``out_key``
+    ``[N, 197]``. ``leak_object_pose`` appends the object's position and rotation (``[N, 209]``),
+    the reference's leak, as a named ablation only.
+
+    Examples:
+        >>> from torchrl.envs import TransformedEnv
+        >>> from torchrl_dexgrasp.envs import DexGraspEnv
+        >>> env = TransformedEnv(DexGraspEnv(num_envs=2), robot_observation())
+        >>> env.reset()["robot_state"].shape
+        torch.Size([2, 197])
+    """
+    keys = [*ROBOT_STATE_KEYS, *([("object", "pos"), ("object", "rot")] if leak_object_pose else [])]
+    return state_observation(keys, out_key)

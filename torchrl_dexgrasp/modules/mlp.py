@@ -74,6 +74,13 @@ def find_norm(module: nn.Module) -> RunningNorm | None:
     return next((m for m in module.modules() if isinstance(m, RunningNorm)), None)
 
 
+def norm_key(actor: nn.Module):
+    """The tensordict key whose values the actor's :class:`RunningNorm` normalises: the norm's
+    ``key`` where its builder set one (a vision actor's robot state), else the actor's first in-key."""
+    norm = find_norm(actor)
+    return getattr(norm, "key", None) or actor.module[0].in_keys[0]
+
+
 def clone_actor_critic(actor: nn.Module, critic: nn.Module) -> tuple[nn.Module, nn.Module]:
     """Deep copies of an actor and its critic that keep what they share shared (the
     :class:`RunningNorm` of :func:`make_actor_critic`); two separate ``deepcopy`` calls would give

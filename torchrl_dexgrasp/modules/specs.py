@@ -252,6 +252,54 @@ def _mlp_sac(obs_dim: int, action_dim: int, hidden: Sequence[int], obs_key="obse
     return {"actor": actor, "qvalue": qvalue}
 
 
+@register_policy("vision_actor_critic")
+def _vision_actor_critic(backbone: str, state_dim: int, action_dim: int, hidden: Sequence[int], init_std: float,
+                         critic_dim: int, critic_hidden: Sequence[int], backbone_kwargs: dict | None = None,
+                         critic_key="observation") -> dict[str, nn.Module]:  # fmt: skip
+    from torchrl.modules import ValueOperator
+
+    from torchrl_dexgrasp.modules.mlp import RunningNorm, mlp
+    from torchrl_dexgrasp.modules.vision import make_vision_actor
+
+    kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in (backbone_kwargs or {}).items()}
+    actor = make_vision_actor(backbone, state_dim, action_dim, tuple(hidden), init_std, backbone_kwargs=kwargs)
+    critic = ValueOperator(nn.Sequential(RunningNorm(critic_dim), mlp(critic_dim, 1, tuple(critic_hidden))),
+                           in_keys=[critic_key])  # fmt: skip
+    return {"actor": actor, "critic": critic}
+
+
+def vision_policy_spec(backbone: str, action_dim: int = 24, hidden: Sequence[int] = (256, 256, 128),
+                       init_std: float = 0.5, *, critic_dim: int, critic_hidden: Sequence[int] = (256, 256, 128),
+                       backbone_kwargs: dict | None = None, observation: Sequence[dict],
+                       leak_object_pose: bool = False) -> PolicySpec:  # fmt: skip
+    """The vision student: a ``backbone`` ("pn" or "transpn") actor on the scene cloud and the
+    honest robot state (:func:`~torchrl_dexgrasp.envs.observations.robot_observation`; with
+    ``leak_object_pose`` the reference's leak, an ablation), and a critic on the privileged state
+    vector ``"observation"`` of ``critic_dim`` (training only: an asymmetric actor-critic, so the
+    vision critic costs no second backbone; the deployed actor never reads it). ``observation``
+    is the stack that makes the cloud, the state vector and ``"robot_state"``."""
+    from torchrl_dexgrasp.envs.observations import ROBOT_STATE_DIM
+
+    state_dim = ROBOT_STATE_DIM + (12 if leak_object_pose else 0)
+    return PolicySpec("vision_actor_critic", {"backbone": backbone, "state_dim": state_dim,
+                                              "action_dim": int(action_dim), "hidden": [int(h) for h in hidden],
+                                              "init_std": float(init_std), "critic_dim": int(critic_dim),
+                                              "critic_hidden": [int(h) for h in critic_hidden],
+                                              "backbone_kwargs": dict(backbone_kwargs or {})},
+                      in_keys=[("pointcloud", "points"), ("pointcloud", "mask"), "robot_state"],
+                      out_keys=["loc", "scale", "action", "action_log_prob"],
+                      observation=list(observation))  # fmt: skip
+
+
+def vision_observation_stack(state_stack: Sequence[dict], *, leak_object_pose: bool = False,
+                             **cloud) -> list[dict]:  # fmt: skip
+    """The vision student's stack: the teachers' state stack (``state_stack``, e.g.
+    :func:`latent_state_observation`'s, for the distillation labels and the critic), then the scene
+    cloud (``cloud``: :class:`~torchrl_dexgrasp.transforms.ScenePointCloud`'s arguments) and the robot state."""
+    return [*state_stack, {"name": "scene_point_cloud", "kwargs": dict(cloud)},
+            {"name": "robot_observation", "kwargs": {"leak_object_pose": bool(leak_object_pose)}}]
+
+
 def sac_policy_spec(obs_dim: int, action_dim: int, hidden: Sequence[int] = (256, 256), *, obs_key="observation",
                     observation: Sequence[dict] | None = None) -> PolicySpec:  # fmt: skip
     """The spec of :func:`~torchrl_dexgrasp.modules.mlp.make_sac_actor_qvalue`'s TanhNormal actor and Q network."""
@@ -281,6 +329,21 @@ def _state_observation(out_key="observation", in_keys=None) -> Transform:
 
     keys = STATE_KEYS if in_keys is None else [tuple(k) if isinstance(k, list) else k for k in in_keys]
     return state_observation(keys, out_key)
+
+
+@register_observation("robot_observation")
+def _robot_observation(out_key="robot_state", leak_object_pose: bool = False) -> Transform:
+    from torchrl_dexgrasp.envs.observations import robot_observation
+
+    return robot_observation(out_key, leak_object_pose)
+
+
+@register_observation("scene_point_cloud")
+def _scene_point_cloud(**kwargs) -> Transform:
+    from torchrl_dexgrasp.transforms import ScenePointCloud
+
+    kwargs = {k: tuple(v) if isinstance(v, list) and k == "cameras" else v for k, v in kwargs.items()}
+    return ScenePointCloud(**kwargs)
 
 
 @register_observation("object_point_cloud")

@@ -1,0 +1,122 @@
+"""The vision student: backbones invariant to the order of the points, the honest observation (no
+object state), the spec rebuilds it, and distilling a state teacher into it resumes exactly."""
+
+import copy
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs import TransformedEnv
+
+from torchrl_dexgrasp.algorithms import Distillation, DistillConfig
+from torchrl_dexgrasp.envs import DexGraspEnv
+from torchrl_dexgrasp.envs.observations import ROBOT_KEYS, ROBOT_STATE_KEYS
+from torchrl_dexgrasp.modules.ensemble import StackedModules
+from torchrl_dexgrasp.modules.mlp import make_actor_critic, norm_key
+from torchrl_dexgrasp.modules.specs import (
+    PolicySpec,
+    build_observation,
+    state_observation_stack,
+    vision_observation_stack,
+    vision_policy_spec,
+)
+from torchrl_dexgrasp.modules.vision import PointNetBackbone, TransPNBackbone
+from torchrl_dexgrasp.objects.builtin import builtin_task
+from torchrl_dexgrasp.runners import CheckpointConfig, CollectorConfig, Runner
+
+SMALL = {"pn": {"point_widths": (16, 32), "head_widths": (32,), "out_dim": 16},
+         "transpn": {"embed": 16, "heads": 2, "blocks": 1, "point_widths": (16, 16), "out_dim": 16}}  # fmt: skip
+
+
+def _cloud(n=3, p=50, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    points = torch.randn(n, p, 3, generator=g)
+    label = torch.randint(0, 3, (n, p), generator=g)  # 0: padding (nothing), 1 hand, 2 object
+    mask = torch.stack([label == 1, label == 2], -1).float()
+    return points, mask, torch.randn(n, 197, generator=g)
+
+
+@pytest.mark.parametrize("kind", ["pn", "transpn"])
+def test_backbones_do_not_depend_on_the_order_of_the_points(kind):
+    torch.manual_seed(0)
+    net = PointNetBackbone(**SMALL["pn"]) if kind == "pn" else TransPNBackbone(197, **SMALL["transpn"])
+    net.eval()  # no dropout
+    points, mask, state = _cloud()
+    perm = torch.randperm(points.shape[1])
+    out = net(points, mask, state)
+    torch.testing.assert_close(out, net(points[:, perm], mask[:, perm], state), atol=1e-5, rtol=1e-5)
+    assert out.shape == (3, 16)
+    # points outside every mask (an empty ray) change nothing; an all-empty cloud is still finite
+    moved = points.clone()
+    moved[mask.sum(-1) == 0] = 100.0
+    torch.testing.assert_close(out, net(moved, mask, state), atol=1e-5, rtol=1e-5)
+    assert torch.isfinite(net(points, torch.zeros_like(mask), state)).all()
+
+
+def test_the_honest_robot_state_reads_no_object_state():
+    # reviewed as the robot's own state: its joints, fingertips (incl. their force/torque sensors),
+    # root and last action. Adding a key here must be a decision: this list fails the test otherwise.
+    assert set(ROBOT_KEYS) == {"joint_pos", "joint_vel", "joint_force", "fingertip_pos", "fingertip_quat",
+                               "fingertip_linvel", "fingertip_angvel", "fingertip_force", "fingertip_torque",
+                               "root_pos", "root_rot", "prev_action"}  # fmt: skip
+    assert all(k[0] == "robot" for k in ROBOT_STATE_KEYS)
+    spec = vision_policy_spec("pn", critic_dim=218, observation=[], backbone_kwargs=SMALL["pn"])
+    actor = spec.build()["actor"]
+    assert set(actor.in_keys) == {("pointcloud", "points"), ("pointcloud", "mask"), "robot_state"}
+    env = TransformedEnv(DexGraspEnv(num_envs=2, nthread=1), build_observation(
+        [{"name": "robot_observation", "kwargs": {}}]))  # fmt: skip
+    td = env.reset()
+    expected = torch.cat([td[k] for k in ROBOT_STATE_KEYS], -1)
+    assert torch.equal(td["robot_state"], expected)
+    leaky = TransformedEnv(DexGraspEnv(num_envs=2, nthread=1), build_observation(
+        [{"name": "robot_observation", "kwargs": {"leak_object_pose": True}}]))  # fmt: skip
+    assert leaky.reset()["robot_state"].shape[-1] == 197 + 12
+
+
+def _stack():
+    return vision_observation_stack(state_observation_stack(), resolution=12, num_points=64)
+
+
+def _env():
+    tasks = [builtin_task("box", 0.06)]
+    return TransformedEnv(DexGraspEnv(tasks, num_envs=4, seed=0, nthread=1, episode_length=5),
+                          build_observation(_stack()))  # fmt: skip
+
+
+def _make(made):
+    def make(env, device):
+        torch.manual_seed(1)
+        teacher, _ = make_actor_critic(218, 24, hidden=(16,))
+        spec = vision_policy_spec("pn", critic_dim=218, hidden=(32,), critic_hidden=(32,), observation=_stack(),
+                                  backbone_kwargs=SMALL["pn"])  # fmt: skip
+        m = PolicySpec.from_dict(copy.deepcopy(spec.to_dict())).build()
+        algo = Distillation(m["actor"], m["critic"], StackedModules([teacher.module[0].module]),
+                            lambda flat: torch.zeros(flat.numel(), dtype=torch.long),
+                            DistillConfig(buffer_steps=4, epochs=2, minibatches=2), device=device,
+                            spec=spec)  # fmt: skip
+        made.append(algo)
+        return algo
+
+    return make
+
+
+def test_a_state_teacher_distils_into_the_vision_student_and_resumes_exactly(tmp_path):
+    def run(out, frames, resume=False, made=None):
+        return Runner(_env, _make(made if made is not None else []), out, collector=CollectorConfig(frames, 2),
+                      checkpoint=CheckpointConfig(1), progress=False).run(resume=resume)  # fmt: skip
+
+    made = []
+    whole = run(tmp_path / "whole", 8 * 4, made=made)
+    student = made[0].actor
+    assert norm_key(student) == "robot_state" and whole.metrics["train/buffer"] == 16
+    norm = student.module[0].module.norm
+    assert norm.count == 32 and norm.mean.shape == (197,)  # the robot state's statistics, not the cloud's
+    run(tmp_path / "split", 8 * 2)
+    resumed = run(tmp_path / "split", 8 * 4, resume=True)
+    for name in ("actor", "critic"):
+        for (k, a), b in zip(whole.algorithm.modules[name].state_dict().items(),
+                             resumed.algorithm.modules[name].state_dict().values()):  # fmt: skip
+            assert torch.equal(a, b), (name, k)
+    td = TensorDict({("pointcloud", "points"): torch.zeros(1, 64, 3), ("pointcloud", "mask"): torch.zeros(1, 64, 2),
+                     "robot_state": torch.zeros(1, 197)}, [1])  # fmt: skip
+    assert whole.algorithm.actor(td)["action"].shape == (1, 24)

@@ -1,0 +1,176 @@
+"""The vision policy's point-cloud backbones (method.md 5.6) and its actor.
+
+* :class:`PointNetBackbone` ("pn", ManiSkill's ``SimplePointNetV0``): per point the centred xyz,
+  the cloud's mean xyz and the hand/object masks; a shared point MLP; max-pool over half the
+  channels and mean-pool over the other half; an MLP head.
+* :class:`TransPNBackbone` ("transpn", ManiSkill's ``PointNetWithInstanceInfoV0``): one PointNet
+  per mask group (background, hand, object, the whole cloud), each point also carrying the robot
+  state; a state MLP token and a learned task token; a Transformer encoder over the tokens (empty
+  groups masked out); attention pooling and an MLP head.
+
+Both read ``points [..., P, 3]``, ``mask [..., P, 2]`` (hand, object; float 0/1) and, for transpn,
+the robot state ``[..., S]``, and are invariant to the order of the points. Our clouds have no
+colour (the ray-cast cameras give depth and segmentation), so the per-point input is xyz + masks
+where the reference also has rgb.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
+from torch import nn
+from torchrl.envs.utils import ExplorationType
+from torchrl.modules import IndependentNormal, ProbabilisticActor
+
+from torchrl_dexgrasp.modules.mlp import RunningNorm, mlp
+
+
+def _point_mlp(sizes: Sequence[int]) -> nn.Sequential:
+    """A shared per-point MLP (Linear on the last dim, ReLU after every layer, as the reference's Conv1d)."""
+    layers: list[nn.Module] = []
+    for a, b in zip(sizes[:-1], sizes[1:]):
+        layers += [nn.Linear(a, b), nn.ReLU()]
+    return nn.Sequential(*layers)
+
+
+def _pool(features: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """ManiSkill's max/mean mix over the points of ``features [..., P, C]`` where ``weight [..., P]``
+    is 1: max over the first C/2 channels, mean over the rest; zeros for an empty set."""
+    half = features.shape[-1] // 2
+    w = weight.unsqueeze(-1)
+    present = w.sum(-2).clamp_min(1.0)
+    neg = torch.finfo(features.dtype).min
+    mx = torch.where(w > 0, features[..., :half], torch.full_like(features[..., :half], neg)).amax(-2)
+    mx = torch.where(weight.sum(-1, keepdim=True) > 0, mx, torch.zeros_like(mx))
+    mean = (features[..., half:] * w).sum(-2) / present
+    return torch.cat([mx, mean], -1)
+
+
+def _point_input(points: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """Centred xyz and the mean xyz of the points where ``weight`` is 1: ``[..., P, 6]``."""
+    w = weight.unsqueeze(-1)
+    centre = (points * w).sum(-2, keepdim=True) / w.sum(-2, keepdim=True).clamp_min(1.0)
+    return torch.cat([points - centre, centre.expand_as(points)], -1)
+
+
+class PointNetBackbone(nn.Module):
+    """The paper's "pn" PointNet: ``(points, mask) -> [..., out_dim]`` (method.md 5.6).
+
+    Args:
+        point_widths: the point MLP's widths after the 8-d input (the reference: 128, 256).
+        head_widths: the head MLP's hidden widths (the reference: 256).
+        out_dim: the feature (128).
+    """
+
+    def __init__(self, point_widths: Sequence[int] = (128, 256), head_widths: Sequence[int] = (256,),
+                 out_dim: int = 128):  # fmt: skip
+        super().__init__()
+        self.points = _point_mlp([8, *point_widths])
+        self.head = mlp(point_widths[-1], out_dim, head_widths, activation=nn.ReLU)
+        self.out_dim = out_dim
+
+    def forward(self, points: torch.Tensor, mask: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
+        seen = (mask.sum(-1) > 0).to(points.dtype)  # an all-zero cloud (nothing in view) has no point
+        x = torch.cat([_point_input(points, seen), mask], -1)
+        return self.head(_pool(self.points(x), seen))
+
+
+class TransPNBackbone(nn.Module):
+    """The paper's "transpn" PointNet + Transformer: ``(points, mask, state) -> [..., out_dim]``.
+
+    Args:
+        state_dim: the robot state broadcast to every point and fed to the state token.
+        embed: token width (the reference: 128).
+        heads, blocks, dropout: the Transformer encoder's (4, 2, 0.1).
+        point_widths: each group PointNet's point MLP (128, 128).
+        out_dim: the feature (128).
+    """
+
+    GROUPS = ("background", "hand", "object", "all")
+
+    def __init__(self, state_dim: int, embed: int = 128, heads: int = 4, blocks: int = 2, dropout: float = 0.1,
+                 point_widths: Sequence[int] = (128, 128), out_dim: int = 128):  # fmt: skip
+        super().__init__()
+        self.out_dim = out_dim
+        self.nets = nn.ModuleList(nn.ModuleDict({"points": _point_mlp([6 + state_dim, *point_widths]),
+                                                 "head": mlp(point_widths[-1], embed, (embed,), activation=nn.ReLU)})
+                                  for _ in self.GROUPS)  # fmt: skip
+        self.state = mlp(state_dim, embed, (embed,), activation=nn.ReLU)
+        self.task_token = nn.Parameter(torch.zeros(embed))
+        layer = nn.TransformerEncoderLayer(embed, heads, dim_feedforward=embed, dropout=dropout, batch_first=True)
+        self.encoder = nn.TransformerEncoder(layer, blocks, enable_nested_tensor=False)
+        self.attention = nn.Linear(embed, 1)
+        self.head = mlp(embed, out_dim, (embed,), activation=nn.ReLU)
+
+    def forward(self, points: torch.Tensor, mask: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        lead = points.shape[:-2]
+        points, mask, state = points.reshape(-1, *points.shape[-2:]), mask.reshape(-1, *mask.shape[-2:]), \
+            state.reshape(-1, state.shape[-1])  # fmt: skip
+        hand, obj = mask[..., 0], mask[..., 1]
+        seen = ((hand + obj) > 0).to(points.dtype)
+        weights = [torch.zeros_like(seen), hand, obj, seen]  # our clouds hold no background: always empty
+        broadcast = state.unsqueeze(-2).expand(*points.shape[:-1], state.shape[-1])
+        tokens, present = [], []
+        for net, w in zip(self.nets, weights, strict=True):
+            x = torch.cat([_point_input(points, w), broadcast], -1)
+            tokens.append(net["head"](_pool(net["points"](x), w)))
+            present.append(w.sum(-1) > 0)
+        tokens += [self.state(state), self.task_token.expand(len(state), -1)]
+        present += [torch.ones_like(present[0])] * 2
+        seq = torch.stack(tokens, 1)
+        empty = ~torch.stack(present, 1)  # key padding: True where a token is absent
+        out = self.encoder(seq, src_key_padding_mask=empty)
+        score = self.attention(out).squeeze(-1).masked_fill(empty, float("-inf"))
+        pooled = (torch.softmax(score, -1).unsqueeze(-1) * out).sum(1)
+        return self.head(pooled).reshape(*lead, self.out_dim)
+
+
+BACKBONES = {"pn": PointNetBackbone, "transpn": TransPNBackbone}
+
+
+class VisionPolicyNet(nn.Module):
+    """``(points, mask, robot_state) -> (loc, scale)``: the backbone's feature and the (normalised)
+    robot state into an MLP (the reference's student: robot state + feature -> Table B's MLP)."""
+
+    def __init__(self, backbone: nn.Module, state_dim: int, action_dim: int, hidden: Sequence[int],
+                 init_std: float, obs_norm: bool = True):  # fmt: skip
+        super().__init__()
+        self.backbone = backbone
+        self.norm = RunningNorm(state_dim) if obs_norm else nn.Identity()
+        self.body = mlp(backbone.out_dim + state_dim, action_dim, hidden, out_gain=0.01)
+        self.scale = AddStateIndependentNormalScale(action_dim, scale_mapping="exp", init_value=math.log(init_std))
+
+    def forward(self, points: torch.Tensor, mask: torch.Tensor, state: torch.Tensor):
+        s = self.norm(state)
+        return self.scale(self.body(torch.cat([self.backbone(points, mask, s), s], -1)))
+
+
+def make_vision_actor(backbone: str, state_dim: int, action_dim: int, hidden: Sequence[int] = (256, 256, 128),
+                      init_std: float = 0.5, *, points_key=("pointcloud", "points"), mask_key=("pointcloud", "mask"),
+                      state_key="robot_state", obs_norm: bool = True, backbone_kwargs: dict | None = None,
+                      ) -> ProbabilisticActor:  # fmt: skip
+    """A Gaussian vision actor with a state-independent std, as
+    :func:`~torchrl_dexgrasp.modules.mlp.make_actor_critic`'s, reading the cloud and the robot state.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> actor = make_vision_actor("pn", 197, 24, hidden=(32,), backbone_kwargs={"point_widths": (16, 32)})
+        >>> td = TensorDict({("pointcloud", "points"): torch.zeros(2, 64, 3),
+        ...                  ("pointcloud", "mask"): torch.ones(2, 64, 2), "robot_state": torch.zeros(2, 197)}, [2])
+        >>> actor(td)["action"].shape
+        torch.Size([2, 24])
+    """
+    if backbone not in BACKBONES:
+        raise ValueError(f"backbone must be one of {sorted(BACKBONES)}, got {backbone!r}")
+    kwargs = dict(backbone_kwargs or {})
+    if backbone == "transpn":
+        kwargs["state_dim"] = state_dim
+    net = VisionPolicyNet(BACKBONES[backbone](**kwargs), state_dim, action_dim, hidden, init_std, obs_norm)
+    if obs_norm:
+        net.norm.key = state_key  # what PPO and the distiller fold into its statistics (modules.mlp.norm_key)
+    module = TensorDictModule(net, in_keys=[points_key, mask_key, state_key], out_keys=["loc", "scale"])
+    return ProbabilisticActor(module, in_keys=["loc", "scale"], distribution_class=IndependentNormal,
+                              return_log_prob=True, default_interaction_type=ExplorationType.RANDOM)  # fmt: skip
