@@ -62,6 +62,9 @@ def _other_value(path: str, default, kind):
                "tasks.splits": ["train"], "env.latent": "runs/ae/encoder.pt", "benchmark.objects": "procedural",
                "data.rotation": "so3", "model.normalize": "fixed", "benchmark.preset": "tiny", "start": "a/run",
                "igsl.mode": "stacked", "igsl.criterion": "generalist", "igsl.distiller": "bc", "gail.hidden": [7, 5],
+               "cloud.geoms": "visual", "cloud.sampling": "random", "model.backbone": "transpn",
+               "model.backbone_kwargs": {"point_widths": [7, 5], "head_widths": [7], "out_dim": 32},
+               "teachers": "a/run",
                "distill.act": "teacher"}  # fmt: skip
     if path in choices:
         return choices[path]
@@ -104,6 +107,8 @@ def _context(path: str, folder, recipe: str) -> list[str]:
     """The ``objects`` a setting is read with (one that no other objects read is refused)."""
     if recipe == "igsl" and path != "start":  # it needs a generalist to start from
         return ["start=a/run", *_context(path, folder, "curriculum")]  # its preset: the curriculum's objects
+    if recipe == "vision":  # its preset trains on the compare benchmark too
+        return _context(path, folder, "curriculum")
     group, _, leaf = path.partition(".")
     if group not in ("env", "tasks", "benchmark"):
         return []
@@ -123,7 +128,8 @@ def _context(path: str, folder, recipe: str) -> list[str]:
                                                    ("sac", configs.SACRecipeConfig, "sac"),
                                                    ("autoencoder", configs.AutoencoderRecipeConfig, "ae"),
                                                    ("curriculum", configs.CurriculumRecipeConfig, "curriculum"),
-                                                   ("igsl", configs.IGSLRecipeConfig, "igsl")])
+                                                   ("igsl", configs.IGSLRecipeConfig, "igsl"),
+                                                   ("vision", configs.VisionRecipeConfig, "vision")])
 def test_every_config_field_is_reachable_from_the_command_line(recipe, schema, prog, tmp_path):
     configs.register()
     leaves = _leaves(schema)
@@ -131,7 +137,10 @@ def test_every_config_field_is_reachable_from_the_command_line(recipe, schema, p
     with initialize_config_dir(str(ROOT / "recipes" / "config" / recipe), version_base=None):
         for path in leaves:
             value = _other_value(path, _default(schema, path), _kind(schema, path))
-            text = json.dumps(value) if not isinstance(value, str) else value
+            if isinstance(value, dict):  # hydra's grammar: unquoted keys
+                text = "{" + ",".join(f"{k}:{json.dumps(v)}" for k, v in value.items()) + "}"
+            else:
+                text = json.dumps(value) if not isinstance(value, str) else value
             overrides = [f"{path}={text}", *_context(path, tmp_path, recipe)]
             cfg = configs.to_object(compose(config_name=recipe, overrides=overrides), prog, overrides=overrides)
             got = cfg
@@ -297,6 +306,33 @@ def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path)
     assert again["igsl"]["iterations"] == its
     proc = _recipe("igsl", f"hydra.run.dir={tmp_path / 'bad'}", *tasks)
     assert proc.returncode != 0 and "start=" in proc.stderr.strip().splitlines()[-1]
+
+
+def test_vision_recipe_distils_a_state_teacher_and_reports_both(tmp_path):
+    from torchrl_dexgrasp.modules.pointnet import PointNetEncoder, save_encoder
+
+    torch.manual_seed(0)
+    save_encoder(PointNetEncoder(), tmp_path / "encoder.pt")
+    tasks = ["env.objects=procedural", "env.benchmark_preset=tiny", "env.num_tasks=6", "env.num_envs=4",
+             "eval.episodes_per_task=1", "eval.max_tasks=1"]  # fmt: skip
+    cache = {"TORCHRL_DEXGRASP_CACHE": str(tmp_path / "cache")}
+    proc = _recipe("ppo", f"hydra.run.dir={tmp_path / 'sg1'}", *tasks, f"env.latent={tmp_path}/encoder.pt",
+                   "collector.total_frames=64", "model.hidden=[32]", "logger.backend=csv", extra_env=cache)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    run = tmp_path / "vision"
+    proc = _recipe("vision", f"hydra.run.dir={run}", f"teachers={tmp_path / 'sg1'}", *tasks, "cloud.resolution=8",
+                   "cloud.num_points=32", "model.backbone_kwargs={point_widths:[8,16],head_widths:[16],out_dim:8}",
+                   "model.hidden=[16]", "model.critic_hidden=[16]", "collector.total_frames=16",
+                   "distill.buffer_steps=4", "distill.epochs=1", "logger.backend=csv", extra_env=cache)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads((run / "result.json").read_text())
+    assert result["teachers_are"] == "one generalist" and result["final"]["frames"] == 16
+    assert set(result["eval"]["student"]) == set(result["eval"]["teachers"]) >= {"train", "unseen_category"}
+    student = load_policy(run / "policy.pt")
+    assert set(student.actor.in_keys) == {("pointcloud", "points"), ("pointcloud", "mask"), "robot_state"}
+    assert [e["name"] for e in student.spec.observation][-2:] == ["scene_point_cloud", "robot_observation"]
+    proc = _recipe("vision", f"hydra.run.dir={tmp_path / 'none'}", *tasks)
+    assert proc.returncode != 0 and "teachers=" in proc.stderr.strip().splitlines()[-1]
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the message of a machine without CUDA")

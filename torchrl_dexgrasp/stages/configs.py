@@ -246,6 +246,58 @@ class IGSLRecipeConfig(TrainRecipeConfig):
 
 
 @dataclasses.dataclass
+class CloudConfig:
+    """The vision student's scene point cloud (recipe group ``cloud``;
+    :class:`~torchrl_dexgrasp.transforms.ScenePointCloud`'s arguments)."""
+
+    num_points: int = 512
+    resolution: int = 28
+    fovy: float = 36.0
+    geoms: str = "collision"
+    sampling: str = "fps"
+    noise_std: float = 0.0
+
+    def __post_init__(self):
+        if self.geoms not in ("collision", "visual") or self.sampling not in ("fps", "random"):
+            raise ValueError(f"cloud.geoms must be 'collision' or 'visual' and cloud.sampling 'fps' or 'random', got "
+                             f"{self.geoms!r}, {self.sampling!r}")  # fmt: skip
+        if self.num_points < 1 or self.resolution < 1 or not 0 < self.fovy < 180 or self.noise_std < 0:
+            raise ValueError("cloud.num_points and cloud.resolution must be >= 1, cloud.fovy in (0, 180), "
+                             "cloud.noise_std >= 0")  # fmt: skip
+
+
+@dataclasses.dataclass
+class VisionModelConfig:
+    """The vision student (recipe group ``model``; :func:`~torchrl_dexgrasp.modules.specs.vision_policy_spec`)."""
+
+    backbone: str = "pn"  # pn | transpn
+    backbone_kwargs: dict = dataclasses.field(default_factory=dict)  # e.g. {point_widths: [64, 128], out_dim: 64}
+    hidden: tuple[int, ...] = (256, 256, 128)
+    init_std: float = 0.5
+    critic_hidden: tuple[int, ...] = (256, 256, 128)
+    leak_object_pose: bool = False  # the reference's leak (method.md 2.2), as an ablation only
+
+    def __post_init__(self):
+        if self.backbone not in ("pn", "transpn"):
+            raise ValueError(f"model.backbone must be 'pn' or 'transpn', got {self.backbone!r}")
+
+
+@dataclasses.dataclass
+class VisionRecipeConfig(TrainRecipeConfig):
+    """``recipes/vision.py``: distil state teachers into the vision student with DAgger + value."""
+
+    teachers: str | None = None  # a state policy (run dir / policy.pt) or an iGSL run (its last specialists)
+    cloud: CloudConfig = dataclasses.field(default_factory=CloudConfig)
+    model: VisionModelConfig = dataclasses.field(default_factory=VisionModelConfig)
+    collector: CollectorConfig = dataclasses.field(default_factory=lambda: CollectorConfig(2_000_000, 1))
+    distill: DistillConfig = dataclasses.field(default_factory=DistillConfig)
+    checkpoint: CheckpointConfig = dataclasses.field(default_factory=CheckpointConfig)
+
+    def __post_init__(self):
+        _check_batch(self)
+
+
+@dataclasses.dataclass
 class SACRecipeConfig(TrainRecipeConfig):
     """``recipes/sac.py``: every setting of the SAC stage (torchrl's SACLoss on the same env and evaluation)."""
 
@@ -337,6 +389,7 @@ def register() -> None:
     cs.store(name="autoencoder_schema", node=AutoencoderRecipeConfig)
     cs.store(name="curriculum_schema", node=CurriculumRecipeConfig)
     cs.store(name="igsl_schema", node=IGSLRecipeConfig)
+    cs.store(name="vision_schema", node=VisionRecipeConfig)
 
 
 def to_object(cfg: DictConfig, prog: str, overrides: Sequence[str] | None = None):

@@ -15,8 +15,13 @@ from torchrl.envs import TransformedEnv
 
 from torchrl_dexgrasp.envs import DexGraspEnv
 from torchrl_dexgrasp.modules.pointnet import load_encoder
-from torchrl_dexgrasp.modules.specs import build_observation, latent_state_observation, state_observation_stack
-from torchrl_dexgrasp.runners import RunResult, learner_device
+from torchrl_dexgrasp.modules.specs import (
+    PolicySpec,
+    build_observation,
+    latent_state_observation,
+    state_observation_stack,
+)
+from torchrl_dexgrasp.runners import Runner, RunResult, learner_device
 from torchrl_dexgrasp.stages import configs
 from torchrl_dexgrasp.stages.evaluate import EvalResult, evaluate, task_names, training_eval_sets
 from torchrl_dexgrasp.utils.checkpoint import CheckpointError
@@ -217,3 +222,108 @@ def _same(a, b) -> bool:
     if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
         return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
     return a == b
+
+
+def load_teachers(path: str | Path, prog: str = "vision"):
+    """The state teachers at ``path``: a policy (run directory or ``policy.pt``: one teacher, every
+    sample routed to it) or an iGSL run directory (``igsl.json``: its last iteration's specialists,
+    routed online by its GeoClusters' centres). Returns ``(stacked teachers, route, teacher spec,
+    description)``."""
+    import numpy as np
+    import torch
+
+    from torchrl_dexgrasp.curriculum import Clustering, latent_router
+    from torchrl_dexgrasp.modules.ensemble import StackedModules
+    from torchrl_dexgrasp.modules.specs import load_policy
+
+    path = Path(path)
+    try:
+        if (path / "igsl.json").exists():
+            record = json.loads((path / "igsl.json").read_text())
+            last = len(record["iterations"]) - 1
+            if last < 0:
+                raise ValueError("the iGSL run has no finished iteration")
+            runs = path / f"iter_{last}" / "specialists"
+            k = record["clusters"]
+            if (runs / "stacked").exists():
+                loaded = load_policy(runs / "stacked")
+                teachers = loaded.actor.module[0].stacked
+                spec = PolicySpec.from_dict(loaded.spec.kwargs["member"])
+            else:
+                members = [load_policy(runs / f"specialist_{i}") for i in range(k)]
+                teachers = StackedModules([m.actor.module[0].module for m in members])
+                spec = members[0].spec
+            clustering = Clustering("geo", n=k, seed=record["config"]["seed"])
+            clustering.centres = np.asarray(record["centres"], np.float64)
+            return teachers, latent_router(clustering), spec, f"{k} specialists of iteration {last}"
+        loaded = load_policy(path)
+    except (OSError, ValueError, KeyError, CheckpointError) as err:
+        raise SystemExit(f"{prog}: teachers={str(path)!r}: {err}") from None
+    if loaded.spec.builder != "mlp_actor_critic":
+        raise SystemExit(f"{prog}: teachers={str(path)!r} is a {loaded.spec.builder} policy, not a state actor-critic")
+
+    def one(flat):
+        return torch.zeros(flat.numel(), dtype=torch.long, device=flat.device)
+
+    return StackedModules([loaded.actor.module[0].module]), one, loaded.spec, "one generalist"
+
+
+def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> dict:
+    """``recipes/vision.py``: distil the state ``teachers`` into a vision student (DAgger + value);
+    evaluate the student and the routed teachers on the same splits; write ``result.json``."""
+    from torchrl_dexgrasp.algorithms import Distillation
+    from torchrl_dexgrasp.algorithms.distillation import TeacherActor
+    from torchrl_dexgrasp.modules.specs import vision_observation_stack, vision_policy_spec
+
+    if not cfg.teachers:
+        raise SystemExit(f"{prog}: teachers=<state policy or iGSL run directory> is required")
+    if cfg.resume and not (out / "checkpoint.pt").exists():
+        raise SystemExit(f"{prog}: resume=true needs hydra.run.dir=<the run to continue> (no checkpoint.pt in {out})")
+    setup = recipe_setup(cfg, prog)
+    teachers, route, teacher_spec, described = load_teachers(cfg.teachers, prog)
+    teachers.eval()
+    m = cfg.model
+    cloud = dataclasses.asdict(cfg.cloud)
+    stack = vision_observation_stack(teacher_spec.observation, leak_object_pose=m.leak_object_pose, **cloud)
+    spec = vision_policy_spec(m.backbone, teacher_spec.kwargs["action_dim"], m.hidden, m.init_std,
+                              critic_dim=teacher_spec.kwargs["obs_dim"], critic_hidden=m.critic_hidden,
+                              backbone_kwargs=m.backbone_kwargs, observation=stack,
+                              leak_object_pose=m.leak_object_pose)  # fmt: skip
+    student = dataclasses.replace(setup, observation=stack)
+
+    def make(env, dev):
+        modules = spec.build()
+        return Distillation(modules["actor"].to(dev), modules["critic"].to(dev), teachers.to(dev), route,
+                            cfg.distill, device=dev, spec=spec)  # fmt: skip
+
+    meta = run_metadata(cfg.seed, cfg.preset_name)
+    config = OmegaConf.to_container(raw, resolve=True)
+    log = make_logger(cfg.logger.backend, out, cfg.logger.exp_name, cfg.logger.project, config)
+    runner = Runner(student.make_env, make, out, collector=cfg.collector, checkpoint=cfg.checkpoint, seed=cfg.seed,
+                    device=cfg.device, log=log, log_every=cfg.logger.every, config=config,
+                    evaluator=student.periodic if cfg.eval.every else None, eval_every=cfg.eval.every,
+                    desc="vision distil")  # fmt: skip
+    try:
+        result = runner.run(resume=cfg.resume)
+    except CheckpointError as err:
+        raise SystemExit(f"{prog}: {err}") from None
+    evaluation = {}
+    if cfg.eval.episodes_per_task > 0:
+        rates = ("tasks", "success", "success_held", "per_scale")
+        summary = student.evaluate(result.algorithm.actor).summary()
+        evaluation["student"] = {k: {r: v[r] for r in rates} for k, v in summary.items()}
+        teacher = dataclasses.replace(setup, observation=list(teacher_spec.observation))
+        summary = teacher.evaluate(TeacherActor(teachers, route, teacher_spec.in_keys[0])).summary()
+        evaluation["teachers"] = {k: {r: v[r] for r in rates} for k, v in summary.items()}
+        evaluation["student_over_teachers"] = {
+            k: (evaluation["student"][k]["success_held"] / v["success_held"] if v["success_held"] > 0 else None)
+            for k, v in evaluation["teachers"].items()}  # fmt: skip
+        print(json.dumps({k: {s: v[s]["success_held"] for s in v} for k, v in evaluation.items()
+                          if k != "student_over_teachers"}, indent=2))  # fmt: skip
+    record = {"recipe": prog, **meta, "teachers": str(cfg.teachers), "teachers_are": described,
+              "final": result.metrics, "evals": result.evals, "eval": evaluation, "objects": setup.objects_meta,
+              "tasks": task_names(setup.eval_sets), "scene": dataclasses.asdict(setup.scene),
+              "config": config}  # fmt: skip
+    (out / "result.json").write_text(json.dumps(record, indent=2))
+    print(f"run directory: {out}")
+    return record

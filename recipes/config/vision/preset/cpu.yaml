@@ -1,0 +1,28 @@
+# @package _global_
+# The vision student on a laptop CPU: the compare benchmark (the teachers' tasks), 64 envs, a
+# 512-point cloud (docs/pointcloud.md: what the cameras see), a narrower PointNet, 2M frames.
+preset_name: cpu
+env:
+  objects: procedural
+  benchmark_preset: compare
+  num_tasks: 64
+  num_envs: 64
+  scene:
+    root_force: 277.8  # as the teachers' training (the cpu presets)
+cloud:
+  num_points: 512
+model:
+  backbone: pn
+  backbone_kwargs:
+    point_widths: [64, 128]
+    head_widths: [128]
+    out_dim: 64
+  hidden: [256, 256, 128]
+distill:
+  buffer_steps: 200  # 200 steps x 64 envs of clouds: about 140 MB
+collector:
+  total_frames: 2000000
+  rollout_steps: 1
+eval:
+  episodes_per_task: 4
+  max_tasks: 16
