@@ -62,7 +62,7 @@ def _other_value(path: str, default, kind):
                "tasks.splits": ["train"], "env.latent": "runs/ae/encoder.pt", "benchmark.objects": "procedural",
                "data.rotation": "so3", "model.normalize": "fixed", "benchmark.preset": "tiny", "start": "a/run",
                "igsl.mode": "stacked", "igsl.criterion": "generalist", "igsl.distiller": "bc", "gail.hidden": [7, 5],
-               "cloud.geoms": "visual", "cloud.sampling": "random", "model.backbone": "transpn",
+               "cloud.geoms": "visual", "cloud.sampling": "random", "cloud.pad": "repeat", "model.backbone": "transpn",
                "model.backbone_kwargs": {"point_widths": [7, 5], "head_widths": [7], "out_dim": 32},
                "teachers": "a/run",
                "distill.act": "teacher"}  # fmt: skip

@@ -78,10 +78,27 @@ def test_scene_point_cloud_defaults_see_enough_of_the_object(tasks):
 
 
 def test_sampling_without_points_gives_zeros():
-    pc = ScenePointCloud(num_points=16)
-    pts, mask = pc._sample(np.zeros((2, 5, 3)), np.array([[0, 0, 0, 0, 0], [1, 2, 0, 0, 0]]))
+    hits = np.zeros((2, 5, 3))
+    hits[1, :2] = [[0.1, 0, 0], [0, 0.2, 0]]
+    labels = np.array([[0, 0, 0, 0, 0], [1, 2, 0, 0, 0]])
+    pts, mask = ScenePointCloud(num_points=16)._sample(hits, labels)
     assert (pts[0] == 0).all() and (mask[0] == 0).all()
+    assert mask[1].sum() == 2 and (mask[1, 2:] == 0).all() and (pts[1, 2:] == 0).all()  # two real points, then zeros
+    pts, mask = ScenePointCloud(num_points=16, pad="repeat")._sample(hits, labels)
     assert mask[1, :, 0].sum() + mask[1, :, 1].sum() == 16  # two points repeated
+
+
+def test_the_cloud_holds_no_duplicated_point():
+    """With pad="zeros" every masked point is its own ray hit, also where fewer hits than points."""
+    from torchrl_dexgrasp.objects.builtin import builtin_task
+
+    env = TransformedEnv(DexGraspEnv([builtin_task("box", 0.06)], num_envs=3, seed=0, nthread=1),
+                         ScenePointCloud(num_points=2048, resolution=16))  # more points than the 5 x 16 x 16 rays hit
+    td = env.reset()
+    for i in range(3):
+        seen = td["pointcloud", "mask"][i].sum(-1) > 0
+        pts = td["pointcloud", "points"][i][seen]
+        assert 0 < len(pts) < 2048 and len(torch.unique(pts, dim=0)) == len(pts)
 
 
 def test_bad_arguments():

@@ -256,8 +256,11 @@ class CloudConfig:
     geoms: str = "collision"
     sampling: str = "fps"
     noise_std: float = 0.0
+    pad: str = "zeros"  # fewer hits than num_points: zeros of zero mask ("repeat": the reference's repeats)
 
     def __post_init__(self):
+        if self.pad not in ("zeros", "repeat"):
+            raise ValueError(f"cloud.pad must be 'zeros' or 'repeat', got {self.pad!r}")
         if self.geoms not in ("collision", "visual") or self.sampling not in ("fps", "random"):
             raise ValueError(f"cloud.geoms must be 'collision' or 'visual' and cloud.sampling 'fps' or 'random', got "
                              f"{self.geoms!r}, {self.sampling!r}")  # fmt: skip

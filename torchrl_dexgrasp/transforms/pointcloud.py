@@ -61,8 +61,11 @@ class ScenePointCloud(Transform):
     table frame, and ``out_keys[1]`` (``("pointcloud", "mask")``), ``[N, num_points, 2]`` float
     {0, 1}: (hand, object). Rays that hit the table, the floor or nothing are dropped; the
     remaining hand and object points are reduced to ``num_points`` by farthest-point sampling
-    (fpsample), or uniformly at random with ``sampling="random"``. An env with fewer points
-    repeats them; one with none (everything out of view) returns zeros with a zero mask.
+    (fpsample), or uniformly at random with ``sampling="random"``. An env with fewer hits keeps
+    them all and fills the rest with zeros of zero mask (``pad="zeros"``: every masked point is a
+    distinct ray hit; the backbones of :mod:`~torchrl_dexgrasp.modules.vision` ignore unmasked
+    points), or repeats random hits (``pad="repeat"``, the reference's behaviour). One with no hit
+    (everything out of view) returns zeros with a zero mask.
 
     Args:
         num_points: points per cloud (1024, as the paper).
@@ -72,6 +75,7 @@ class ScenePointCloud(Transform):
             meshes, as a camera would see them).
         sampling: ``"fps"`` or ``"random"``.
         noise_std: standard deviation of Gaussian noise added to every point, metres (0: off).
+        pad: ``"zeros"`` or ``"repeat"``: how a cloud with fewer hits than ``num_points`` is filled.
         cameras: names of the scene cameras to use (default the five of the paper).
         seed: seed of the random sub-sampling and the noise.
 
@@ -91,7 +95,10 @@ class ScenePointCloud(Transform):
     def __init__(self, num_points: int = 1024, resolution: int = 28, fovy: float = 36.0,
                  geoms: Literal["collision", "visual"] = "collision", sampling: Literal["fps", "random"] = "fps",
                  noise_std: float = 0.0, cameras: Sequence[str] = ("cam0", "cam1", "cam2", "cam3", "cam4"),
-                 seed: int = 0, out_keys: Sequence = (("pointcloud", "points"), ("pointcloud", "mask"))):  # fmt: skip
+                 seed: int = 0, out_keys: Sequence = (("pointcloud", "points"), ("pointcloud", "mask")),
+                 pad: Literal["zeros", "repeat"] = "zeros"):  # fmt: skip
+        if pad not in ("zeros", "repeat"):
+            raise ValueError(f"pad must be 'zeros' or 'repeat', got {pad!r}")
         if geoms not in _GEOM_GROUPS:
             raise ValueError(f"geoms must be 'collision' or 'visual', got {geoms!r}")
         if sampling not in ("fps", "random"):
@@ -101,6 +108,7 @@ class ScenePointCloud(Transform):
         super().__init__(in_keys=[], out_keys=list(out_keys))
         self.num_points, self.resolution, self.fovy = int(num_points), int(resolution), float(fovy)
         self.geoms, self.sampling, self.noise_std, self.cameras = geoms, sampling, float(noise_std), tuple(cameras)
+        self.pad = pad
         self._rng = np.random.default_rng(seed)
         self._rays = None
 
@@ -162,12 +170,15 @@ class ScenePointCloud(Transform):
                     idx = fpsample.bucket_fps_kdline_sampling(pts, k, h=3, start_idx=0)
                 else:
                     idx = self._rng.choice(keep.size, k, replace=False)
-            else:  # too few: all of them, then repeats
+            elif self.pad == "repeat":  # too few: all of them, then random repeats
                 idx = np.concatenate([np.arange(keep.size), self._rng.integers(keep.size, size=k - keep.size)])
-            out[i] = pts[idx]
+            else:  # too few: all of them, then zeros with a zero mask
+                idx = np.arange(keep.size)
+            m = len(idx)
+            out[i, :m] = pts[idx]
             lab = labels[i, keep[idx]]
-            mask[i, :, 0] = lab == 1
-            mask[i, :, 1] = lab == 2
+            mask[i, :m, 0] = lab == 1
+            mask[i, :m, 1] = lab == 2
         if self.noise_std > 0:
             seen = mask.sum(-1, keepdims=True) > 0
             out += self._rng.normal(0.0, self.noise_std, out.shape).astype(np.float32) * seen
