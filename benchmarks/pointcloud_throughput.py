@@ -28,10 +28,10 @@ from torchrl_dexgrasp.transforms import ObjectPointCloud, ScenePointCloud
 RESULTS = Path(__file__).parent / "results"
 
 
-def make_env(tasks, n, seed, vision: bool, geoms: str, sampling: str):
+def make_env(tasks, n, seed, vision: bool, geoms: str, sampling: str, num_points: int = 1024):
     transforms = [StepCounter(), state_observation()]
     if vision:
-        transforms += [ObjectPointCloud(), ScenePointCloud(geoms=geoms, sampling=sampling)]
+        transforms += [ObjectPointCloud(), ScenePointCloud(geoms=geoms, sampling=sampling, num_points=num_points)]
     env = TransformedEnv(DexGraspEnv(tasks, num_envs=n, seed=seed), Compose(*transforms))
     return env
 
@@ -79,12 +79,16 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--num-points", type=int, default=1024, help="the cloud's points (the vision cpu preset: 512)")
+    parser.add_argument("--only", nargs="+", default=None, help="configs to run (state, vision-collision-fps, ...)")
+    parser.add_argument("--name", default="pointcloud_throughput")
     args = parser.parse_args()
     torch.set_num_threads(1)
     tasks = procedural_benchmark("small", seed=args.seed).split("train")
     configs = [("state", False, "collision", "fps")]
     configs += [(f"vision-{g}-{s}", True, g, s) for g in ("collision", "visual") for s in ("fps", "random")]
-    envs = {(name, n): make_env(tasks, n, args.seed, vision, g, s) for n in args.sizes
+    configs = [c for c in configs if args.only is None or c[0] in args.only]
+    envs = {(name, n): make_env(tasks, n, args.seed, vision, g, s, args.num_points) for n in args.sizes
             for name, vision, g, s in configs}  # fmt: skip
     runs: dict = {key: [] for key in envs}
     for _ in range(args.rounds):
@@ -104,14 +108,14 @@ def main() -> None:
     for r in rows:
         print(f"{r['config']:<24}{r['N']:>4}{r['env_steps_per_s']:>13,.0f}{r['ratio_to_state']:>9.2f}"
               f"{r['ray_ms_per_env_frame']:>9.2f}{r['sampling_ms_per_env_frame']:>10.2f}")  # fmt: skip
-    pc = ScenePointCloud()
+    pc = ScenePointCloud(num_points=args.num_points)
     out = {"benchmark": "pointcloud_throughput", **run_metadata(args.seed, "small"), "steps": args.steps,
            "rounds": args.rounds, "policy": "ScriptedGraspPolicy",
            "defaults": {"resolution": pc.resolution, "fovy": pc.fovy, "cameras": list(pc.cameras),
                         "num_points": pc.num_points}, "results": rows}  # fmt: skip
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "pointcloud_throughput.json").write_text(json.dumps(out, indent=2))
-    print(f"wrote {RESULTS / 'pointcloud_throughput.json'}")
+    (RESULTS / f"{args.name}.json").write_text(json.dumps(out, indent=2))
+    print(f"wrote {RESULTS / (args.name + '.json')}")
 
 
 if __name__ == "__main__":
