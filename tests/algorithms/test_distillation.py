@@ -118,3 +118,19 @@ def test_behaviour_cloning_collects_with_the_teachers_and_learns_the_same_labels
     assert (td["loc"] - 0.5).pow(2).mean().item() < 0.01 and losses[-1] < 0.01
     with pytest.raises(ValueError, match="distill.act"):
         DistillConfig(act="expert")
+
+
+def test_the_replay_ratio_bounds_the_samples_each_update_trains_on(tmp_path):
+    seen = []
+    cfg = DistillConfig(buffer_steps=10, epochs=1, minibatches=2, replay_ratio=1.5)
+    Runner(_env, _make(cfg), tmp_path, collector=CollectorConfig(8 * 6, 2), progress=False,
+           hooks=[lambda data, m: seen.append((m["train/buffer"], m["train/actor_samples"]))]).run()  # fmt: skip
+    # 8 frames per batch: 12 buffered samples per update, once the ring holds that many
+    assert seen == [(8, 8), (16, 12), (24, 12), (32, 12), (40, 12), (40, 12)]
+    whole = []
+    Runner(_env, _make(DistillConfig(buffer_steps=10, epochs=1, minibatches=2)), tmp_path / "whole",
+           collector=CollectorConfig(8 * 3, 2), progress=False,
+           hooks=[lambda data, m: whole.append(m["train/actor_samples"])]).run()  # fmt: skip
+    assert whole == [8, 16, 24]  # the reference: the whole buffer
+    with pytest.raises(ValueError, match="replay_ratio"):
+        DistillConfig(replay_ratio=0)

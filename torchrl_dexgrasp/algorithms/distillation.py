@@ -44,8 +44,14 @@ class DistillConfig:
     gamma: float = 0.96
     gae_lambda: float = 0.95
     act: str = "student"  # who acts: "student" (DAgger, the paper's) or "teacher" (BC + value on teacher rollouts)
+    # data reuse: None trains every epoch over the whole buffer (the reference: 5 x 2000 gradient
+    # samples per collected frame once full); a number r trains each update's epochs on a random
+    # subset of r x (frames collected) buffered samples: epochs x r gradient samples per frame
+    replay_ratio: float | None = None
 
     def __post_init__(self):
+        if self.replay_ratio is not None and not self.replay_ratio > 0:
+            raise ValueError(f"distill.replay_ratio must be > 0 (or null: the whole buffer), got {self.replay_ratio}")
         if self.act not in ("student", "teacher"):
             raise ValueError(f"distill.act must be 'student' (DAgger) or 'teacher' (BC), got {self.act!r}")
         for name in ("buffer_steps", "epochs", "minibatches"):
@@ -139,6 +145,9 @@ class Distillation(Algorithm):
         keys = [*self.actor.in_keys, "teacher_action"]
         self.buffer.extend(flat.select(*keys).detach())
         stored = self.buffer[: len(self.buffer)]
+        if c.replay_ratio is not None:  # one random subset of the buffer for this update's epochs
+            n = min(len(stored), max(c.minibatches, round(c.replay_ratio * len(flat))))
+            stored = stored[torch.randperm(len(stored))[:n].to(self.device)]
         actor_losses, critic_losses = [], []
         for _ in range(c.epochs):
             actor_losses += self._epoch(self.loss_fn.forward_actor, self.optim_actor, stored)
@@ -146,7 +155,8 @@ class Distillation(Algorithm):
         if self.norm is not None:  # after the epochs, as PPO: the losses saw the collecting normalisation
             self.norm.update(flat[norm_key(self.actor)])
         return {"train/loss_actor": actor_losses[-1], "train/loss_actor_mean": sum(actor_losses) / len(actor_losses),
-                "train/loss_critic": critic_losses[-1], "train/buffer": len(self.buffer)}  # fmt: skip
+                "train/loss_critic": critic_losses[-1], "train/buffer": len(self.buffer),
+                "train/actor_samples": len(stored)}  # fmt: skip
 
     def _epoch(self, loss_of, optim: torch.optim.Optimizer, data: TensorDictBase) -> list[float]:
         """One shuffled pass of ``minibatches`` optimiser steps on ``loss_of(minibatch)``."""

@@ -14,3 +14,9 @@ igsl:
   clusters: 4
   specialist_frames: 2000000
   distill_frames: 2000000
+distill:
+  # the reference trains 5 epochs over its whole 2000-step buffer at every env step (10,000 gradient
+  # samples per frame): weeks on 2 cores. Here 5 epochs over 8 x the batch (40 per frame), from the
+  # last 500 steps of every env (128k labels, about 150 MB); docs/distillation.md
+  replay_ratio: 8
+  buffer_steps: 500

@@ -20,6 +20,8 @@ model:
   hidden: [256, 256, 128]
 distill:
   buffer_steps: 200  # 200 steps x 64 envs of clouds: about 140 MB
+  replay_ratio: 1  # 2 epochs over as many buffered samples as frames collected: the pn student's
+  epochs: 2        # training step costs about 1.6 ms per sample here (docs/vision.md)
 collector:
   total_frames: 2000000
   rollout_steps: 1
