@@ -120,3 +120,27 @@ def test_a_state_teacher_distils_into_the_vision_student_and_resumes_exactly(tmp
     td = TensorDict({("pointcloud", "points"): torch.zeros(1, 64, 3), ("pointcloud", "mask"): torch.zeros(1, 64, 2),
                      "robot_state": torch.zeros(1, 197)}, [1])  # fmt: skip
     assert whole.algorithm.actor(td)["action"].shape == (1, 24)
+
+
+def test_vision_teachers_stack_and_route_with_their_three_inputs():
+    from torchrl_dexgrasp.modules.vision import make_vision_actor
+
+    torch.manual_seed(0)
+    nets = [make_vision_actor("pn", 197, 24, hidden=(16,), backbone_kwargs=SMALL["pn"]).module[0].module
+            for _ in range(3)]  # fmt: skip
+    for k, net in enumerate(nets):  # distinct statistics too
+        net.norm.update(torch.randn(20, 197) * (k + 1))
+    stacked = StackedModules(nets)
+    points, mask, state = _cloud(n=7)
+    member = torch.tensor([2, 0, 1, 1, 0, 2, 2])
+    loc, scale = stacked.routed((points, mask, state), member)
+    for i in range(7):
+        ref_loc, ref_scale = nets[int(member[i])](points[i:i + 1], mask[i:i + 1], state[i:i + 1])
+        torch.testing.assert_close(loc[i], ref_loc[0], atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(scale[i], ref_scale[0])
+    from torchrl_dexgrasp.algorithms.distillation import TeacherActor
+
+    keys = [("pointcloud", "points"), ("pointcloud", "mask"), "robot_state"]
+    td = TensorDict({keys[0]: points, keys[1]: mask, keys[2]: state}, [7])
+    out = TeacherActor(stacked, lambda flat: member, keys)(td)
+    torch.testing.assert_close(out["action"], loc)

@@ -74,6 +74,11 @@ class MeanActor(TensorDictModuleBase):
             return self.actor(tensordict)
 
 
+def teacher_inputs(flat: TensorDictBase, obs_key):
+    """The teachers' input(s) from a flat batch: one tensor, or a tuple for a list of keys."""
+    return tuple(flat[k] for k in obs_key) if isinstance(obs_key, list) else flat[obs_key]
+
+
 class TeacherActor(TensorDictModuleBase):
     """Acts with the routed teacher's mean action: behaviour cloning's data collection (the states
     are the teachers', not the student's)."""
@@ -82,12 +87,12 @@ class TeacherActor(TensorDictModuleBase):
                  action_key: str = "action"):  # fmt: skip
         super().__init__()
         self.teachers, self.route, self.obs_key = teachers, route, obs_key
-        self.in_keys, self.out_keys = [obs_key], [action_key]
+        self.in_keys, self.out_keys = (list(obs_key) if isinstance(obs_key, list) else [obs_key]), [action_key]
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         flat = tensordict.reshape(-1)
-        loc, _ = self.teachers.routed(flat[self.obs_key], self.route(flat))
+        loc, _ = self.teachers.routed(teacher_inputs(flat, self.obs_key), self.route(flat))
         tensordict.set(self.out_keys[0], loc.reshape(*tensordict.batch_size, -1))
         return tensordict
 
@@ -103,7 +108,8 @@ class Distillation(Algorithm):
         route: ``batch -> [*batch]`` teacher index of every sample (e.g. the GeoCluster of its z, or
             its task's cluster); read on the flattened batch.
         config: the distiller's settings.
-        obs_key: the observation the teachers read (the student reads its own in-keys).
+        obs_key: the observation the teachers read, or a list of keys (a vision teacher's points,
+            mask and robot state); the student reads its own in-keys.
         device, spec: as PPO's.
     """
 
@@ -130,7 +136,7 @@ class Distillation(Algorithm):
     @torch.no_grad()
     def label(self, flat: TensorDictBase) -> torch.Tensor:
         """``[B, A]`` the routed teacher's mean action for every sample of a flat batch."""
-        loc, _ = self.teachers.routed(flat[self.obs_key], self.route(flat))
+        loc, _ = self.teachers.routed(teacher_inputs(flat, self.obs_key), self.route(flat))
         return loc
 
     def update(self, data: TensorDictBase) -> dict[str, float]:

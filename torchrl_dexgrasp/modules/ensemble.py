@@ -51,23 +51,28 @@ class StackedModules(nn.Module):
         # the architecture alone (no storage), called with the stacked parameters; not a submodule
         self._base = [copy.deepcopy(modules[0]).to("meta")]
 
-    def forward(self, x: torch.Tensor):
+    def forward(self, x: torch.Tensor | tuple[torch.Tensor, ...]):
         base = self._base[0]
+        xs = x if isinstance(x, tuple) else (x,)
 
-        def call(params, inp):
+        def call(params, *inp):
             with params.to_module(base):
-                return base(inp)
+                return base(*inp)
 
-        return torch.vmap(call, (0, None), randomness="same")(self.params, x)
+        return torch.vmap(call, (0, *[None] * len(xs)), randomness="same")(self.params, *xs)
 
-    def routed(self, x: torch.Tensor, member: torch.Tensor):
+    def routed(self, x: torch.Tensor | tuple[torch.Tensor, ...], member: torch.Tensor):
         """Each sample's output from its own member: ``out[i] = module[member[i]](x[i])``.
 
-        Samples are grouped by member and padded to the largest group, ``[K, G, ...]``, so one
-        vmapped call computes about one forward per sample (``K x G``; ``G = N / K`` when the
-        groups are even), not every member on every sample."""
-        lead = x.shape[:-1]
-        x, member = x.reshape(-1, x.shape[-1]), member.reshape(-1).long()
+        ``x`` is a tensor or a tuple of tensors (the members' positional inputs, e.g. a vision
+        net's points, mask and state), each with ``member``'s shape as its leading dims. Samples
+        are grouped by member and padded to the largest group, ``[K, G, ...]``, so one vmapped call
+        computes about one forward per sample (``K x G``; ``G = N / K`` when the groups are even),
+        not every member on every sample."""
+        xs = x if isinstance(x, tuple) else (x,)
+        lead = member.shape if isinstance(x, tuple) else x.shape[:-1]
+        member = member.reshape(-1).long()
+        xs = [t.reshape(len(member), *t.shape[len(lead):]) for t in xs]
         if member.numel() and (member.min() < 0 or member.max() >= self.num):
             raise ValueError(f"member ids must lie in [0, {self.num}), got {member.unique().tolist()[:8]}")
         order = torch.argsort(member, stable=True)
@@ -75,9 +80,12 @@ class StackedModules(nn.Module):
         width = int(counts.max()) if member.numel() else 0
         starts = torch.cumsum(counts, 0) - counts
         rank = torch.arange(len(member)) - starts[member[order]]  # position of each sorted sample in its group
-        grouped = x.new_zeros(self.num, max(width, 1), x.shape[-1])
-        grouped[member[order], rank] = x[order]
-        out = self._grouped(grouped)
+        grouped = []
+        for t in xs:
+            g = t.new_zeros(self.num, max(width, 1), *t.shape[1:])
+            g[member[order], rank] = t[order]
+            grouped.append(g)
+        out = self._grouped(*grouped)
 
         def back(y):
             flat = y[member[order], rank]
@@ -99,21 +107,22 @@ class StackedModules(nn.Module):
         state = self.params[k].detach().flatten_keys(".").to_dict()
         module.load_state_dict(state, strict=True)
 
-    def _grouped(self, x: torch.Tensor):
-        """``x`` ``[K, G, D]``: member ``k`` on ``x[k]``, one vmapped call."""
+    def _grouped(self, *xs: torch.Tensor):
+        """``xs`` each ``[K, G, ...]``: member ``k`` on ``x[k]``, one vmapped call."""
         base = self._base[0]
 
-        def call(params, inp):
+        def call(params, *inp):
             with params.to_module(base):
-                return base(inp)
+                return base(*inp)
 
-        return torch.vmap(call, (0, 0), randomness="same")(self.params, x)
+        return torch.vmap(call, (0, *[0] * len(xs)), randomness="same")(self.params, *xs)
 
 
 class RoutedModule(TensorDictModuleBase):
-    """A TensorDict module over :class:`StackedModules`: reads ``in_key`` and the member id under
-    ``member_key`` and writes each sample's own member's outputs to ``out_keys`` (the K
-    specialists' actor head or critic, updated in one step).
+    """A TensorDict module over :class:`StackedModules`: reads ``in_key`` (a key, or a list of keys
+    for members with several inputs) and the member id under ``member_key``, and writes each
+    sample's own member's outputs to ``out_keys`` (the K specialists' actor head or critic,
+    updated in one step).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -126,10 +135,12 @@ class RoutedModule(TensorDictModuleBase):
     def __init__(self, stacked: StackedModules, in_key, out_keys: Sequence, member_key: str = "member"):
         super().__init__()
         self.stacked, self.member_key = stacked, member_key
-        self.in_keys, self.out_keys = [in_key, member_key], list(out_keys)
+        self.inputs = list(in_key) if isinstance(in_key, list) else [in_key]  # a list: several inputs
+        self.in_keys, self.out_keys = [*self.inputs, member_key], list(out_keys)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        out = self.stacked.routed(tensordict.get(self.in_keys[0]), tensordict.get(self.member_key))
+        xs = tuple(tensordict.get(k) for k in self.inputs)
+        out = self.stacked.routed(xs if len(xs) > 1 else xs[0], tensordict.get(self.member_key))
         for key, value in zip(self.out_keys, out if isinstance(out, tuple) else (out,), strict=True):
             tensordict.set(key, value)
         return tensordict
