@@ -1,5 +1,20 @@
-"""What every result file records: commit, versions, machine (see torchrl_dexgrasp.utils.logging)."""
+"""What every result file records: commit, versions, machine (see torchrl_dexgrasp.utils.logging); and
+the benchmarks' timing helper."""
+
+import statistics
+import time
 
 from torchrl_dexgrasp.utils.logging import run_metadata
 
-__all__ = ["run_metadata"]
+__all__ = ["median_seconds", "run_metadata"]
+
+
+def median_seconds(fn, repeats: int) -> float:
+    """The median wall time of ``repeats`` calls of ``fn``, after one warm-up call."""
+    fn()
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return statistics.median(out)

@@ -11,27 +11,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
-import time
 from pathlib import Path
 
 import torch
-from _meta import run_metadata
+from _meta import median_seconds, run_metadata
 
 from torchrl_dexgrasp.modules.ensemble import StackedModules
 from torchrl_dexgrasp.modules.mlp import make_actor_critic
 
 RESULTS = Path(__file__).parent / "results"
-
-
-def _time(fn, repeats: int) -> float:
-    fn()
-    out = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t0)
-    return statistics.median(out)
 
 
 def main() -> None:
@@ -52,8 +40,8 @@ def main() -> None:
             for n in args.batch:
                 x = torch.randn(n, 218)
                 member = torch.randint(0, k, (n,))
-                one = _time(lambda: nets[0](x), args.repeats)  # noqa: B023
-                routed = _time(lambda: stacked.routed(x, member), args.repeats)  # noqa: B023
+                one = median_seconds(lambda: nets[0](x), args.repeats)  # noqa: B023
+                routed = median_seconds(lambda: stacked.routed(x, member), args.repeats)  # noqa: B023
 
                 def loop(n=n, k=k, x=x, member=member, nets=nets):
                     out = torch.empty(n, 24)
@@ -63,7 +51,7 @@ def main() -> None:
                             out[sel] = nets[j](x[sel])[0]
                     return out
 
-                looped = _time(loop, args.repeats)
+                looped = median_seconds(loop, args.repeats)
                 rows.append({"teachers": k, "batch": n, "one_ms": round(one * 1e3, 3),
                              "stacked_routed_ms": round(routed * 1e3, 3), "python_loop_ms": round(looped * 1e3, 3),
                              "stacked_over_one": round(routed / one, 2),

@@ -12,12 +12,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
-import time
 from pathlib import Path
 
 import torch
-from _meta import run_metadata
+from _meta import median_seconds, run_metadata
 
 from torchrl_dexgrasp.modules.vision import PointNetBackbone, TransPNBackbone
 
@@ -29,16 +27,6 @@ CONFIGS = {
     "transpn (paper)": lambda: TransPNBackbone(STATE),
     "transpn (narrow)": lambda: TransPNBackbone(STATE, embed=64, heads=4, blocks=2, point_widths=(64, 64), out_dim=64),
 }
-
-
-def _time(fn, repeats: int) -> float:
-    fn()
-    out = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t0)
-    return statistics.median(out)
 
 
 def main() -> None:
@@ -66,14 +54,14 @@ def main() -> None:
             train = inputs(args.train_batch)
             net.eval()
             with torch.no_grad():
-                t_act = _time(lambda: net(*act), args.repeats)  # noqa: B023
+                t_act = median_seconds(lambda: net(*act), args.repeats)  # noqa: B023
             net.train()
 
             def step(train=train, net=net):
                 net.zero_grad()
                 net(*train).square().mean().backward()
 
-            t_train = _time(step, args.repeats)
+            t_train = median_seconds(step, args.repeats)
             rows.append({"backbone": name, "points": p, "parameters": params,
                          "act_ms_per_frame": round(1e3 * t_act / args.act_batch, 4),
                          "train_ms_per_sample": round(1e3 * t_train / args.train_batch, 4)})  # fmt: skip

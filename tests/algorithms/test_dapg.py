@@ -53,7 +53,7 @@ def test_demonstrations_are_the_teachers_actions_and_pull_the_policy_toward_them
         DAPGConfig(bc_decay=0.0)
 
 
-def test_dapg_resumes_exactly(tmp_path):
+def test_dapg_resumes_exactly(tmp_path, same_weights):
     cfg = DAPGConfig(demo_frames=40, demo_minibatch=16)
 
     def run(out, frames, resume=False):
@@ -64,7 +64,4 @@ def test_dapg_resumes_exactly(tmp_path):
     run(tmp_path / "split", 8 * 2)
     resumed = run(tmp_path / "split", 8 * 4, resume=True)
     assert resumed.algorithm.updates == 4
-    for name in ("actor", "critic"):
-        for (k, a), b in zip(whole.algorithm.modules[name].state_dict().items(),
-                             resumed.algorithm.modules[name].state_dict().values()):  # fmt: skip
-            assert torch.equal(a, b), (name, k)
+    same_weights(whole.algorithm.modules, resumed.algorithm.modules)

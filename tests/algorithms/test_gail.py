@@ -51,7 +51,7 @@ def test_the_discriminator_separates_demonstrations_and_rewards_the_student(tmp_
     assert seen[-1]["train/env_reward"] == seen[-1]["train/reward"]  # batch_stats read the env's, before the update
 
 
-def test_gail_resumes_exactly(tmp_path):
+def test_gail_resumes_exactly(tmp_path, same_weights):
     cfg = GAILConfig(hidden=(32,), steps=2, minibatch=8)
 
     def run(out, frames, resume=False):
@@ -61,10 +61,5 @@ def test_gail_resumes_exactly(tmp_path):
     whole = run(tmp_path / "whole", 8 * 4)
     run(tmp_path / "split", 8 * 2)
     resumed = run(tmp_path / "split", 8 * 4, resume=True)
-    for name in ("actor", "critic"):
-        for (k, a), b in zip(whole.algorithm.modules[name].state_dict().items(),
-                             resumed.algorithm.modules[name].state_dict().values()):  # fmt: skip
-            assert torch.equal(a, b), (name, k)
-    for (k, a), b in zip(whole.algorithm.discriminator.state_dict().items(),
-                         resumed.algorithm.discriminator.state_dict().values()):  # fmt: skip
-        assert torch.equal(a, b), k
+    same_weights(whole.algorithm.modules, resumed.algorithm.modules)
+    same_weights(whole.algorithm.discriminator, resumed.algorithm.discriminator)

@@ -100,7 +100,7 @@ def _make(made):
     return make
 
 
-def test_a_state_teacher_distils_into_the_vision_student_and_resumes_exactly(tmp_path):
+def test_a_state_teacher_distils_into_the_vision_student_and_resumes_exactly(tmp_path, same_weights):
     def run(out, frames, resume=False, made=None):
         return Runner(_env, _make(made if made is not None else []), out, collector=CollectorConfig(frames, 2),
                       checkpoint=CheckpointConfig(1), progress=False).run(resume=resume)  # fmt: skip
@@ -113,10 +113,7 @@ def test_a_state_teacher_distils_into_the_vision_student_and_resumes_exactly(tmp
     assert norm.count == 32 and norm.mean.shape == (197,)  # the robot state's statistics, not the cloud's
     run(tmp_path / "split", 8 * 2)
     resumed = run(tmp_path / "split", 8 * 4, resume=True)
-    for name in ("actor", "critic"):
-        for (k, a), b in zip(whole.algorithm.modules[name].state_dict().items(),
-                             resumed.algorithm.modules[name].state_dict().values()):  # fmt: skip
-            assert torch.equal(a, b), (name, k)
+    same_weights(whole.algorithm.modules, resumed.algorithm.modules)
     td = TensorDict({("pointcloud", "points"): torch.zeros(1, 64, 3), ("pointcloud", "mask"): torch.zeros(1, 64, 2),
                      "robot_state": torch.zeros(1, 197)}, [1])  # fmt: skip
     assert whole.algorithm.actor(td)["action"].shape == (1, 24)
