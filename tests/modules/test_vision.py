@@ -141,3 +141,43 @@ def test_vision_teachers_stack_and_route_with_their_three_inputs():
     td = TensorDict({keys[0]: points, keys[1]: mask, keys[2]: state}, [7])
     out = TeacherActor(stacked, lambda flat: member, keys)(td)
     torch.testing.assert_close(out["action"], loc)
+
+
+def test_vision_specialists_train_their_head_with_the_backbone_frozen(tmp_path, monkeypatch):
+    """The vision stage's specialists: clones of the student, PPO on their cluster, backbone frozen;
+    the clustering feature f = B(P_0) of every bank entry comes from its first frame."""
+    import numpy as np
+
+    from torchrl_dexgrasp.curriculum import TaskBank
+    from torchrl_dexgrasp.modules.vision import freeze_backbone
+    from torchrl_dexgrasp.stages.evaluate import entry_observations
+    from torchrl_dexgrasp.stages.specialists import train_specialists
+
+    torch.manual_seed(0)
+    spec = vision_policy_spec("pn", critic_dim=218, hidden=(16,), critic_hidden=(16,), observation=_stack(),
+                              backbone_kwargs=SMALL["pn"])  # fmt: skip
+    m = spec.build()
+    tasks = [builtin_task("box", 0.06), builtin_task("sphere", 0.06)]
+    bank = TaskBank(np.array([0, 1, 0, 1]), np.zeros(4, np.int64), np.array([0.0, 0.0, 1.0, 1.0]), np.zeros((4, 2)),
+                    np.array(["box", "sphere"] * 2, object), np.array(["b", "s"] * 2, object))  # fmt: skip
+
+    def env():
+        return TransformedEnv(DexGraspEnv(tasks, num_envs=4, seed=0, nthread=1, episode_length=5),
+                              build_observation(_stack()))  # fmt: skip
+
+    res = train_specialists(env, tmp_path, actor=m["actor"], critic=m["critic"], spec=spec, bank=bank,
+                            labels=np.array([0, 1, 0, 1]), collector=CollectorConfig(16, 2), progress=False,
+                            prepare=lambda a, c: freeze_backbone(a))  # fmt: skip
+    before = m["actor"].module[0].module
+    for actor in res.actors:
+        net = actor.module[0].module
+        same_backbone = all(torch.equal(a, b) for a, b in zip(net.backbone.parameters(), before.backbone.parameters()))
+        moved_head = any(not torch.equal(a, b) for a, b in zip(net.body.parameters(), before.body.parameters()))
+        assert same_backbone and moved_head
+    keys = [("pointcloud", "points"), ("pointcloud", "mask"), "robot_state"]
+    first = entry_observations(tasks, bank, [0, 1, 2, 3], keys, num_envs=3, env_transform=lambda: build_observation(
+        _stack()))  # fmt: skip
+    f = before.feature(*(first[k] for k in keys))
+    assert f.shape == (4, 16) and not torch.allclose(f[0], f[1])  # box and sphere look different
+    with pytest.raises(TypeError, match="vision actor"):
+        freeze_backbone(make_actor_critic(218, 24, hidden=(8,))[0])

@@ -143,9 +143,26 @@ class VisionPolicyNet(nn.Module):
         self.body = mlp(backbone.out_dim + state_dim, action_dim, hidden, out_gain=0.01)
         self.scale = AddStateIndependentNormalScale(action_dim, scale_mapping="exp", init_value=math.log(init_std))
 
+    def feature(self, points: torch.Tensor, mask: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """The backbone's feature f = B(P, s) (s normalised): what the vision stage clusters on."""
+        return self.backbone(points, mask, self.norm(state))
+
     def forward(self, points: torch.Tensor, mask: torch.Tensor, state: torch.Tensor):
         s = self.norm(state)
         return self.scale(self.body(torch.cat([self.backbone(points, mask, s), s], -1)))
+
+
+def freeze_backbone(actor: nn.Module) -> list[str]:
+    """Stop gradients into a vision actor's backbone (the vision specialists train their head with
+    it frozen, method.md 5.5); returns the frozen parameters' names."""
+    net = actor.module[0].module
+    if not isinstance(net, VisionPolicyNet):
+        raise TypeError(f"freeze_backbone needs a vision actor (make_vision_actor), got {type(net).__name__}")
+    names = []
+    for name, p in net.backbone.named_parameters():
+        p.requires_grad_(False)
+        names.append(name)
+    return names
 
 
 def make_vision_actor(backbone: str, state_dim: int, action_dim: int, hidden: Sequence[int] = (256, 256, 128),

@@ -252,6 +252,30 @@ def evaluate_entries(policy: Callable, tasks: Sequence[Task], bank, entries: Seq
             "success_held": float(np.concatenate(held).mean())}  # fmt: skip
 
 
+@torch.no_grad()
+def entry_observations(tasks: Sequence[Task], bank, entries: Sequence[int], keys: Sequence, *, num_envs: int = 256,
+                       env_transform: Callable[[], Transform] | None = None, seed: int = 0,
+                       scene_config: SceneConfig | None = None, nthread: int = 0):  # fmt: skip
+    """The first-frame observation of each task-bank entry (reset at its task, pose and yaw): a
+    ``[M]`` tensordict of ``keys`` (e.g. the scene cloud and the robot state whose backbone feature
+    f = B(P_0) the vision stage clusters on)."""
+    from tensordict import TensorDict
+
+    entries = np.asarray(entries, np.int64)
+    if not len(entries):
+        raise ValueError("no bank entries to observe")
+    n = min(num_envs, len(entries))
+    base = DexGraspEnv(list(tasks), num_envs=n, seed=seed, scene_config=scene_config, nthread=nthread)
+    env: EnvBase = TransformedEnv(base, (env_transform or state_observation)())
+    parts = []
+    for i in range(0, len(entries), n):
+        chunk = entries[i : i + n]
+        base.task_sampler = bank.sampler(np.resize(chunk, n), mode="fixed")
+        parts.append(env.reset().select(*keys)[: len(chunk)])
+    base.close()
+    return TensorDict.cat(parts) if len(parts) > 1 else parts[0]
+
+
 def policy_scene(source) -> SceneConfig:
     """The scene constants a policy was trained in: evaluate it in the same physics. ``source`` is a
     :class:`~torchrl_dexgrasp.modules.specs.LoadedPolicy` (its file is not read again) or the path of

@@ -55,7 +55,8 @@ def train_specialists(env_factory: Callable[[], EnvBase], out_dir: str | Path, *
                       mode: str = "sequential", collector: CollectorConfig | None = None,
                       loss: PPOLossConfig | None = None, optim: PPOOptimConfig | None = None,
                       checkpoint: CheckpointConfig | None = None, seed: int = 0, device: str = "cpu",
-                      resume: bool = False, **runner_kwargs) -> Specialists:  # fmt: skip
+                      resume: bool = False, prepare: Callable[[nn.Module, nn.Module], object] | None = None,
+                      **runner_kwargs) -> Specialists:  # fmt: skip
     """Fine-tune one specialist per cluster.
 
     Args:
@@ -69,6 +70,9 @@ def train_specialists(env_factory: Callable[[], EnvBase], out_dir: str | Path, *
         collector: each specialist's frames (``total_frames`` per specialist) and rollout steps.
         loss, optim, checkpoint, seed, device: as :func:`~torchrl_dexgrasp.stages.ppo.train_ppo`.
         resume: continue a killed stage: a run with a checkpoint resumes (or, finished, is read back).
+        prepare: ``prepare(actor, critic)`` on every specialist's copy before it trains (e.g.
+            :func:`~torchrl_dexgrasp.modules.vision.freeze_backbone` for the vision specialists;
+            ``mode="sequential"`` only).
         runner_kwargs: ``progress``, ``log``, ``hooks``, ... of the runner(s).
     """
     if mode not in MODES:
@@ -90,6 +94,8 @@ def train_specialists(env_factory: Callable[[], EnvBase], out_dir: str | Path, *
             run_dir = Path(out_dir) / f"specialist_{k}"
             hook = Curriculum(bank, [Stage(f"cluster{k}", entries[k], 1 << 62)])
             a, c = clone_actor_critic(actor, critic)
+            if prepare is not None:
+                prepare(a, c)
             res = train_ppo(env_factory, run_dir, collector=collector, loss=loss, optim=optim, checkpoint=checkpoint,
                             seed=seed + k, device=device, actor=a, critic=c, spec=spec, hooks=[hook, *hooks],
                             resume=resume and (run_dir / CHECKPOINT_FILE).exists(), desc=f"specialist {k}",
@@ -100,6 +106,8 @@ def train_specialists(env_factory: Callable[[], EnvBase], out_dir: str | Path, *
         return Specialists(clusters, actors, critics, results, mode, time.perf_counter() - start)
 
     loss, optim = loss or PPOLossConfig(), optim or PPOOptimConfig()
+    if prepare is not None:  # StackedPPO stacks new parameters: what prepare sets would not carry over
+        raise ValueError("prepare (e.g. a frozen vision backbone) is supported with mode='sequential' only")
     pairs = [clone_actor_critic(actor, critic) for _ in clusters]
     hook = Curriculum(bank, [Stage("clusters", None, 1 << 62, groups=[entries[k] for k in clusters])])
 
