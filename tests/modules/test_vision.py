@@ -181,3 +181,28 @@ def test_vision_specialists_train_their_head_with_the_backbone_frozen(tmp_path, 
     assert f.shape == (4, 16) and not torch.allclose(f[0], f[1])  # box and sphere look different
     with pytest.raises(TypeError, match="vision actor"):
         freeze_backbone(make_actor_critic(218, 24, hidden=(8,))[0])
+
+
+def test_each_episode_carries_the_backbone_feature_of_its_first_frame():
+    import numpy as np
+
+    from torchrl_dexgrasp.curriculum import Clustering, latent_router
+    from torchrl_dexgrasp.modules.vision import make_vision_actor
+    from torchrl_dexgrasp.transforms import EpisodeFeature
+
+    torch.manual_seed(0)
+    net = make_vision_actor("pn", 197, 24, hidden=(16,), backbone_kwargs=SMALL["pn"]).module[0].module
+    env = _env()
+    env.append_transform(EpisodeFeature(net))
+    td = env.reset()
+    keys = [("pointcloud", "points"), ("pointcloud", "mask"), "robot_state"]
+    with torch.no_grad():
+        expected = net.feature(*(td[k] for k in keys))
+    torch.testing.assert_close(td["vision_feature"], expected)
+    for _ in range(3):  # the hand moves, the cloud changes, the episode's feature does not
+        td = env.step(td.set("action", torch.rand(4, 24) * 2 - 1))["next"]
+        torch.testing.assert_close(td["vision_feature"], expected)
+    clustering = Clustering("geo", n=2, seed=0)
+    clustering.centres = np.stack([expected[0].numpy(), expected[1].numpy()]).astype(np.float64)
+    route = latent_router(clustering, obs_key="vision_feature")
+    assert route(td)[:2].tolist() == [0, 1]  # each env to its own episode's cluster

@@ -1,4 +1,5 @@
-"""``GeometryFeature``: a frozen point-cloud encoder applied to P_0, appended to the state."""
+"""``GeometryFeature``: a frozen point-cloud encoder applied to P_0, appended to the state; and
+``EpisodeFeature``: a frozen vision backbone's feature of each episode's first frame."""
 
 from __future__ import annotations
 
@@ -63,6 +64,36 @@ class GeometryFeature(EpisodeConstant):
         if not self.append_scale:
             return latent
         return torch.cat([latent, size_feature(clouds)], dim=-1)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        observation_spec[self.out_keys[0]] = Unbounded((*observation_spec.shape, *self.value_shape),
+                                                       dtype=torch.float32, device=observation_spec.device)  # fmt: skip
+        return observation_spec
+
+
+class EpisodeFeature(EpisodeConstant):
+    """The vision stage's f = B(P_0): a frozen vision net's backbone feature of each episode's first
+    frame (its scene cloud and robot state), written on every reset and carried by every step, so
+    that a distillation sample can be routed to the GeoCluster of its episode (method.md 5.5,
+    vision stage).
+
+    Args:
+        net: a :class:`~torchrl_dexgrasp.modules.vision.VisionPolicyNet` (a snapshot; frozen here).
+        in_keys: its inputs, written by the transforms before this one.
+        out_key: ``"vision_feature"``, ``[N, feature_dim]``.
+    """
+
+    def __init__(self, net: nn.Module, in_keys=(("pointcloud", "points"), ("pointcloud", "mask"), "robot_state"),
+                 out_key="vision_feature"):  # fmt: skip
+        super().__init__(in_keys=list(in_keys), out_key=out_key)
+        self.net = net.eval().requires_grad_(False)
+        self.value_shape = (int(net.backbone.out_dim),)
+
+    def _compute(self, ids: torch.Tensor, tensordict_reset: TensorDictBase) -> torch.Tensor:
+        idx = ids.to(tensordict_reset.device)
+        inputs = [tensordict_reset.get(k)[idx].float() for k in self.in_keys]
+        with torch.no_grad():
+            return self.net.feature(*inputs).cpu()
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         observation_spec[self.out_keys[0]] = Unbounded((*observation_spec.shape, *self.value_shape),
