@@ -14,7 +14,7 @@ from torchrl_dexgrasp.algorithms.gail import GAILConfig
 from torchrl_dexgrasp.curriculum import build_bank
 from torchrl_dexgrasp.envs import DexGraspEnv
 from torchrl_dexgrasp.modules.pointnet import PointNetEncoder
-from torchrl_dexgrasp.modules.specs import build_observation, latent_state_observation, mlp_policy_spec
+from torchrl_dexgrasp.modules.specs import build_observation, latent_state_observation, load_policy, mlp_policy_spec
 from torchrl_dexgrasp.objects.builtin import builtin_task
 from torchrl_dexgrasp.runners import CheckpointConfig
 from torchrl_dexgrasp.stages.igsl import IGSLConfig, igsl_loop
@@ -110,3 +110,57 @@ def test_the_table_d_distillers_run_in_the_loop(tmp_path, monkeypatch, distiller
     assert saved["frames"] == (8 if demos else 16)  # the 8 demonstration frames are in the budget
     assert ("updates" in saved["algorithm"]) == (distiller == "dapg")
     assert ("discriminator" in saved["algorithm"]) == (distiller == "gail")
+
+
+def test_the_vision_stage_clusters_on_the_backbone_trains_frozen_specialists_and_routes_by_episode(tmp_path):
+    from torchrl_dexgrasp.curriculum import TaskBank
+    from torchrl_dexgrasp.modules.specs import state_observation_stack, vision_observation_stack, vision_policy_spec
+    from torchrl_dexgrasp.stages.evaluate import entry_observations
+    from torchrl_dexgrasp.stages.igsl import VisionStage
+
+    stack = vision_observation_stack(state_observation_stack(), resolution=10, num_points=48)
+    small = {"point_widths": (8, 16), "head_widths": (16,), "out_dim": 8}
+    spec = vision_policy_spec("pn", critic_dim=218, hidden=(16,), critic_hidden=(16,), observation=stack,
+                              backbone_kwargs=small)  # fmt: skip
+    torch.manual_seed(0)
+    m = spec.build()
+    bank = TaskBank(np.array([0, 1, 0, 1]), np.zeros(4, np.int64), np.array([0.0, 0.0, 1.5, 1.5]), np.zeros((4, 2)),
+                    np.array(["box", "sphere"] * 2, object), np.array(["b", "s"] * 2, object))  # fmt: skip
+
+    def env():
+        return TransformedEnv(DexGraspEnv(TASKS, num_envs=4, seed=0, nthread=1, episode_length=5),
+                              build_observation(stack))  # fmt: skip
+
+    first = entry_observations(TASKS, bank, range(4), VisionStage.teacher_keys, env_transform=lambda: build_observation(
+        stack))  # fmt: skip
+    # initial G on 2 clusters; iteration 0: specialists, G_2 (+0.2); iteration 1: ..., G_3 (+0.001: stop)
+    scripted = _Scripted([0.1, 0.1, 0.5, 0.5, 0.3, 0.3, 0.6, 0.6, 0.301, 0.301])
+    cfg = IGSLConfig(clusters=2, specialist_frames=16, distill_frames=8, rollout_steps=2, max_iterations=3,
+                     criterion="generalist", eval_entries=2)  # fmt: skip
+
+    def loop(evaluate, resume=False):
+        return igsl_loop(env, tmp_path / "loop", actor=m["actor"], critic=m["critic"], spec=spec, bank=bank,
+                         evaluate=evaluate, config=cfg, distill=DistillConfig(buffer_steps=4, epochs=1),
+                         checkpoint=CheckpointConfig(1), resume=resume, progress=False,
+                         stage=VisionStage(bank, first))  # fmt: skip
+
+    record = loop(scripted)
+    its = record["iterations"]
+    assert record["stage"] == "VisionStage" and [round(it["gain"], 6) for it in its] == [0.2, 0.001]
+    assert all(len(it["centres"]) == 2 for it in its)
+    start = m["actor"].module[0].module.backbone.state_dict()
+    for k in (0, 1):  # the specialists of iteration 0 kept VG_1's backbone (frozen) and moved their head
+        net = load_policy(tmp_path / "loop" / "iter_0" / "specialists" / f"specialist_{k}").actor.module[0].module
+        assert all(torch.equal(v, start[n]) for n, v in net.backbone.state_dict().items())
+    g2 = load_policy(tmp_path / "loop" / "iter_0" / "distill").actor.module[0].module  # trained end to end
+    assert any(not torch.equal(v, start[n]) for n, v in g2.backbone.state_dict().items())
+
+    def never(policy, entries):
+        raise AssertionError("a resumed loop reuses the recorded evaluations")
+
+    again = loop(never, resume=True)
+    for (k, a), b in zip(record["final"]["actor"].state_dict().items(), again["final"]["actor"].state_dict().values()):
+        assert torch.equal(a, b), k
+    with pytest.raises(ValueError, match="vision stage"):
+        igsl_loop(env, tmp_path / "x", actor=m["actor"], critic=m["critic"], spec=spec, bank=bank, evaluate=never,
+                  config=IGSLConfig(clusters=2, distiller="bc"), stage=VisionStage(bank, first))  # fmt: skip

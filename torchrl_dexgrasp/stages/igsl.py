@@ -16,6 +16,7 @@ vision stage) compares the generalist G_{n+1} with G_n on all clusters.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import logging
@@ -24,6 +25,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import torch
 from torch import nn
 from torchrl.envs import EnvBase
 
@@ -83,13 +85,79 @@ class IGSLConfig:
 EntryEvaluator = Callable[[nn.Module, np.ndarray], dict]
 
 
+class StateStage:
+    """The state stage of the loop: GeoClusters fitted once on the bank's latents z, samples routed
+    by the z in their observation, teachers reading ``"observation"``."""
+
+    teacher_keys = "observation"
+    prepare = None
+
+    def __init__(self, bank: TaskBank):
+        self.bank, self._fitted = bank, None
+
+    def cluster(self, actor: nn.Module, n: int, seed: int) -> tuple[Clustering, np.ndarray]:
+        if self._fitted is None:
+            clustering = Clustering("geo", n=n, seed=seed)
+            self._fitted = clustering, clustering.fit(self.bank.z, self.bank.category, self.bank.object_id)
+        return self._fitted
+
+    def route(self, clustering: Clustering):
+        return latent_router(clustering)
+
+    def distill_env(self, env_factory: Callable[[], EnvBase], actor: nn.Module) -> Callable[[], EnvBase]:
+        return env_factory
+
+
+class VisionStage:
+    """The vision stage (method.md 5.5): every iteration clusters the bank on f = B(P_0), the current
+    generalist's backbone feature of each entry's first frame (``first``: those frames,
+    :func:`~torchrl_dexgrasp.stages.evaluate.entry_observations`); the specialists train with the
+    backbone frozen; distillation samples are routed by their episode's f
+    (:class:`~torchrl_dexgrasp.transforms.EpisodeFeature` of the iteration's backbone snapshot)."""
+
+    teacher_keys = [("pointcloud", "points"), ("pointcloud", "mask"), "robot_state"]
+
+    def __init__(self, bank: TaskBank, first):
+        self.bank, self.first = bank, first
+
+    @staticmethod
+    def prepare(actor: nn.Module, critic: nn.Module) -> None:
+        from torchrl_dexgrasp.modules.vision import freeze_backbone
+
+        freeze_backbone(actor)
+
+    def _snapshot(self, actor: nn.Module) -> nn.Module:
+        return copy.deepcopy(actor.module[0].module).eval().requires_grad_(False)
+
+    def cluster(self, actor: nn.Module, n: int, seed: int) -> tuple[Clustering, np.ndarray]:
+        with torch.no_grad():
+            f = self._snapshot(actor).feature(*(self.first[k] for k in self.teacher_keys)).double().numpy()
+        clustering = Clustering("geo", n=n, seed=seed)
+        return clustering, clustering.fit(f, self.bank.category, self.bank.object_id)
+
+    def route(self, clustering: Clustering):
+        return latent_router(clustering, obs_key="vision_feature")
+
+    def distill_env(self, env_factory: Callable[[], EnvBase], actor: nn.Module) -> Callable[[], EnvBase]:
+        from torchrl_dexgrasp.transforms import EpisodeFeature
+
+        snapshot = self._snapshot(actor)
+
+        def make() -> EnvBase:
+            env = env_factory()
+            env.append_transform(EpisodeFeature(copy.deepcopy(snapshot)))
+            return env
+
+        return make
+
+
 def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor: nn.Module, critic: nn.Module,
               spec: PolicySpec, bank: TaskBank, evaluate: EntryEvaluator,
               splits: Callable[[nn.Module], dict] | None = None, config: IGSLConfig | None = None,
               loss: PPOLossConfig | None = None, optim: PPOOptimConfig | None = None,
               distill: DistillConfig | None = None, dapg: DAPGConfig | None = None, gail: GAILConfig | None = None,
               checkpoint: CheckpointConfig | None = None, device: str = "cpu", resume: bool = False,
-              progress: bool = True) -> dict:  # fmt: skip
+              progress: bool = True, stage: StateStage | VisionStage | None = None) -> dict:  # fmt: skip
     """Run the loop from the generalist ``actor``/``critic`` (e.g. the curriculum's SG_1).
 
     Args:
@@ -104,6 +172,9 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
         config, loss, optim, distill, dapg, gail, checkpoint: the settings of the loop and of its
             runs (``distill`` for the DAgger and BC distillers, ``loss``/``optim`` for the
             specialists' PPO and DAPG's and GAIL's, ``dapg``/``gail`` for those two).
+        stage: :class:`StateStage` (the default: the state policies) or :class:`VisionStage`
+            (the vision policies: clusters on the backbone's feature, frozen backbone, DAgger
+            only; use ``criterion="generalist"``, the paper's for this stage).
 
     Returns:
         The record written to ``igsl.json`` (clusters, the first generalist's rates, and per
@@ -111,21 +182,27 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
         seconds), with ``"final"``: the last generalist's ``{"actor", "critic"}`` (not written).
     """
     cfg = config or IGSLConfig()
+    stage = stage or StateStage(bank)
+    if isinstance(stage, VisionStage) and (cfg.distiller != "dagger" or cfg.mode != "sequential"):
+        raise ValueError("the vision stage distils with igsl.distiller=dagger and igsl.mode=sequential")
     out_dir = Path(out_dir)
-    clustering = Clustering("geo", n=cfg.clusters, seed=cfg.seed)
-    labels = clustering.fit(bank.z, bank.category, bank.object_id)
-    route = latent_router(clustering)
-    members = [np.flatnonzero(labels == k) for k in range(cfg.clusters)]
-    probe = [m[np.random.default_rng(cfg.seed + k).permutation(len(m))[: cfg.eval_entries]]
-             for k, m in enumerate(members)]  # fmt: skip
     saved = _read_record(out_dir) if resume else None
     actor, critic = clone_actor_critic(actor, critic)
+
+    def clusters_of(policy: nn.Module):
+        clustering, labels = stage.cluster(policy, cfg.clusters, cfg.seed)
+        members = [np.flatnonzero(labels == k) for k in range(cfg.clusters)]
+        probe = [m[np.random.default_rng(cfg.seed + k).permutation(len(m))[: cfg.eval_entries]]
+                 for k, m in enumerate(members)]  # fmt: skip
+        return clustering, labels, members, probe
+
+    clustering, labels, members, probe = clusters_of(actor)
+    record = {"clusters": cfg.clusters, "cluster_sizes": [len(m) for m in members], "config": dataclasses.asdict(cfg),
+              "stage": type(stage).__name__, "centres": clustering.centres.tolist(), "iterations": []}  # fmt: skip
 
     def rates(policy: nn.Module) -> list[float]:
         return [float(evaluate(policy, p)["success_held"]) for p in probe]
 
-    record = {"clusters": cfg.clusters, "cluster_sizes": [len(m) for m in members], "config": dataclasses.asdict(cfg),
-              "centres": clustering.centres.tolist(), "iterations": []}  # fmt: skip
     if saved is not None and "initial" in saved:
         record["initial"] = saved["initial"]
     else:
@@ -134,17 +211,22 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
     for i in range(cfg.max_iterations):
         start = time.perf_counter()
         it_dir = out_dir / f"iter_{i}"
+        if i > 0 and isinstance(stage, VisionStage):  # the clusters of the current backbone
+            clustering, labels, members, probe = clusters_of(actor)
+        route = stage.route(clustering)
         specialists = train_specialists(env_factory, it_dir / "specialists", actor=actor, critic=critic, spec=spec,
                                         bank=bank, labels=labels, mode=cfg.mode,
                                         collector=CollectorConfig(cfg.specialist_frames, cfg.rollout_steps),
                                         loss=loss, optim=optim, checkpoint=checkpoint, seed=cfg.seed + 100 * i,
-                                        device=device, resume=resume, progress=progress)  # fmt: skip
+                                        device=device, resume=resume, progress=progress,
+                                        prepare=stage.prepare)  # fmt: skip
         teachers = StackedModules([a.module[0].module.eval() for a in specialists.actors])
         student, student_critic = clone_actor_critic(actor, critic)
-        make, frames = _distiller(cfg, student, student_critic, teachers, route, spec, loss, optim, distill, dapg, gail)
+        make, frames = _distiller(cfg, student, student_critic, teachers, route, spec, loss, optim, distill, dapg, gail,
+                                  stage.teacher_keys)  # fmt: skip
         distill_dir = it_dir / "distill"
-        runner = Runner(env_factory, make, distill_dir, collector=frames, checkpoint=checkpoint,
-                        seed=cfg.seed + 100 * i + 99, device=device, progress=progress,
+        runner = Runner(stage.distill_env(env_factory, actor), make, distill_dir, collector=frames,
+                        checkpoint=checkpoint, seed=cfg.seed + 100 * i + 99, device=device, progress=progress,
                         desc=f"distil {i} ({cfg.distiller})")  # fmt: skip
         result = runner.run(resume=resume and (distill_dir / CHECKPOINT_FILE).exists())
         actor, critic = result.algorithm.actor, result.algorithm.critic
@@ -153,6 +235,8 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
             own = [float(evaluate(a, p)["success_held"]) for a, p in zip(specialists.actors, probe, strict=True)]
             entry = {"iteration": i, "specialists": {"own_cluster_held": own, "mean_held": float(np.mean(own))},
                      "generalist": _generalist_record(actor, rates, splits),
+                     "cluster_sizes": [len(m) for m in members],
+                     **({"centres": clustering.centres.tolist()} if isinstance(stage, VisionStage) else {}),
                      "specialist_frames": cfg.specialist_frames * cfg.clusters, "distill_frames": cfg.distill_frames,
                      "specialist_seconds": specialists.seconds, "seconds": time.perf_counter() - start,
                      "distill_loss_actor": result.metrics.get("train/loss_actor")}  # fmt: skip
@@ -176,14 +260,16 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
 
 
 def _distiller(cfg: IGSLConfig, student, student_critic, teachers, route, spec, loss, optim,
-               distill: DistillConfig | None, dapg: DAPGConfig | None, gail: GAILConfig | None):  # fmt: skip
+               distill: DistillConfig | None, dapg: DAPGConfig | None, gail: GAILConfig | None,
+               teacher_keys="observation"):  # fmt: skip
     """The distillation run's ``make_algorithm`` and its frames (DAPG's and GAIL's demonstrations are
     part of ``distill_frames``)."""
     if cfg.distiller in ("dagger", "bc"):
         d = dataclasses.replace(distill or DistillConfig(), act="student" if cfg.distiller == "dagger" else "teacher")
 
         def make(env, dev):
-            return Distillation(student.to(dev), student_critic.to(dev), teachers, route, d, device=dev, spec=spec)
+            return Distillation(student.to(dev), student_critic.to(dev), teachers, route, d, obs_key=teacher_keys,
+                                device=dev, spec=spec)  # fmt: skip
 
         return make, CollectorConfig(cfg.distill_frames, cfg.distill_rollout_steps)
     d = (dapg or DAPGConfig()) if cfg.distiller == "dapg" else (gail or GAILConfig())
