@@ -63,7 +63,7 @@ def _other_value(path: str, default, kind):
                "data.rotation": "so3", "model.normalize": "fixed", "benchmark.preset": "tiny", "start": "a/run",
                "igsl.mode": "stacked", "igsl.criterion": "generalist", "igsl.distiller": "bc", "gail.hidden": [7, 5],
                "cloud.geoms": "visual", "cloud.sampling": "random", "cloud.pad": "repeat", "model.backbone": "transpn",
-               "model.backbone_kwargs": {"point_widths": [7, 5], "head_widths": [7], "out_dim": 32},
+               "model.backbone_kwargs": {"point_widths": [7, 5], "head_widths": [7], "out_dim": 32}, "loop": True,
                "teachers": "a/run",
                "distill.act": "teacher"}  # fmt: skip
     if path in choices:
@@ -323,10 +323,14 @@ def test_vision_recipe_distils_a_state_teacher_and_reports_both(tmp_path):
     proc = _recipe("vision", f"hydra.run.dir={run}", f"teachers={tmp_path / 'sg1'}", *tasks, "cloud.resolution=8",
                    "cloud.num_points=32", "model.backbone_kwargs={point_widths:[8,16],head_widths:[16],out_dim:8}",
                    "model.hidden=[16]", "model.critic_hidden=[16]", "collector.total_frames=16",
-                   "distill.buffer_steps=4", "distill.epochs=1", "logger.backend=csv", extra_env=cache)  # fmt: skip
+                   "distill.buffer_steps=4", "distill.epochs=1", "logger.backend=csv", "loop=true", "igsl.clusters=2",
+                   "igsl.max_iterations=1", "igsl.specialist_frames=16", "igsl.distill_frames=8",
+                   "igsl.rollout_steps=2", "igsl.eval_entries=2", "igsl.bank_samples=8", extra_env=cache)  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads((run / "result.json").read_text())
     assert result["teachers_are"] == "one generalist" and result["final"]["frames"] == 16
+    assert len(result["loop"]["iterations"]) == 1 and result["loop"]["stage"] == "VisionStage"
+    assert (run / "loop" / "policy.pt").exists() and "final_over_teachers" in result["eval"]
     assert set(result["eval"]["student"]) == set(result["eval"]["teachers"]) >= {"train", "unseen_category"}
     student = load_policy(run / "policy.pt")
     assert set(student.actor.in_keys) == {("pointcloud", "points"), ("pointcloud", "mask"), "robot_state"}

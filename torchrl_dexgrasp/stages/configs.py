@@ -295,9 +295,15 @@ class VisionRecipeConfig(TrainRecipeConfig):
     collector: CollectorConfig = dataclasses.field(default_factory=lambda: CollectorConfig(2_000_000, 1))
     distill: DistillConfig = dataclasses.field(default_factory=DistillConfig)
     checkpoint: CheckpointConfig = dataclasses.field(default_factory=CheckpointConfig)
+    loop: bool = False  # after VG_1, the vision loop (igsl group; the specialists' PPO: loss, optim)
+    igsl: IGSLConfig = dataclasses.field(default_factory=lambda: IGSLConfig(criterion="generalist"))
+    loss: PPOLossConfig = dataclasses.field(default_factory=PPOLossConfig)
+    optim: PPOOptimConfig = dataclasses.field(default_factory=PPOOptimConfig)
 
     def __post_init__(self):
         _check_batch(self)
+        if self.loop and (self.igsl.distiller != "dagger" or self.igsl.mode != "sequential"):
+            raise ValueError("the vision loop distils with igsl.distiller=dagger and igsl.mode=sequential")
 
 
 @dataclasses.dataclass

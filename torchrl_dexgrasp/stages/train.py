@@ -324,6 +324,52 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
               "final": result.metrics, "evals": result.evals, "eval": evaluation, "objects": setup.objects_meta,
               "tasks": task_names(setup.eval_sets), "scene": dataclasses.asdict(setup.scene),
               "config": config}  # fmt: skip
+    if cfg.loop:
+        record["loop"] = _vision_loop(cfg, setup, student, spec, result, meta, out / "loop")
+        last = record["loop"]["iterations"][-1]["generalist"].get("splits") if record["loop"]["iterations"] else None
+        if last and "teachers" in evaluation:
+            evaluation["final_over_teachers"] = {
+                k: (last[k]["success_held"] / v["success_held"] if k in last and v["success_held"] > 0 else None)
+                for k, v in evaluation["teachers"].items()}  # fmt: skip
     (out / "result.json").write_text(json.dumps(record, indent=2))
     print(f"run directory: {out}")
+    return record
+
+
+def _vision_loop(cfg, setup: RecipeSetup, student: RecipeSetup, spec, vg1: RunResult, meta: dict,
+                 loop_dir: Path) -> dict:  # fmt: skip
+    """The vision loop from VG_1 (``out/loop``): a bank of pose-level entries (no latent: the stage
+    clusters on the backbone's feature), their first frames, and ``igsl_loop`` with the vision
+    stage; writes ``out/loop/policy.pt`` (the last generalist) and returns the loop's record."""
+    import numpy as np
+
+    from torchrl_dexgrasp.curriculum import TaskBank, draw_entries
+    from torchrl_dexgrasp.modules.specs import save_policy
+    from torchrl_dexgrasp.stages.evaluate import entry_observations, evaluate_entries
+    from torchrl_dexgrasp.stages.igsl import VisionStage, igsl_loop
+
+    ic, tasks = cfg.igsl, setup.tasks
+    task, pose, yaw = draw_entries(tasks, max(ic.bank_samples, len(tasks)), ic.bank_seed)
+    bank = TaskBank(task, pose, yaw, np.zeros((len(task), 1), np.float32),
+                    np.array([tasks[t].category for t in task], object),
+                    np.array([tasks[t].object_id or tasks[t].name for t in task], object),
+                    {"samples": len(task), "seed": ic.bank_seed})  # fmt: skip
+    first = entry_observations(tasks, bank, np.arange(len(bank)), VisionStage.teacher_keys,
+                               num_envs=cfg.env.num_envs, env_transform=student.transform, seed=cfg.seed + 2,
+                               scene_config=setup.scene, nthread=cfg.env.nthread)  # fmt: skip
+
+    def on_entries(policy, entries) -> dict:
+        return evaluate_entries(policy, tasks, bank, entries, num_envs=cfg.env.num_envs,
+                                env_transform=student.transform, seed=cfg.seed + 1, **student.env_kwargs)  # fmt: skip
+
+    def on_splits(policy) -> dict:
+        return {split: {m: s[m] for m in ("tasks", "success", "success_held", "per_scale")}
+                for split, s in student.evaluate(policy).summary().items()}  # fmt: skip
+
+    record = igsl_loop(student.make_env, loop_dir, actor=vg1.algorithm.actor, critic=vg1.algorithm.critic, spec=spec,
+                       bank=bank, evaluate=on_entries, splits=on_splits if cfg.eval.episodes_per_task > 0 else None,
+                       config=ic, loss=cfg.loss, optim=cfg.optim, distill=cfg.distill, checkpoint=cfg.checkpoint,
+                       device=cfg.device, resume=cfg.resume, stage=VisionStage(bank, first))  # fmt: skip
+    final = record.pop("final")
+    save_policy(loop_dir / "policy.pt", spec, {k: v.cpu() for k, v in final.items()}, meta)
     return record
