@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 import torch
-from torchrl.envs import StepCounter, TransformedEnv
+from torchrl.envs import Compose, StepCounter, TransformedEnv
 
 from torchrl_dexgrasp.envs import DexGraspEnv
 from torchrl_dexgrasp.modules import ScriptedGraspPolicy
@@ -135,3 +135,25 @@ def test_bank_entries_run_at_their_pose_and_yaw_one_episode_each(monkeypatch):
     assert seen[0][1] == [1.0, 0.5] and seen[1][1][0] == 0.0
     with pytest.raises(ValueError, match="no bank entries"):
         evaluate_entries(ScriptedGraspPolicy(), tasks, bank, [], env_transform=StepCounter)
+
+
+def test_a_vision_rollout_video_draws_the_cloud_beside_the_camera(tmp_path):
+    from torchrl_dexgrasp.stages.evaluate import draw_cloud
+    from torchrl_dexgrasp.transforms import ScenePointCloud
+
+    points = np.array([[0.0, 0.0, 0.2], [0.1, 0.0, 0.1], [0.2, 0.0, 0.3]])
+    mask = np.array([[1, 0], [0, 1], [0, 0]], np.float32)  # a hand point, an object point, padding
+    img = draw_cloud(points, mask, (100, 80))
+    blue, red = (img == [70, 110, 240]).all(-1).sum(), (img == [235, 80, 50]).all(-1).sum()
+    assert img.shape == (80, 100, 3) and blue == 4 and red == 4  # 2 x 2 dots; padding not drawn
+    try:
+        mujoco.Renderer(DexGraspEnv(num_envs=1).physics.get_model(0), 8, 8).close()
+    except Exception:
+        pytest.skip("no offscreen OpenGL context")
+    res = evaluate(ScriptedGraspPolicy(), [builtin_task("box", 0.06)], episodes_per_task=1, num_envs=1,
+                   env_transform=lambda: Compose(StepCounter(), ScenePointCloud(resolution=12, num_points=64)),
+                   video=tmp_path / "v.gif", video_envs=1, progress=False)  # fmt: skip
+    from PIL import Image
+
+    with Image.open(res.video) as gif:
+        assert gif.size == (2 * 240, 180)  # the camera, then the cloud

@@ -313,7 +313,7 @@ def _run_chunk(env: EnvBase, base: DexGraspEnv, policy, recorder, frames) -> tup
             td = policy(td)
             td = env.step(td)
             if recorder is not None and t % 2 == 0:  # 30 frames/s of the 60 Hz control
-                frames.append(recorder.frame())
+                frames.append(recorder.frame(td["next"]))
             nxt = td["next"]
             done = nxt["done"].reshape(n).cpu().numpy() & ~finished
             reached[done] = nxt["info", "success"].reshape(n).cpu().numpy()[done]
@@ -325,8 +325,32 @@ def _run_chunk(env: EnvBase, base: DexGraspEnv, policy, recorder, frames) -> tup
     return reached, at_end
 
 
+#: The cloud panel's window in the table frame (metres): x from -0.25 to 0.25, z from -0.05 to 0.45.
+_CLOUD_WINDOW = (-0.25, 0.25, -0.05, 0.45)
+_HAND_RGB, _OBJECT_RGB = np.array([70, 110, 240], np.uint8), np.array([235, 80, 50], np.uint8)
+
+
+def draw_cloud(points: np.ndarray, mask: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """A side view (x right, z up, table frame) of a cloud ``[P, 3]`` with its ``[P, 2]`` hand/object
+    mask: hand points blue, object points red, unmasked (padding) points not drawn; ``[H, W, 3]``."""
+    w, h = size
+    img = np.full((h, w, 3), 255, np.uint8)
+    x0, x1, z0, z1 = _CLOUD_WINDOW
+    u = ((points[:, 0] - x0) / (x1 - x0) * (w - 1)).round().astype(int)
+    v = ((z1 - points[:, 2]) / (z1 - z0) * (h - 1)).round().astype(int)
+    for label, rgb in ((0, _HAND_RGB), (1, _OBJECT_RGB)):
+        sel = (mask[:, label] > 0) & (u >= 0) & (u < w - 1) & (v >= 0) & (v < h - 1)
+        for du in (0, 1):  # 2 x 2 pixel dots
+            for dv in (0, 1):
+                img[v[sel] + dv, u[sel] + du] = rgb
+    img[int((z1 - 0.0) / (z1 - z0) * (h - 1)), :] = 160  # the table top
+    return img
+
+
 class _Recorder:
-    """Renders the overview camera of the first envs into one tiled frame per step."""
+    """Renders the overview camera of the first envs into one tiled frame per step; where the
+    observation holds a scene cloud (``("pointcloud", "points")``), each env's cloud is drawn beside
+    its camera view (:func:`draw_cloud`)."""
 
     def __init__(self, env: DexGraspEnv, num: int, size: tuple[int, int] = (240, 180)):
         import mujoco
@@ -341,9 +365,12 @@ class _Recorder:
                            "mujoco to record videos. Carrying on without a video.", exc)  # fmt: skip
             self.ok = False
 
-    def frame(self) -> np.ndarray | None:
+    def frame(self, obs=None) -> np.ndarray | None:
         if not self.ok:
             return None
+        cloud = None
+        if obs is not None and ("pointcloud", "points") in obs.keys(include_nested=True):
+            cloud = obs["pointcloud", "points"].cpu().numpy(), obs["pointcloud", "mask"].cpu().numpy()
         tiles = []
         for i in range(self.num):
             model, data = self.env.physics.get_model(i), self.env.physics.get_data(i)
@@ -353,6 +380,8 @@ class _Recorder:
             self.renderer._model = model
             self.renderer.update_scene(data, camera="overview")
             tiles.append(self.renderer.render())
+            if cloud is not None:
+                tiles.append(draw_cloud(cloud[0][i], cloud[1][i], self.size))
         return np.concatenate(tiles, axis=1)
 
     def save(self, frames: list, path: Path) -> str | None:

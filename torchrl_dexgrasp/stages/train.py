@@ -310,8 +310,9 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
     evaluation = {}
     if cfg.eval.episodes_per_task > 0:
         rates = ("tasks", "success", "success_held", "per_scale")
-        summary = student.evaluate(result.algorithm.actor).summary()
-        evaluation["student"] = {k: {r: v[r] for r in rates} for k, v in summary.items()}
+        res = student.evaluate(result.algorithm.actor, video=out / "rollout.gif" if cfg.eval.video else None)
+        evaluation["student"] = {k: {r: v[r] for r in rates} for k, v in res.summary().items()}
+        evaluation["video"] = Path(res.video).name if res.video else None  # the camera and the cloud it saw
         teacher = dataclasses.replace(setup, observation=list(teacher_spec.observation))
         summary = teacher.evaluate(TeacherActor(teachers, route, teacher_spec.in_keys[0])).summary()
         evaluation["teachers"] = {k: {r: v[r] for r in rates} for k, v in summary.items()}
@@ -319,7 +320,7 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
             k: (evaluation["student"][k]["success_held"] / v["success_held"] if v["success_held"] > 0 else None)
             for k, v in evaluation["teachers"].items()}  # fmt: skip
         print(json.dumps({k: {s: v[s]["success_held"] for s in v} for k, v in evaluation.items()
-                          if k != "student_over_teachers"}, indent=2))  # fmt: skip
+                          if k in ("student", "teachers")}, indent=2))  # fmt: skip
     record = {"recipe": prog, **meta, "teachers": str(cfg.teachers), "teachers_are": described,
               "final": result.metrics, "evals": result.evals, "eval": evaluation, "objects": setup.objects_meta,
               "tasks": task_names(setup.eval_sets), "scene": dataclasses.asdict(setup.scene),
