@@ -31,6 +31,7 @@ from torchrl_dexgrasp.algorithms.ppo import PPOLossConfig, PPOOptimConfig, check
 from torchrl_dexgrasp.modules.ensemble import MemberByPosition, stacked_actor_critic
 from torchrl_dexgrasp.modules.mlp import RunningNorm
 from torchrl_dexgrasp.modules.specs import PolicySpec, stacked_spec
+from torchrl_dexgrasp.utils.stats import batch_stats
 
 
 class _LearningRate:
@@ -132,8 +133,6 @@ class StackedPPO(Algorithm):
         out = {"train/loss_objective": losses[-1][0], "train/loss_critic": losses[-1][1],
                "train/kl": kl_mean.mean().item(), "train/lr": sum(lr.lr for lr in self.lrs) / self.num,
                "train/std": self._std(), "train/loc_abs": flat["loc"].abs().mean().item()}  # fmt: skip
-        from torchrl_dexgrasp.runners.runner import batch_stats  # the runner imports the algorithms
-
         rows = data["member"][:, 0]
         for k in range(self.num):
             out[f"train/lr_{k}"], out[f"train/kl_{k}"] = self.lrs[k].lr, kl_mean[k].item()

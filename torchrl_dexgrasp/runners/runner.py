@@ -25,6 +25,7 @@ from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, POLICY_FILE, policy_
 from torchrl_dexgrasp.runners import _torchrl
 from torchrl_dexgrasp.runners.envstate import base_env, get_env_state, restore_env_state, transforms_of
 from torchrl_dexgrasp.utils.checkpoint import CheckpointError, atomic_save, remove_stale_temps, safe_load
+from torchrl_dexgrasp.utils.stats import batch_stats
 
 logger = logging.getLogger(__name__)
 
@@ -86,27 +87,6 @@ def with_episode_stats(env: EnvBase) -> TransformedEnv:
     if StepCounter not in present:
         env.append_transform(StepCounter())
     return env
-
-
-def batch_stats(data: TensorDictBase) -> dict[str, float]:
-    """``train/*`` statistics of a collected batch: the mean reward and its components, and the
-    return, length and both success rates of the episodes that ended in it."""
-    nxt = data["next"]
-    done = nxt["done"].squeeze(-1)
-    out = {"train/reward": nxt["reward"].mean().item()}
-    info = nxt.get("info", None)
-    if info is not None:
-        for key in info.keys():
-            if isinstance(key, str) and key.startswith("r_"):
-                out[f"train/{key}"] = info[key].mean().item()
-    if done.any():
-        out["train/episode_return"] = nxt["episode_reward"].squeeze(-1)[done].mean().item()
-        out["train/episode_length"] = nxt["step_count"].squeeze(-1)[done].float().mean().item()
-        if info is not None and "success" in info.keys():
-            out["train/success"] = info["success"].squeeze(-1)[done].float().mean().item()
-            out["train/success_held"] = info["success_held"].squeeze(-1)[done].float().mean().item()
-        out["train/episodes"] = int(done.sum())
-    return out
 
 
 @dataclasses.dataclass
