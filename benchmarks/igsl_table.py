@@ -1,0 +1,123 @@
+"""The iGSL tables (issue 17): loops (``recipes/igsl.py`` runs, or ``recipes/vision.py`` runs with
+``loop=true``) side by side, and optionally PPO runs on the same frames: per iteration the
+specialists' own-cluster success and the generalist's per cluster and per split; one plot of the
+generalists' held success per split against total frames.
+
+    python benchmarks/igsl_table.py igsl=outputs/igsl --ppo ppo=outputs/compare_latent --name igsl_compare
+    python benchmarks/igsl_table.py dagger=outputs/igsl_dagger bc=outputs/igsl_bc dapg=outputs/igsl_dapg \\
+        gail=outputs/igsl_gail --name table_d           # the distillers (Table D)
+    python benchmarks/igsl_table.py k1=... k2=... k4=... k8=... --name table_e   # the clusters (Table E)
+        -> benchmarks/results/<name>.json, docs/figures/<name>.png
+
+A loop's frames count its start policy's (from ``start_meta`` or the start run's ``result.json``
+where found) plus every iteration's specialists and distillation. A loop still running is read as
+far as its ``igsl.json`` got.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import matplotlib
+from _meta import run_metadata
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SPLITS = ("train", "unseen_object", "unseen_category")
+
+
+def _rel(path: Path) -> str:
+    """``path`` relative to the repository where it lies inside it (no absolute paths in results)."""
+    try:
+        return path.resolve().relative_to(ROOT).as_posix()
+    except ValueError:
+        return path.as_posix()
+
+
+def _start_frames(run: Path) -> int:
+    """The frames of the loop's start policy, where its run's result file says (else 0)."""
+    result = run / "result.json"
+    if not result.is_file():
+        return 0
+    start = json.loads(result.read_text()).get("start")
+    start_result = (Path(start) if Path(start).is_absolute() else ROOT / start) / "result.json" if start else None
+    if start_result is not None and start_result.is_file():
+        return int(json.loads(start_result.read_text())["final"]["frames"])
+    return 0
+
+
+def loop(run: Path) -> dict:
+    """One loop: ``{"iterations": [{frames, specialists, generalist, splits, gain}], ...}``."""
+    path = run / "igsl.json" if (run / "igsl.json").is_file() else run / "loop" / "igsl.json"
+    record = json.loads(path.read_text())
+    frames = _start_frames(run)
+    rows = [{"iteration": -1, "frames": frames, "generalist": record["initial"]["mean_held"],
+             "splits": _splits(record["initial"])}]  # fmt: skip
+    for it in record["iterations"]:
+        frames += it["specialist_frames"] + it["distill_frames"]
+        rows.append({"iteration": it["iteration"], "frames": frames, "specialists": it["specialists"]["mean_held"],
+                     "own_cluster": it["specialists"]["own_cluster_held"], "generalist": it["generalist"]["mean_held"],
+                     "generalist_over_specialists": it.get("generalist_over_specialists"), "gain": it["gain"],
+                     "splits": _splits(it["generalist"]), "seconds": it.get("seconds")})  # fmt: skip
+    return {"run": _rel(run), "stage": record.get("stage", "StateStage"), "clusters": record["clusters"],
+            "distiller": record["config"].get("distiller", "dagger"), "rows": rows}  # fmt: skip
+
+
+def _splits(generalist: dict) -> dict:
+    return {s: {"held": v["success_held"], "reached": v["success"], "per_scale": v.get("per_scale")}
+            for s, v in (generalist.get("splits") or {}).items() if s in SPLITS}  # fmt: skip
+
+
+def ppo(run: Path) -> dict:
+    result = json.loads((run / "result.json").read_text())
+    return {"run": _rel(run), "frames": result["final"]["frames"],
+            "splits": {s: {"held": v["success_held"], "reached": v["success"], "per_scale": v.get("per_scale")}
+                       for s, v in (result.get("eval") or {}).items() if s in SPLITS}}  # fmt: skip
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("loops", nargs="+", metavar="LABEL=RUN")
+    parser.add_argument("--ppo", nargs="*", default=[], metavar="LABEL=RUN", help="PPO runs to compare with")
+    parser.add_argument("--name", default="igsl_compare")
+    args = parser.parse_args()
+    loops = {label: loop(Path(path)) for label, _, path in (a.partition("=") for a in args.loops)}
+    ppos = {label: ppo(Path(path)) for label, _, path in (a.partition("=") for a in args.ppo)}
+    print(f"{'arm':>10} {'iter':>5} {'frames':>11} {'SS own':>8} {'G':>8} " + " ".join(f"{s:>16}" for s in SPLITS))
+    for label, lp in loops.items():
+        for r in lp["rows"]:
+            cells = [f"{r['splits'][s]['held']:.3f}/{r['splits'][s]['reached']:.3f}" if s in r["splits"] else "-"
+                     for s in SPLITS]  # fmt: skip
+            ss = f"{r['specialists']:.3f}" if "specialists" in r else "-"
+            print(f"{label:>10} {r['iteration']:>5} {r['frames']:>11,} {ss:>8} {r['generalist']:>8.3f} "
+                  + " ".join(f"{c:>16}" for c in cells))  # fmt: skip
+    for label, p in ppos.items():
+        cells = [f"{p['splits'][s]['held']:.3f}/{p['splits'][s]['reached']:.3f}" if s in p["splits"] else "-"
+                 for s in SPLITS]  # fmt: skip
+        print(f"{label:>10} {'ppo':>5} {p['frames']:>11,} {'-':>8} {'-':>8} " + " ".join(f"{c:>16}" for c in cells))
+    record = {"benchmark": "igsl_table", **run_metadata(0, "compare"), "loops": loops, "ppo": ppos}
+    (ROOT / "benchmarks" / "results" / f"{args.name}.json").write_text(json.dumps(record, indent=2))
+    fig, axes = plt.subplots(1, len(SPLITS), figsize=(13, 3.6), sharey=True)
+    for ax, split in zip(axes, SPLITS):
+        for label, lp in loops.items():
+            pts = [(r["frames"], r["splits"][split]["held"]) for r in lp["rows"] if split in r["splits"]]
+            if pts:
+                ax.plot(*zip(*pts), marker="o", label=label)
+        for label, p in ppos.items():
+            if split in p["splits"]:
+                ax.scatter([p["frames"]], [p["splits"][split]["held"]], marker="x", s=60, label=f"{label} (PPO)")
+        ax.set_title(f"{split}: generalist held")
+        ax.set_xlabel("frames")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("success (held)")
+    axes[-1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(ROOT / "docs" / "figures" / f"{args.name}.png", dpi=120)
+
+
+if __name__ == "__main__":
+    main()
