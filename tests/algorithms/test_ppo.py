@@ -78,3 +78,32 @@ def test_analytic_and_approx_kl_drive_the_lr_differently():
 def test_config_rejects_bad_values(cls, field, value, match):
     with pytest.raises(ValueError, match=match):
         cls(**{field: value})
+
+
+def test_the_minibatches_gather_only_what_the_loss_reads_with_the_same_result():
+    import copy
+
+    torch.manual_seed(0)
+    n, t, d = 8, 4, 12
+    actor, critic = make_actor_critic(d, 3, hidden=(16,))
+    done = torch.zeros(n, t, 1, dtype=torch.bool)
+    done[:, -1] = True
+    data = TensorDict({"observation": torch.randn(n, t, d), "extra": torch.randn(n, t, 100),
+                       "next": {"observation": torch.randn(n, t, d), "reward": torch.randn(n, t, 1), "done": done,
+                                "terminated": torch.zeros_like(done), "truncated": done.clone()}},
+                      [n, t]).refine_names(None, "time")  # fmt: skip
+    with torch.no_grad():
+        actor(data)
+    for kl in ("analytic", "approx"):
+        lean, full = (PPO(*copy.deepcopy((actor, critic)), optim=PPOOptimConfig(kl=kl)) for _ in range(2))
+        full.train_keys = None  # every key of the batch
+        assert "extra" not in lean.train_keys and ("next", "observation") not in lean.train_keys
+        for _ in range(2):
+            torch.manual_seed(1)
+            a = lean.update(data.clone())
+            torch.manual_seed(1)
+            b = full.update(data.clone())
+        assert a == b
+        for x, y in zip([*lean.actor.state_dict().values(), *lean.critic.state_dict().values()],
+                        [*full.actor.state_dict().values(), *full.critic.state_dict().values()]):  # fmt: skip
+            assert torch.equal(x, y)

@@ -50,6 +50,7 @@ class PPOOptimConfig:
     kl: str = "analytic"  # what drives the adaptive lr: the "analytic" Gaussian KL (the reference) or "approx"
     max_grad_norm: float = 1.0
     precision: str = "fp32"  # "bf16": autocast the update's forward passes (pays only where bf16 matmul is fast)
+    adam: str = "default"  # torch's Adam implementation: "default" (single-tensor on CPU), "foreach" or "fused"
 
     def __post_init__(self):
         for name in ("lr", "desired_kl", "max_grad_norm"):
@@ -59,6 +60,8 @@ class PPOOptimConfig:
             raise ValueError(f"optim.kl must be 'analytic' or 'approx', got {self.kl!r}")
         if self.precision not in ("fp32", "bf16"):
             raise ValueError(f"optim.precision must be 'fp32' or 'bf16', got {self.precision!r}")
+        if self.adam not in ("default", "foreach", "fused"):
+            raise ValueError(f"optim.adam must be 'default', 'foreach' or 'fused', got {self.adam!r}")
 
 
 def update_autocast(precision: str, device_type: str = "cpu") -> torch.autocast:
@@ -67,6 +70,13 @@ def update_autocast(precision: str, device_type: str = "cpu") -> torch.autocast:
     if precision not in ("fp32", "bf16"):
         raise ValueError(f"precision must be 'fp32' or 'bf16', got {precision!r}")
     return torch.autocast(device_type, dtype=torch.bfloat16, enabled=precision == "bf16")
+
+
+def make_adam(params, lr: float, impl: str = "default") -> torch.optim.Adam:
+    """torch's Adam with implementation ``impl``: ``"default"`` (torch's choice: the single-tensor
+    loop on CPU), ``"foreach"`` or ``"fused"``; the last two are faster and round differently."""
+    kwargs = {"default": {}, "foreach": {"foreach": True}, "fused": {"fused": True}}[impl]
+    return torch.optim.Adam(params, lr=lr, **kwargs)
 
 
 def check_minibatches(frames: int, minibatches: int) -> None:
@@ -136,11 +146,15 @@ class PPO(Algorithm):
         self.loss_fn = ClipPPOLoss(actor, critic, clip_epsilon=lc.clip_epsilon, entropy_coeff=lc.entropy_coeff,
                                    entropy_bonus=lc.entropy_coeff > 0, critic_coeff=lc.value_coeff,
                                    loss_critic_type="l2", normalize_advantage=False)  # fmt: skip
-        self.optim = torch.optim.Adam(self.loss_fn.parameters(), lr=oc.lr)
+        self.optim = make_adam(self.loss_fn.parameters(), oc.lr, oc.adam)
         self.schedule = KLAdaptiveLR(self.optim, target_kl=oc.desired_kl)
         self.gae = GAE(gamma=lc.gamma, lmbda=lc.gae_lambda, value_network=critic, average_gae=True)
         self.norm = find_norm(actor)
         self.autocast = update_autocast(oc.precision, self.device.type)
+        # what the minibatches need (the loss and the KL): gathering only these keys skips the
+        # next-step observations and the rest of the batch, with the same values
+        self.train_keys = list(dict.fromkeys([*actor.module[0].in_keys, *critic.in_keys, "action", "action_log_prob",
+                                              "advantage", "value_target", "loc", "scale"]))  # fmt: skip
 
     def update(self, data: TensorDictBase) -> dict[str, float]:
         lc, oc = self.cfg_loss, self.cfg_optim
@@ -151,13 +165,15 @@ class PPO(Algorithm):
         adv = flat["advantage"]
         flat["advantage"] = (adv - adv.mean()) / adv.std().clamp_min(1e-8)  # over the whole batch, as the reference
         minibatch = len(flat) // lc.minibatches
+        train = flat.select(*self.train_keys) if self.train_keys is not None else flat
         kls, lrs = [], []
         for _ in range(lc.epochs):
             # CPU draws, the same on any device
             for idx in torch.randperm(len(flat), generator=self.generator).to(self.device).split(minibatch):
-                loss = minibatch_step(self.loss_fn, self.optim, flat[idx], oc.max_grad_norm, self.autocast,
+                batch = train[idx]
+                loss = minibatch_step(self.loss_fn, self.optim, batch, oc.max_grad_norm, self.autocast,
                                       self.auxiliary_loss)  # fmt: skip
-                kl = self.gaussian_kl(flat[idx]) if oc.kl == "analytic" else loss["kl_approx"].detach()
+                kl = self.gaussian_kl(batch) if oc.kl == "analytic" else loss["kl_approx"].detach()
                 lrs.append(self.optim.param_groups[0]["lr"])
                 self.schedule.step(kl)
                 kls.append(float(kl))
