@@ -75,6 +75,10 @@ def main(raw: DictConfig) -> None:
         else:
             path = resolve_policy(cfg.policy)
             loaded = load_policy(path)
+            if loaded.spec.builder == "stacked_actor_critic":
+                raise ValueError(f"{cfg.policy}: {loaded.spec.kwargs['num']} stacked specialists, each acting for its "
+                                 f"own cluster's env group: evaluate one policy (igsl.json has each specialist's "
+                                 f"success on its cluster)")  # fmt: skip
             policy, transform, preset = loaded.actor, loaded.make_transform, str(cfg.policy)
             trained = policy_scene(loaded)  # from the record just read
         scene = configs.scene_from(cfg.scene, trained)

@@ -361,6 +361,15 @@ def test_sac_recipe_trains_and_evaluate_reproduces_its_numbers(tmp_path):
     assert again["summary"]["train"]["success"] == result["eval"]["train"]["success"]
 
 
+def test_evaluate_recipe_refuses_stacked_specialists_in_one_line(tmp_path):
+    from torchrl_dexgrasp.modules.specs import mlp_policy_spec, save_policy, stacked_spec
+
+    spec = stacked_spec(mlp_policy_spec(218, 24, hidden=(8,)), 2)
+    save_policy(tmp_path / "policy.pt", spec, spec.build())
+    proc = _recipe("evaluate", f"hydra.run.dir={tmp_path / 'e'}", f"policy={tmp_path / 'policy.pt'}")
+    assert proc.returncode != 0 and "2 stacked specialists" in proc.stderr.strip().splitlines()[-1]
+
+
 def test_evaluate_recipe_without_a_policy_says_so(tmp_path):
     proc = _recipe("evaluate", f"hydra.run.dir={tmp_path}", f"policy={tmp_path / 'missing'}", "video=false")
     assert proc.returncode != 0 and "evaluate: no policy at" in proc.stderr and "Traceback" not in proc.stderr
