@@ -223,6 +223,25 @@ def evaluate(
                       [float(t.scale) for t in tasks])  # fmt: skip
 
 
+def _entry_chunks(tasks: Sequence[Task], bank, entries: Sequence[int], what: str, num_envs: int,
+                  env_transform: Callable[[], Transform] | None, **env_kwargs):  # fmt: skip
+    """An env pinned to task-bank entries, chunk by chunk: yields ``(env, base, k)`` with env ``j``
+    on the chunk's entry ``j`` (the first ``k`` count; a short last chunk repeats entries)."""
+    entries = np.asarray(entries, np.int64)
+    if not len(entries):
+        raise ValueError(f"no bank entries to {what}")
+    n = min(num_envs, len(entries))
+    base = DexGraspEnv(list(tasks), num_envs=n, **env_kwargs)
+    env: EnvBase = TransformedEnv(base, (env_transform or state_observation)())
+    try:
+        for i in range(0, len(entries), n):
+            chunk = entries[i : i + n]
+            base.task_sampler = bank.sampler(np.resize(chunk, n), mode="fixed")  # env j runs entry j
+            yield env, base, len(chunk)
+    finally:
+        base.close()
+
+
 def evaluate_entries(policy: Callable, tasks: Sequence[Task], bank, entries: Sequence[int], *, num_envs: int = 256,
                      env_transform: Callable[[], Transform] | None = None, reward: str = "paper", seed: int = 0,
                      scene_config: SceneConfig | None = None, nthread: int = 0) -> dict:  # fmt: skip
@@ -233,22 +252,14 @@ def evaluate_entries(policy: Callable, tasks: Sequence[Task], bank, entries: Seq
     Returns:
         ``{"entries": M, "success": rate, "success_held": rate}``.
     """
-    entries = np.asarray(entries, np.int64)
-    if not len(entries):
-        raise ValueError("no bank entries to evaluate")
-    n = min(num_envs, len(entries))
-    base = DexGraspEnv(list(tasks), num_envs=n, reward=reward, seed=seed, scene_config=scene_config, nthread=nthread,
-                       device=_policy_device(policy))  # fmt: skip
-    env: EnvBase = TransformedEnv(base, (env_transform or state_observation)())
     reached, held = [], []
-    for i in range(0, len(entries), n):
-        chunk = entries[i : i + n]
-        base.task_sampler = bank.sampler(np.resize(chunk, n), mode="fixed")  # env j runs entry j
+    for env, base, k in _entry_chunks(tasks, bank, entries, "evaluate", num_envs, env_transform, reward=reward,
+                                      seed=seed, scene_config=scene_config, nthread=nthread,
+                                      device=_policy_device(policy)):  # fmt: skip
         r, h = _run_chunk(env, base, policy, None, [])
-        reached.append(r[: len(chunk)])
-        held.append(h[: len(chunk)])
-    base.close()
-    return {"entries": len(entries), "success": float(np.concatenate(reached).mean()),
+        reached.append(r[:k])
+        held.append(h[:k])
+    return {"entries": len(np.concatenate(reached)), "success": float(np.concatenate(reached).mean()),
             "success_held": float(np.concatenate(held).mean())}  # fmt: skip
 
 
@@ -261,18 +272,9 @@ def entry_observations(tasks: Sequence[Task], bank, entries: Sequence[int], keys
     f = B(P_0) the vision stage clusters on)."""
     from tensordict import TensorDict
 
-    entries = np.asarray(entries, np.int64)
-    if not len(entries):
-        raise ValueError("no bank entries to observe")
-    n = min(num_envs, len(entries))
-    base = DexGraspEnv(list(tasks), num_envs=n, seed=seed, scene_config=scene_config, nthread=nthread)
-    env: EnvBase = TransformedEnv(base, (env_transform or state_observation)())
-    parts = []
-    for i in range(0, len(entries), n):
-        chunk = entries[i : i + n]
-        base.task_sampler = bank.sampler(np.resize(chunk, n), mode="fixed")
-        parts.append(env.reset().select(*keys)[: len(chunk)])
-    base.close()
+    parts = [env.reset().select(*keys)[:k]
+             for env, _, k in _entry_chunks(tasks, bank, entries, "observe", num_envs, env_transform, seed=seed,
+                                            scene_config=scene_config, nthread=nthread)]  # fmt: skip
     return TensorDict.cat(parts) if len(parts) > 1 else parts[0]
 
 
