@@ -65,7 +65,7 @@ def _other_value(path: str, default, kind):
                "cloud.geoms": "visual", "cloud.sampling": "random", "cloud.pad": "repeat", "model.backbone": "transpn",
                "model.backbone_kwargs": {"point_widths": [7, 5], "head_widths": [7], "out_dim": 32}, "loop": True,
                "teachers": "a/run",
-               "distill.act": "teacher"}  # fmt: skip
+               "distill.act": "teacher", "collector.backend": "ray"}  # fmt: skip
     if path in choices:
         return choices[path]
     if path.split(".")[-1] in ("substeps", "max_parts"):
@@ -108,7 +108,9 @@ def _context(path: str, folder, recipe: str) -> list[str]:
     if recipe == "igsl" and path != "start":  # it needs a generalist to start from
         return ["start=a/run", *_context(path, folder, "curriculum")]  # its preset: the curriculum's objects
     if recipe == "vision":  # its preset trains on the compare benchmark too
-        return _context(path, folder, "curriculum")
+        return [] if path.startswith("collector.") else _context(path, folder, "curriculum")
+    if recipe == "curriculum" and path == "collector.workers":  # workers are refused with a curriculum
+        return ["curriculum.kind=none"]
     group, _, leaf = path.partition(".")
     if group not in ("env", "tasks", "benchmark"):
         return []
@@ -184,6 +186,13 @@ def test_a_bad_override_fails_in_one_line_naming_the_field(tmp_path, arg, messag
     (configs.PPORecipeConfig, "ppo", ["collector.total_frames=1000"],
      "ppo: collector.total_frames=1000 is less than one batch (env.num_envs=256 x collector.rollout_steps=8 = 2048 "
      "frames)"),
+    (configs.PPORecipeConfig, "ppo", ["env.num_envs=64", "collector.total_frames=1000", "collector.workers=2"],
+     "ppo: collector.total_frames=1000 is less than one batch (collector.workers=2 x env.num_envs=64 x "
+     "collector.rollout_steps=8 = 1024 frames)"),
+    (configs.PPORecipeConfig, "ppo", ["collector.backend=mpi"],
+     "ppo: collector.backend must be one of process, ray, got 'mpi'"),
+    (configs.CurriculumRecipeConfig, "curriculum", ["collector.workers=2"],
+     "curriculum: collector.workers=2: a curriculum changes what the env samples"),
     (configs.SACRecipeConfig, "sac", ["env.num_envs=8", "collector.total_frames=4"],
      "sac: collector.total_frames=4 is less than one batch"),
     (configs.PPORecipeConfig, "ppo", ["eval.episodes_per_task=-1"],
@@ -207,7 +216,7 @@ def test_a_bad_override_fails_in_one_line_naming_the_field(tmp_path, arg, messag
 def test_a_bad_setting_is_refused_before_any_work_in_one_line(schema, prog, args, message):
     """What a recipe does before any work: check the keys, then build the config (its checks)."""
     check_overrides(schema, args, prog)
-    recipe = {"ppo": "ppo", "sac": "sac", "evaluate": "evaluate", "ae": "autoencoder"}[prog]
+    recipe = {"ppo": "ppo", "sac": "sac", "evaluate": "evaluate", "ae": "autoencoder", "curriculum": "curriculum"}[prog]
     configs.register()
     with initialize_config_dir(str(ROOT / "recipes" / "config" / recipe), version_base=None):
         with pytest.raises(SystemExit) as err:

@@ -23,6 +23,7 @@ from tqdm import tqdm
 from torchrl_dexgrasp.algorithms.base import Algorithm
 from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, POLICY_FILE, policy_record
 from torchrl_dexgrasp.runners import _torchrl
+from torchrl_dexgrasp.runners.collectors import BACKENDS, flatten_workers, make_workers_collector
 from torchrl_dexgrasp.runners.envstate import base_env, get_env_state, restore_env_state, transforms_of
 from torchrl_dexgrasp.utils.checkpoint import CheckpointError, atomic_save, remove_stale_temps, safe_load
 from torchrl_dexgrasp.utils.stats import batch_stats
@@ -36,11 +37,18 @@ class CollectorConfig:
 
     total_frames: int = 10_000_000
     rollout_steps: int = 8  # steps per env per batch (per update)
+    workers: int = 1  # collection workers, each with its own env of env.num_envs envs (runners/collectors.py)
+    backend: str = "process"  # where workers run: process (torchrl MultiSync/MultiAsyncCollector) | ray
+    sync: bool = True  # every worker's rollout in every batch; false: one worker's batch at a time (process only)
 
     def __post_init__(self):
-        for name in ("total_frames", "rollout_steps"):
+        for name in ("total_frames", "rollout_steps", "workers"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
                 raise ValueError(f"collector.{name} must be an integer >= 1, got {getattr(self, name)}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"collector.backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+        if self.backend == "ray" and not self.sync:
+            raise ValueError("collector.backend=ray supports sync=true only")
 
 
 @dataclasses.dataclass
@@ -231,11 +239,13 @@ class Runner:
         if ckpt is not None and ckpt.get("scene") is not None and scene is not None and ckpt["scene"] != scene:
             logger.warning("resuming in a scene whose constants differ from the checkpoint's: now %s",
                            {k: v for k, v in scene.items() if ckpt["scene"].get(k) != v})  # fmt: skip
-        frames_per_batch = env.batch_size.numel() * self.collector_cfg.rollout_steps
-        total = self.collector_cfg.total_frames
-        if total < frames_per_batch:
-            raise ValueError(f"collector.total_frames={total} is less than one batch ({env.batch_size.numel()} envs x "
-                             f"{self.collector_cfg.rollout_steps} rollout_steps = {frames_per_batch} frames)")
+        frames_per_batch = env.batch_size.numel() * self.collector_cfg.rollout_steps  # per worker
+        total, workers = self.collector_cfg.total_frames, self.collector_cfg.workers
+        if total < frames_per_batch * workers:
+            per = f"{workers} workers x " if workers > 1 else ""
+            raise ValueError(f"collector.total_frames={total} is less than one batch ({per}{env.batch_size.numel()} "
+                             f"envs x {self.collector_cfg.rollout_steps} rollout_steps = {frames_per_batch * workers} "
+                             f"frames)")  # fmt: skip
         frames, updates, metrics, evals = 0, 0, {}, []
         collect_time = update_time = 0.0
         if ckpt is not None:
@@ -252,7 +262,9 @@ class Runner:
                 hook.bind(env, frames)
         remaining = total - frames
         collector = None
-        if remaining > 0:
+        if remaining > 0 and workers > 1:
+            collector = self._workers_collector(env, algo, frames, remaining, ckpt)
+        elif remaining > 0:
             # a learner on another device than the env: the collector runs the policy and stores there
             extra = {} if env.device == device else {"policy_device": device, "storing_device": device,
                                                      "env_device": env.device}  # fmt: skip
@@ -276,8 +288,12 @@ class Runner:
         for data in collector if collector is not None else ():
             collect_time += time.perf_counter() - t_collect
             t_update = time.perf_counter()
+            if workers > 1:
+                data = flatten_workers(data, env.batch_dims)
             stats = batch_stats(data)  # before the update, which writes advantages into data
             algo_metrics = algo.update(data)
+            if workers > 1:  # the workers act with the new weights (and normaliser statistics) next
+                collector.update_policy_weights_()
             update_time += time.perf_counter() - t_update
             frames += data.numel()
             updates += 1
@@ -309,9 +325,30 @@ class Runner:
         (self.out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
         return RunResult(algo, metrics, evals)
 
+    def _workers_collector(self, env: EnvBase, algo: Algorithm, frames: int, remaining: int, ckpt: dict | None):
+        """The multi-worker collector of ``collector.workers > 1`` (:mod:`~torchrl_dexgrasp.runners.collectors`)."""
+        cfg = self.collector_cfg
+        binding = [type(h).__name__ for h in self.hooks if hasattr(h, "bind")]
+        if binding:
+            raise ValueError(f"collector.workers={cfg.workers}: the hooks {', '.join(binding)} change what the env "
+                             f"samples, and the workers hold their own envs; use collector.workers=1")  # fmt: skip
+        if self.device.type != "cpu":
+            raise ValueError(f"collector.workers={cfg.workers} needs a CPU learner (device={self.device} is not wired "
+                             f"to CPU workers yet); use collector.workers=1 with a GPU learner")  # fmt: skip
+        if ckpt is not None:
+            logger.warning("collector.workers=%d: the workers restart from fresh resets (their env state is not in "
+                           "the checkpoint); statistically equivalent, not bit for bit", cfg.workers)  # fmt: skip
+            torch.set_rng_state(ckpt["torch_rng"])
+        env_frames = env.batch_size.numel() * cfg.rollout_steps
+        return make_workers_collector(self.env_factory, with_episode_stats, algo.policy, workers=cfg.workers,
+                                      backend=cfg.backend, sync=cfg.sync, env_frames=env_frames,
+                                      total_frames=remaining, seed=self.seed + frames,
+                                      init_random_frames=max(0, getattr(algo, "init_random_frames", 0) - frames))
+
     def _save(self, algo: Algorithm, env: EnvBase, collector: Collector, frames: int, updates: int, metrics: dict,
               evals: list, collect_s: float, update_s: float, scene: dict | None) -> None:  # fmt: skip
         meta = {"frames": frames, "updates": updates, "config": self.config, "scene": scene}
+        workers_env = self.collector_cfg.workers > 1  # the env state lives in the workers
         if algo.spec is not None:
             record = policy_record(algo.spec, algo.modules, meta)
         else:
@@ -320,8 +357,8 @@ class Runner:
         atomic_save({"format": "torchrl_dexgrasp.runner/1", "policy": record, "algorithm": algo.state_dict(),
                      "config": self.config, "frames": frames, "updates": updates, "metrics": metrics, "evals": evals,
                      "collect_s": collect_s, "update_s": update_s, "torch_rng": torch.get_rng_state(),
-                     "cuda_rng": cuda, "env_state": get_env_state(env),
-                     "carrier": _torchrl.pending_observation(collector),
+                     "cuda_rng": cuda, "env_state": None if workers_env else get_env_state(env),
+                     "carrier": None if workers_env else _torchrl.pending_observation(collector),
                      "hooks": [h.state_dict() if hasattr(h, "state_dict") else None for h in self.hooks],
                      "scene": scene}, self.out_dir / CHECKPOINT_FILE)  # fmt: skip
         if algo.spec is not None:

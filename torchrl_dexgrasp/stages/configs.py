@@ -182,15 +182,18 @@ class PPORecipeConfig(TrainRecipeConfig):
     checkpoint: CheckpointConfig = dataclasses.field(default_factory=CheckpointConfig)
 
     def __post_init__(self):  # the batch the settings make, checked before any work
-        _check_batch(self)
-        check_minibatches(self.env.num_envs * self.collector.rollout_steps, self.loss.minibatches)
+        check_minibatches(_check_batch(self), self.loss.minibatches)
 
 
-def _check_batch(cfg) -> None:
-    envs, steps = cfg.env.num_envs, cfg.collector.rollout_steps
-    if cfg.collector.total_frames < envs * steps:
-        raise ValueError(f"collector.total_frames={cfg.collector.total_frames} is less than one batch (env.num_envs="
-                         f"{envs} x collector.rollout_steps={steps} = {envs * steps} frames)")
+def _check_batch(cfg) -> int:
+    """The frames of one batch (an update's), after checking that the run has at least one."""
+    envs, steps, c = cfg.env.num_envs, cfg.collector.rollout_steps, cfg.collector
+    workers = c.workers if c.sync else 1  # a sync batch holds every worker's rollout (runners/collectors.py)
+    per = f"collector.workers={workers} x " if workers > 1 else ""
+    if c.total_frames < envs * steps * workers:
+        raise ValueError(f"collector.total_frames={c.total_frames} is less than one batch ({per}env.num_envs="
+                         f"{envs} x collector.rollout_steps={steps} = {envs * steps * workers} frames)")
+    return envs * steps * workers
 
 
 @dataclasses.dataclass
@@ -207,6 +210,9 @@ class CurriculumRecipeConfig(PPORecipeConfig):
         if self.curriculum.frames_before_the_last_stage() >= self.collector.total_frames:
             raise ValueError(f"the curriculum's stages take {self.curriculum.frames_before_the_last_stage()} frames, "
                              f"collector.total_frames={self.collector.total_frames} leaves none for the final stage")
+        if self.curriculum.kind != "none" and self.collector.workers > 1:
+            raise ValueError(f"collector.workers={self.collector.workers}: a curriculum changes what the env samples, "
+                             f"and workers hold their own envs; use collector.workers=1")  # fmt: skip
 
 
 @dataclasses.dataclass
