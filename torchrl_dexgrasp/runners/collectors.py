@@ -95,6 +95,14 @@ def _ray_init_config() -> dict:
     return {**DEFAULT_RAY_INIT_CONFIG, "ignore_reinit_error": True, "log_to_driver": False}
 
 
+def ray_init() -> None:
+    """Connect to Ray as :func:`make_workers_collector` does, unless this process already is."""
+    import ray
+
+    if not ray.is_initialized():
+        ray.init(**_ray_init_config())
+
+
 def flatten_workers(data: TensorDictBase, env_batch_dims: int) -> TensorDictBase:
     """A sync batch ``[W, *env_batch, T]`` as ``[W * prod(env_batch), T]``-shaped as one env's
     batch would be (``env_batch_dims`` is the number of dims of one worker env's batch)."""

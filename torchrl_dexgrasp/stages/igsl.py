@@ -54,7 +54,7 @@ class IGSLConfig:
     """The loop's settings (recipe group ``igsl``; the paper: 20 clusters, stop under a 0.5% gain)."""
 
     clusters: int = 4
-    mode: str = "sequential"  # the specialists: "sequential" or "stacked" (all K in one vmapped update)
+    mode: str = "sequential"  # the specialists: sequential | stacked (one vmapped update) | ray (K Ray tasks)
     specialist_frames: int = 2_000_000  # per specialist and iteration
     distill_frames: int = 2_000_000  # per iteration
     rollout_steps: int = 8  # the specialists' PPO

@@ -7,7 +7,13 @@
 * ``"stacked"``: all K at once in one run (``out_dir/stacked``): the env batch split into K groups,
   group ``k`` on cluster ``k``'s entries, and the K actor-critics updated in one vmapped step
   (:class:`~torchrl_dexgrasp.algorithms.stacked_ppo.StackedPPO`). Each specialist then learns from
-  ``num_envs / K`` envs; give the env K times the envs for the sequential mode's batches.
+  ``num_envs / K`` envs; give the env K times the envs for the sequential mode's batches;
+* ``"ray"``: the sequential mode's K runs as K Ray tasks at once (``ray.init`` finds the cluster, or
+  starts a local one; docs/distributed.md), each with ``cpus_per_specialist`` CPUs; the same runs
+  as the sequential mode's (same seeds, same directories), so on a machine with K x that many cores
+  the stage takes the time of one specialist. Hooks run inside the tasks (their state stays there);
+  a result brings back the trained actor and critic, the metrics and evaluations, not the
+  optimiser (the run's checkpoint has it).
 
 Each specialist starts as a copy of the generalist's actor and critic (observation statistics
 included); ``collector.total_frames`` is each specialist's budget in both modes. A killed stage
@@ -34,7 +40,7 @@ from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, PolicySpec
 from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig, Runner, RunResult
 from torchrl_dexgrasp.stages.ppo import train_ppo
 
-MODES = ("sequential", "stacked")
+MODES = ("sequential", "stacked", "ray")
 
 
 @dataclasses.dataclass
@@ -56,7 +62,7 @@ def train_specialists(env_factory: Callable[[], EnvBase], out_dir: str | Path, *
                       loss: PPOLossConfig | None = None, optim: PPOOptimConfig | None = None,
                       checkpoint: CheckpointConfig | None = None, seed: int = 0, device: str = "cpu",
                       resume: bool = False, prepare: Callable[[nn.Module, nn.Module], object] | None = None,
-                      **runner_kwargs) -> Specialists:  # fmt: skip
+                      cpus_per_specialist: int = 1, **runner_kwargs) -> Specialists:  # fmt: skip
     """Fine-tune one specialist per cluster.
 
     Args:
@@ -72,7 +78,8 @@ def train_specialists(env_factory: Callable[[], EnvBase], out_dir: str | Path, *
         resume: continue a killed stage: a run with a checkpoint resumes (or, finished, is read back).
         prepare: ``prepare(actor, critic)`` on every specialist's copy before it trains (e.g.
             :func:`~torchrl_dexgrasp.modules.vision.freeze_backbone` for the vision specialists;
-            ``mode="sequential"`` only).
+            ``mode="sequential"`` or ``"ray"``).
+        cpus_per_specialist: the CPUs Ray reserves for each specialist's task (``mode="ray"``).
         runner_kwargs: ``progress``, ``log``, ``hooks``, ... of the runner(s).
     """
     if mode not in MODES:
@@ -88,22 +95,18 @@ def train_specialists(env_factory: Callable[[], EnvBase], out_dir: str | Path, *
     collector = collector or CollectorConfig()
     hooks = list(runner_kwargs.pop("hooks", []))
     start = time.perf_counter()
-    if mode == "sequential":
-        results, actors, critics = {}, [], []
-        for k in clusters:
-            run_dir = Path(out_dir) / f"specialist_{k}"
-            hook = Curriculum(bank, [Stage(f"cluster{k}", entries[k], 1 << 62)])
-            a, c = clone_actor_critic(actor, critic)
-            if prepare is not None:
-                prepare(a, c)
-            res = train_ppo(env_factory, run_dir, collector=collector, loss=loss, optim=optim, checkpoint=checkpoint,
-                            seed=seed + k, device=device, actor=a, critic=c, spec=spec, hooks=[hook, *hooks],
-                            resume=resume and (run_dir / CHECKPOINT_FILE).exists(), desc=f"specialist {k}",
-                            **runner_kwargs)  # fmt: skip
-            results[f"specialist_{k}"] = res
-            actors.append(res.algorithm.actor)
-            critics.append(res.algorithm.critic)
-        return Specialists(clusters, actors, critics, results, mode, time.perf_counter() - start)
+    if mode in ("sequential", "ray"):
+        jobs = [dict(env_factory=env_factory, run_dir=Path(out_dir) / f"specialist_{k}", cluster=k,
+                     entries=entries[k], bank=bank, actor=actor, critic=critic, spec=spec, prepare=prepare,
+                     collector=collector, loss=loss, optim=optim, checkpoint=checkpoint, seed=seed + k, device=device,
+                     resume=resume, hooks=hooks, runner_kwargs=runner_kwargs) for k in clusters]  # fmt: skip
+        if mode == "sequential":
+            results = [_one_specialist(**job) for job in jobs]
+        else:
+            results = _ray_specialists(jobs, cpus_per_specialist)
+        actors, critics = [r.algorithm.actor for r in results], [r.algorithm.critic for r in results]
+        return Specialists(clusters, actors, critics, {f"specialist_{k}": r for k, r in zip(clusters, results)}, mode,
+                           time.perf_counter() - start)  # fmt: skip
 
     loss, optim = loss or PPOLossConfig(), optim or PPOOptimConfig()
     if prepare is not None:  # StackedPPO stacks new parameters: what prepare sets would not carry over
@@ -129,3 +132,46 @@ def train_specialists(env_factory: Callable[[], EnvBase], out_dir: str | Path, *
     actors, critics = [a for a, _ in pairs], [c for _, c in pairs]
     res.algorithm.members(actors, critics)
     return Specialists(clusters, actors, critics, {"stacked": res}, mode, time.perf_counter() - start)
+
+
+def _one_specialist(*, env_factory, run_dir: Path, cluster: int, entries, bank, actor, critic, spec, prepare, collector,
+                    loss, optim, checkpoint, seed, device, resume, hooks, runner_kwargs) -> RunResult:  # fmt: skip
+    """One specialist: a copy of the generalist, PPO on its cluster's bank entries (a one-stage curriculum)."""
+    hook = Curriculum(bank, [Stage(f"cluster{cluster}", entries, 1 << 62)])
+    a, c = clone_actor_critic(actor, critic)
+    if prepare is not None:
+        prepare(a, c)
+    return train_ppo(env_factory, run_dir, collector=collector, loss=loss, optim=optim, checkpoint=checkpoint,
+                     seed=seed, device=device, actor=a, critic=c, spec=spec, hooks=[hook, *hooks],
+                     resume=resume and (run_dir / CHECKPOINT_FILE).exists(), desc=f"specialist {cluster}",
+                     **runner_kwargs)  # fmt: skip
+
+
+@dataclasses.dataclass
+class _Trained:
+    """What a Ray task sends back of a specialist: its actor and critic (the algorithm stays there)."""
+
+    actor: nn.Module
+    critic: nn.Module
+
+
+def _remote_specialist(job: dict):
+    res = _one_specialist(**job)
+    return res.algorithm.actor.cpu(), res.algorithm.critic.cpu(), res.metrics, res.evals
+
+
+def _ray_specialists(jobs: list[dict], cpus: int) -> list[RunResult]:
+    from torchrl_dexgrasp.runners.collectors import ray_available, ray_init
+
+    why = ray_available()
+    if why is not None:
+        raise RuntimeError(f"specialists mode='ray': {why}")
+    import ray
+
+    ray_init()
+    task = ray.remote(num_cpus=cpus)(_remote_specialist)
+    refs = [task.remote({**job, "runner_kwargs": {**job["runner_kwargs"], "progress": False}}) for job in jobs]
+    out = []
+    for actor, critic, metrics, evals in ray.get(refs):
+        out.append(RunResult(_Trained(actor, critic), metrics, evals))
+    return out
