@@ -202,8 +202,12 @@ class DexGraspEnv(EnvBase):
         task_sampler: how each reset picks a task; uniform over all tasks by default.
         nan_action: ``"raise"`` (default) rejects NaN/Inf actions with a ``ValueError``;
             ``"zero"`` replaces them by 0 and counts them in ``num_bad_actions``.
-        device: torch device of the outputs (the physics runs on CPU).
+        device: torch device of the outputs (the physics runs on CPU, or where ``warp_device`` says).
         seed: seed of the per-env generators (random if None).
+        physics: ``"mujoco"`` (default: ``mujoco.batch`` on MuJoCo's C thread pool) or ``"warp"``
+            (MuJoCo Warp, :class:`~torchrl_dexgrasp.sim.warp_physics.WarpPhysics`; optional,
+            ``pip install "torchrl-dexgrasp[warp]"``).
+        warp_device: the Warp device of ``physics="warp"`` (``"cuda"``; ``"cpu"`` for checks).
 
     Examples:
         >>> env = DexGraspEnv(num_envs=4, seed=0)
@@ -228,6 +232,8 @@ class DexGraspEnv(EnvBase):
         nan_action: str = "raise",
         device: torch.device | str = "cpu",
         seed: int | None = None,
+        physics: str = "mujoco",
+        warp_device: str = "cuda",
     ):
         for name, value in (("num_envs", num_envs), ("episode_length", episode_length), ("nthread", nthread)):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
@@ -238,6 +244,8 @@ class DexGraspEnv(EnvBase):
         num_envs, episode_length, nthread = int(num_envs), int(episode_length), int(nthread)
         if nan_action not in ("raise", "zero"):
             raise ValueError(f"nan_action must be 'raise' or 'zero', got {nan_action!r}")
+        if physics not in ("mujoco", "warp"):
+            raise ValueError(f"physics must be 'mujoco' or 'warp', got {physics!r}")
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.tasks = list(tasks) if tasks is not None else default_tasks()
         if not self.tasks:
@@ -248,7 +256,12 @@ class DexGraspEnv(EnvBase):
         self.nan_action = nan_action
         self.reward_fn = make_reward(reward)
         self.scene = scene_for_tasks(self.tasks, scene_config)
-        self.physics = BatchedPhysics(self.scene, num_envs, nthread)
+        if physics == "warp":
+            from torchrl_dexgrasp.sim.warp_physics import WarpPhysics
+
+            self.physics = WarpPhysics(self.scene, num_envs, device=warp_device)
+        else:
+            self.physics = BatchedPhysics(self.scene, num_envs, nthread)
         self.task_sampler: TaskSampler = task_sampler or UniformTaskSampler(np.arange(len(self.tasks)))
         self.substeps = self.scene.config.substeps
 

@@ -132,6 +132,9 @@ class ScenePointCloud(Transform):
         """Every ray of every env: hit points ``[N, R, 3]`` (0 where nothing was hit) and labels
         ``[N, R]`` (0 none, 1 hand, 2 object)."""
         physics = _base_env(self).physics
+        if not hasattr(physics, "batch"):
+            raise TypeError(f"{type(self).__name__} casts its rays with mujoco.batch: build the env with "
+                            f"physics='mujoco' (the Warp backend has no ray casting here)")  # fmt: skip
         if self._rays is None or self._rays[0].shape[0] != physics.nsim:
             self._setup()
             origins, dirs, groups, label = self._rays
