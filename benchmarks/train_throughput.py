@@ -36,7 +36,7 @@ from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.envs import TransformedEnv
 
-from torchrl_dexgrasp.algorithms.ppo import PPO, minibatch_step, update_autocast
+from torchrl_dexgrasp.algorithms.ppo import PPO, PPOOptimConfig, minibatch_step, update_autocast
 from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
 from torchrl_dexgrasp.modules.mlp import make_actor_critic
 from torchrl_dexgrasp.objects.builtin import builtin_task
@@ -78,14 +78,31 @@ def bench_collect(env, actor, batches: int) -> float:
     return fps
 
 
-def bench_train(num_envs: int, hidden, updates: int, device: str = "cpu") -> dict:
+class BatchClock:
+    """A runner hook: the wall time at the end of each batch."""
+
+    def __init__(self):
+        self.times = []
+
+    def __call__(self, data, metrics):
+        self.times.append(time.perf_counter())
+
+
+def bench_train(num_envs: int, hidden, updates: int, device: str = "cpu", optim: PPOOptimConfig | None = None,
+                warmup: int = 0) -> dict:  # fmt: skip
+    """``train_ppo`` for ``warmup + updates`` updates; ``fps`` over the timed ones (after ``warmup``
+    batches: a compiled loss compiles in the first), ``collect_s``/``update_s`` over all."""
+    clock = BatchClock()
     with tempfile.TemporaryDirectory() as tmp:
-        res = train_ppo(lambda: make_env(num_envs), tmp, collector=CollectorConfig(num_envs * 8 * updates),
+        start = time.perf_counter()
+        res = train_ppo(lambda: make_env(num_envs), tmp, collector=CollectorConfig(num_envs * 8 * (updates + warmup)),
                         model=MLPConfig(hidden=hidden), checkpoint=CheckpointConfig(10**9), device=device,
-                        progress=False)  # fmt: skip
+                        optim=optim, hooks=[clock], progress=False)  # fmt: skip
     m = res.metrics
-    return {"fps": m["time/fps"], "collect_s": m["time/collect_s"], "update_s": m["time/update_s"],
-            "wall_s": m["time/wall_s"], "frames": m["frames"]}  # fmt: skip
+    times = [start, *clock.times]
+    fps = num_envs * 8 * updates / (times[-1] - times[warmup]) if warmup else m["time/fps"]
+    return {"fps": fps, "collect_s": m["time/collect_s"], "update_s": m["time/update_s"],
+            "wall_s": m["time/wall_s"], "frames": m["frames"], "timed_updates": updates}  # fmt: skip
 
 
 def bench_learner(hidden, minibatch: int, precision: str, steps: int, device: str = "cpu") -> float:
@@ -132,6 +149,8 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--device", default="cpu", help="the learner's device (cpu | cuda); physics stays on CPU")
     parser.add_argument("--sizes", nargs="+", choices=sorted(SIZES), default=sorted(SIZES))
+    parser.add_argument("--variants", nargs="*", choices=["compile", "fused", "compile+fused"], default=[],
+                        help="also train with these optim settings (timed after 2 warm-up updates)")
     parser.add_argument("--out", type=Path, default=None,
                         help="result file (default: results/train_throughput.json, _cuda.json for --device cuda)")
     args = parser.parse_args()
@@ -159,6 +178,12 @@ def main() -> None:
                    "collect_fps": bench_collect(env, actor, 2 if args.quick else 5)}  # fmt: skip
             env.close()
             row["train"] = bench_train(num_envs, hidden, updates, args.device)
+            for variant in args.variants:  # the same training with optim settings of issue 15
+                opts = {"compile": {"compile": True}, "fused": {"adam": "fused"},
+                        "compile+fused": {"compile": True, "adam": "fused"}}[variant]  # fmt: skip
+                row[f"train_{variant}"] = bench_train(num_envs, hidden, updates, args.device, PPOOptimConfig(**opts),
+                                                      warmup=2)  # fmt: skip
+                row[f"ratio_train_{variant}_env"] = row[f"train_{variant}"]["fps"] / row["env_fps"]
             row["ratio_train_env"] = row["train"]["fps"] / row["env_fps"]
             t_c, t_u = row["train"]["collect_s"], row["train"]["update_s"]
             row["update_over_collect"] = t_u / t_c
@@ -180,6 +205,8 @@ def main() -> None:
             print(name, f"round {r}", json.dumps(row))
         med = {k: statistics.median(r[k] for r in rows) for k in rows[0] if not isinstance(rows[0][k], dict)}
         med["train_fps"] = statistics.median(r["train"]["fps"] for r in rows)
+        for variant in args.variants:
+            med[f"train_{variant}_fps"] = statistics.median(r[f"train_{variant}"]["fps"] for r in rows)
         out["sizes"][name] = {"num_envs": num_envs, "hidden": list(hidden), "minibatch": num_envs * 8 // 4,
                               "median": med, "rounds": rows}  # fmt: skip
     out["meta"] = run_metadata(0, "+".join(args.sizes) if not args.quick else "quick")

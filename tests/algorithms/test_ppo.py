@@ -107,3 +107,33 @@ def test_the_minibatches_gather_only_what_the_loss_reads_with_the_same_result():
         for x, y in zip([*lean.actor.state_dict().values(), *lean.critic.state_dict().values()],
                         [*full.actor.state_dict().values(), *full.critic.state_dict().values()]):  # fmt: skip
             assert torch.equal(x, y)
+
+
+def test_a_compiled_loss_updates_as_the_eager_one():
+    """optim.compile=true: torch.compile'd loss forward and backward, the same update to float rounding."""
+    import copy
+
+    torch.manual_seed(0)
+    n, t, d = 8, 4, 12
+    actor, critic = make_actor_critic(d, 3, hidden=(16,))
+    done = torch.zeros(n, t, 1, dtype=torch.bool)
+    done[:, -1] = True
+    data = TensorDict({"observation": torch.randn(n, t, d),
+                       "next": {"observation": torch.randn(n, t, d), "reward": torch.randn(n, t, 1), "done": done,
+                                "terminated": torch.zeros_like(done), "truncated": done.clone()}},
+                      [n, t]).refine_names(None, "time")  # fmt: skip
+    with torch.no_grad():
+        actor(data)
+    eager, compiled = (PPO(*copy.deepcopy((actor, critic)), PPOLossConfig(epochs=2, minibatches=2),
+                           optim=PPOOptimConfig(compile=c)) for c in (False, True))  # fmt: skip
+    assert compiled.step_loss is not compiled.loss_fn and eager.step_loss is eager.loss_fn
+    for _ in range(2):
+        torch.manual_seed(1)
+        a = eager.update(data.clone())
+        torch.manual_seed(1)
+        b = compiled.update(data.clone())
+        assert a.keys() == b.keys() and all(a[k] == pytest.approx(b[k], rel=1e-4, abs=1e-6) for k in a)
+    for x, y in zip([*eager.actor.state_dict().values(), *eager.critic.state_dict().values()],
+                    [*compiled.actor.state_dict().values(), *compiled.critic.state_dict().values()]):  # fmt: skip
+        assert torch.allclose(x, y, atol=1e-5)
+    assert any(not torch.equal(x, y) for x, y in zip(actor.state_dict().values(), eager.actor.state_dict().values()))

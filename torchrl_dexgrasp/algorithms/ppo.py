@@ -51,6 +51,7 @@ class PPOOptimConfig:
     max_grad_norm: float = 1.0
     precision: str = "fp32"  # "bf16": autocast the update's forward passes (pays only where bf16 matmul is fast)
     adam: str = "default"  # torch's Adam implementation: "default" (single-tensor on CPU), "foreach" or "fused"
+    compile: bool = False  # torch.compile the loss (forward and backward); the first update compiles (about a minute)
 
     def __post_init__(self):
         for name in ("lr", "desired_kl", "max_grad_norm"):
@@ -147,6 +148,9 @@ class PPO(Algorithm):
                                    entropy_bonus=lc.entropy_coeff > 0, critic_coeff=lc.value_coeff,
                                    loss_critic_type="l2", normalize_advantage=False)  # fmt: skip
         self.optim = make_adam(self.loss_fn.parameters(), oc.lr, oc.adam)
+        # the loss each minibatch calls: the module, or with optim.compile its torch.compile'd
+        # forward (AOTAutograd compiles the backward too); same parameters, same optimiser
+        self.step_loss = torch.compile(self.loss_fn) if oc.compile else self.loss_fn
         self.schedule = KLAdaptiveLR(self.optim, target_kl=oc.desired_kl)
         self.gae = GAE(gamma=lc.gamma, lmbda=lc.gae_lambda, value_network=critic, average_gae=True)
         self.norm = find_norm(actor)
@@ -171,7 +175,7 @@ class PPO(Algorithm):
             # CPU draws, the same on any device
             for idx in torch.randperm(len(flat), generator=self.generator).to(self.device).split(minibatch):
                 batch = train[idx]
-                loss = minibatch_step(self.loss_fn, self.optim, batch, oc.max_grad_norm, self.autocast,
+                loss = minibatch_step(self.step_loss, self.optim, batch, oc.max_grad_norm, self.autocast,
                                       self.auxiliary_loss)  # fmt: skip
                 kl = self.gaussian_kl(batch) if oc.kl == "analytic" else loss["kl_approx"].detach()
                 lrs.append(self.optim.param_groups[0]["lr"])
