@@ -149,6 +149,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--device", default="cpu", help="the learner's device (cpu | cuda); physics stays on CPU")
     parser.add_argument("--sizes", nargs="+", choices=sorted(SIZES), default=sorted(SIZES))
+    parser.add_argument("--updates", type=int, default=None, help="timed updates per training run (6 / 2 by size)")
     parser.add_argument("--variants", nargs="*", choices=["compile", "fused", "compile+fused"], default=[],
                         help="also train with these optim settings (timed after 2 warm-up updates)")
     parser.add_argument("--out", type=Path, default=None,
@@ -166,7 +167,7 @@ def main() -> None:
         for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)) for t in sorted({1, cores})}}
     print("matmul GFLOP/s", out["matmul_gflops"], "flags", out["cpu_flags"])
     for name, (num_envs, hidden) in sizes.items():
-        updates = 2 if args.quick else (6 if name == "cpu" else 2)
+        updates = 2 if args.quick else args.updates or (6 if name == "cpu" else 2)
         if device.type != "cpu" and not args.quick:
             updates = 12  # a GPU update takes milliseconds: amortise CUDA's start-up (context, cuBLAS)
         rows = []
