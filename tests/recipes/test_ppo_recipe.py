@@ -144,6 +144,10 @@ def test_every_config_field_is_reachable_from_the_command_line(recipe, schema, p
             else:
                 text = json.dumps(value) if not isinstance(value, str) else value
             overrides = [f"{path}={text}", *_context(path, tmp_path, recipe)]
+            if recipe == "vision" and path == "collector.workers":  # reachable, and refused in one line
+                with pytest.raises(SystemExit, match="vision distillation collects in one process"):
+                    configs.to_object(compose(config_name=recipe, overrides=overrides), prog, overrides=overrides)
+                continue
             cfg = configs.to_object(compose(config_name=recipe, overrides=overrides), prog, overrides=overrides)
             got = cfg
             for part in path.split("."):

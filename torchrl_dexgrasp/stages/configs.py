@@ -308,6 +308,9 @@ class VisionRecipeConfig(TrainRecipeConfig):
 
     def __post_init__(self):
         _check_batch(self)
+        if self.collector.workers > 1:
+            raise ValueError(f"collector.workers={self.collector.workers}: the vision distillation collects in one "
+                             f"process for now (its teachers and point clouds are not wired to workers)")  # fmt: skip
         if self.loop and (self.igsl.distiller != "dagger" or self.igsl.mode != "sequential"):
             raise ValueError("the vision loop distils with igsl.distiller=dagger and igsl.mode=sequential")
 
