@@ -275,6 +275,14 @@ class DexGraspEnv(EnvBase):
         specs = [*ROBOT_KEYS.values(), *OBJECT_KEYS.values(), (3, 1.0)]
         self._obs_dims = [d for d, _ in specs]
         self._obs_scale = np.concatenate([np.full(d, scale) for d, scale in specs])
+        # the sensor columns the observation reads, gathered in one take, in the observation's
+        # order: fingertip pos, quat, linvel, angvel (13 per tip), force, torque (6 per tip), object vel
+        kin, wr, ov = sc.sensor_tip_kinematics, sc.sensor_tip_wrench, sc.sensor_object_vel
+        blocks = [[kin + 13 * j + c for j in range(5) for c in range(lo, hi)] for lo, hi in ((0, 3), (3, 7), (7, 10),
+                                                                                              (10, 13))]  # fmt: skip
+        blocks += [[wr + 6 * j + c for j in range(5) for c in range(lo, hi)] for lo, hi in ((0, 3), (3, 6))]
+        blocks += [[ov + c for c in range(6)]]
+        self._sensor_cols = np.concatenate(blocks)
 
         self.task_of = np.zeros(num_envs, np.int64)
         self.step_count = np.zeros(num_envs, np.int64)
@@ -465,11 +473,8 @@ class DexGraspEnv(EnvBase):
     def _observe(self, a_z: np.ndarray, truncated: np.ndarray, unstable: np.ndarray,
                  reset: bool = False) -> TensorDictBase:  # fmt: skip
         sc, ph, n = self.scene, self.physics, self.num_envs
-        sd = ph.sensordata
-        tip_kin = sd[:, sc.sensor_tip_kinematics : sc.sensor_tip_kinematics + 65].reshape(n, 5, 13)
-        tip_wrench = sd[:, sc.sensor_tip_wrench : sc.sensor_tip_wrench + 30].reshape(n, 5, 6)
-        obj_vel = sd[:, sc.sensor_object_vel : sc.sensor_object_vel + 6]
-        tips = tip_kin[:, :, 0:3]
+        sensors = ph.sensordata[:, self._sensor_cols]  # one gather; its column blocks are 2-D views
+        tips_flat = sensors[:, 0:15]
         obj_pos = ph.xpos[:, sc.object_body]
         palm = ph.site_xpos[:, sc.palm_site]
         qpos = ph.qpos
@@ -477,12 +482,12 @@ class DexGraspEnv(EnvBase):
             "joint_pos": 2.0 * (qpos[:, sc.finger_qpos] - self._jlo) / self._jspan - 1.0,
             "joint_vel": ph.qvel[:, sc.finger_dof],
             "joint_force": ph.qfrc_actuator[:, sc.finger_dof],
-            "fingertip_pos": tips,
-            "fingertip_quat": tip_kin[:, :, 3:7],
-            "fingertip_linvel": tip_kin[:, :, 7:10],
-            "fingertip_angvel": tip_kin[:, :, 10:13],
-            "fingertip_force": tip_wrench[:, :, 0:3],
-            "fingertip_torque": tip_wrench[:, :, 3:6],
+            "fingertip_pos": tips_flat,
+            "fingertip_quat": sensors[:, 15:35],
+            "fingertip_linvel": sensors[:, 35:50],
+            "fingertip_angvel": sensors[:, 50:65],
+            "fingertip_force": sensors[:, 65:80],
+            "fingertip_torque": sensors[:, 80:95],
             "root_pos": palm,
             "root_rot": ph.xmat[:, sc.hand_root_body],
             "prev_action": self.prev_action,
@@ -490,16 +495,17 @@ class DexGraspEnv(EnvBase):
         obj = {
             "pos": obj_pos,
             "rot": ph.xmat[:, sc.object_body],
-            "linvel": obj_vel[:, 0:3],
-            "angvel": obj_vel[:, 3:6],
+            "linvel": sensors[:, 95:98],
+            "angvel": sensors[:, 98:101],
         }
+        tips = tips_flat.reshape(n, 5, 3)
         # one pass over one [N, D] buffer: scale, sanitise, clip, cast; the keys are views of it
-        pieces = [robot[k].reshape(n, -1) for k in ROBOT_KEYS] + [obj[k].reshape(n, -1) for k in OBJECT_KEYS]
+        pieces = [robot[k] for k in ROBOT_KEYS] + [obj[k] for k in OBJECT_KEYS]  # each [N, d]
         pieces.append(sc.target - obj_pos)
         flat = np.concatenate(pieces, axis=1) * self._obs_scale
         clip = self.obs_clip
-        np.nan_to_num(flat, copy=False, nan=0.0, posinf=clip, neginf=-clip)
-        np.clip(flat, -clip, clip, out=flat)
+        np.clip(flat, -clip, clip, out=flat)  # +-inf to +-clip, as nan_to_num then clip; NaN stays
+        np.copyto(flat, 0.0, where=np.isnan(flat))
         views = torch.from_numpy(flat.astype(np.float32)).to(self.device).split(self._obs_dims, dim=1)
         out = {"robot": {}, "object": {}}
         for name, view in zip(STATE_KEYS, views):
@@ -517,15 +523,17 @@ class DexGraspEnv(EnvBase):
             # a diverged simulation's state is the model default: it earns nothing
             reward = np.where(unstable, 0.0, reward)
             self.success |= held
-        info = {f"r_{c}": self._column(np.where(unstable, 0.0, v), torch.float32) for c, v in parts.items()}
-        info["success"] = self._column(self.success, torch.bool)
-        info["success_held"] = self._column(held, torch.bool)
-        info["sim_unstable"] = self._column(unstable, torch.bool)
+        # the [N, 1] columns from two buffers (one float32, one bool): fewer conversions, disjoint views
+        names = [f"r_{c}" for c in parts]
+        floats = np.stack([np.where(unstable, 0.0, v) for v in parts.values()] + [reward], axis=1)
+        floats = torch.from_numpy(floats.astype(np.float32)).to(self.device).split(1, dim=1)
+        flags = torch.from_numpy(np.stack([self.success, held, unstable, truncated], axis=1)).to(self.device)
+        info = dict(zip(names, floats[:-1]))
+        info["success"], info["success_held"], info["sim_unstable"], trunc = flags.split(1, dim=1)
         info["task_id"] = self._column(self.task_of, torch.int64)
         out["info"] = info
-        trunc = self._column(truncated, torch.bool)
         if not reset:
-            out["reward"] = self._column(reward, torch.float32)
+            out["reward"] = floats[-1]
         out["done"] = trunc.clone()
         out["terminated"] = torch.zeros_like(trunc)
         out["truncated"] = trunc
