@@ -137,3 +137,18 @@ def test_a_compiled_loss_updates_as_the_eager_one():
                     [*compiled.actor.state_dict().values(), *compiled.critic.state_dict().values()]):  # fmt: skip
         assert torch.allclose(x, y, atol=1e-5)
     assert any(not torch.equal(x, y) for x, y in zip(actor.state_dict().values(), eager.actor.state_dict().values()))
+
+
+def test_auto_precision_picks_bf16_only_for_wide_networks_on_native_bf16_cpus():
+    from torchrl_dexgrasp.algorithms.ppo import auto_precision
+
+    small, wide = make_actor_critic(12, 3, hidden=(256, 256, 128)), make_actor_critic(12, 3, hidden=(1024, 512))
+    amx, avx2 = ["amx_bf16", "avx512f"], ["avx2", "fma"]
+    assert auto_precision(wide, "cpu", amx) == "bf16"
+    assert auto_precision(wide, "cpu", ["avx512_bf16"]) == "bf16"
+    assert auto_precision(wide, "cpu", avx2) == "fp32"  # emulated bf16: slower
+    assert auto_precision(small, "cpu", amx) == "fp32"  # measured no gain at 256 wide
+    ppo = PPO(*make_actor_critic(12, 3, hidden=(16,)), optim=PPOOptimConfig(precision="auto"))
+    assert ppo.precision == "fp32"
+    with pytest.raises(ValueError, match="optim.precision must be 'fp32', 'bf16' or 'auto'"):
+        PPOOptimConfig(precision="fp16")

@@ -49,7 +49,7 @@ class PPOOptimConfig:
     desired_kl: float = 0.016  # the reference code's; the paper prints 0.16
     kl: str = "analytic"  # what drives the adaptive lr: the "analytic" Gaussian KL (the reference) or "approx"
     max_grad_norm: float = 1.0
-    precision: str = "fp32"  # "bf16": autocast the update's forward passes (pays only where bf16 matmul is fast)
+    precision: str = "fp32"  # "bf16": autocast the update's forward passes; "auto": bf16 where it pays (auto_precision)
     adam: str = "default"  # torch's Adam implementation: "default" (single-tensor on CPU), "foreach" or "fused"
     compile: bool = False  # torch.compile the loss (forward and backward); the first update compiles (about a minute)
 
@@ -59,10 +59,33 @@ class PPOOptimConfig:
                 raise ValueError(f"optim.{name} must be > 0, got {getattr(self, name)}")
         if self.kl not in ("analytic", "approx"):
             raise ValueError(f"optim.kl must be 'analytic' or 'approx', got {self.kl!r}")
-        if self.precision not in ("fp32", "bf16"):
-            raise ValueError(f"optim.precision must be 'fp32' or 'bf16', got {self.precision!r}")
+        if self.precision not in ("fp32", "bf16", "auto"):
+            raise ValueError(f"optim.precision must be 'fp32', 'bf16' or 'auto', got {self.precision!r}")
         if self.adam not in ("default", "foreach", "fused"):
             raise ValueError(f"optim.adam must be 'default', 'foreach' or 'fused', got {self.adam!r}")
+
+
+#: The widest layer from which bf16 pays on a CPU with native bf16 matmul (AMX / AVX512-BF16):
+#: measured 2.39x at the paper's 1024-wide MLPs and 0.95x at the CPU preset's 256 on a Xeon with AMX
+#: (docs/results.md; benchmarks/train_throughput.py's bf16_speedup).
+BF16_MIN_WIDTH = 512
+
+
+def auto_precision(modules, device_type: str = "cpu", cpu_flags: list[str] | None = None) -> str:
+    """``optim.precision=auto``: ``"bf16"`` where the learner has native bf16 matmul (a CUDA device
+    that supports it, or a CPU with ``amx_bf16`` or ``avx512_bf16``) and the networks' widest linear
+    layer has at least :data:`BF16_MIN_WIDTH` outputs; ``"fp32"`` elsewhere (bf16 is emulated, and
+    slower, on CPUs without those instructions)."""
+    widths = [m.out_features for mod in modules for m in mod.modules() if isinstance(m, nn.Linear)]
+    if not widths or max(widths) < BF16_MIN_WIDTH:
+        return "fp32"
+    if device_type == "cuda":
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
+    if cpu_flags is None:
+        from torchrl_dexgrasp.utils.logging import cpu_info
+
+        cpu_flags = cpu_info()[1]
+    return "bf16" if {"amx_bf16", "avx512_bf16"} & set(cpu_flags) else "fp32"
 
 
 def update_autocast(precision: str, device_type: str = "cpu") -> torch.autocast:
@@ -154,7 +177,9 @@ class PPO(Algorithm):
         self.schedule = KLAdaptiveLR(self.optim, target_kl=oc.desired_kl)
         self.gae = GAE(gamma=lc.gamma, lmbda=lc.gae_lambda, value_network=critic, average_gae=True)
         self.norm = find_norm(actor)
-        self.autocast = update_autocast(oc.precision, self.device.type)
+        #: the update's precision, ``optim.precision`` with "auto" resolved (:func:`auto_precision`)
+        self.precision = auto_precision((actor, critic), self.device.type) if oc.precision == "auto" else oc.precision
+        self.autocast = update_autocast(self.precision, self.device.type)
         # what the minibatches need (the loss and the KL): gathering only these keys skips the
         # next-step observations and the rest of the batch, with the same values
         self.train_keys = list(dict.fromkeys([*actor.module[0].in_keys, *critic.in_keys, "action", "action_log_prob",
@@ -186,7 +211,8 @@ class PPO(Algorithm):
         return {"train/loss_objective": loss["loss_objective"].item(), "train/loss_critic": loss["loss_critic"].item(),
                 "train/kl": sum(kls) / len(kls), "train/kl_last": kls[-1], "train/lr": self.optim.param_groups[0]["lr"],
                 "train/lr_mean": sum(lrs) / len(lrs), "train/std": policy_std(self.actor),
-                "train/loc_abs": flat["loc"].abs().mean().item()}  # fmt: skip
+                "train/loc_abs": flat["loc"].abs().mean().item(),
+                "train/bf16": float(self.precision == "bf16")}  # fmt: skip
 
     #: a callable adding a term to every minibatch's loss (None for PPO; DAPG's behaviour cloning)
     auxiliary_loss = None

@@ -27,7 +27,13 @@ from torchrl.objectives import ClipPPOLoss, KLAdaptiveLR
 from torchrl.objectives.value import GAE
 
 from torchrl_dexgrasp.algorithms.base import Algorithm
-from torchrl_dexgrasp.algorithms.ppo import PPOLossConfig, PPOOptimConfig, check_minibatches, update_autocast
+from torchrl_dexgrasp.algorithms.ppo import (
+    PPOLossConfig,
+    PPOOptimConfig,
+    auto_precision,
+    check_minibatches,
+    update_autocast,
+)
 from torchrl_dexgrasp.modules.ensemble import MemberByPosition, stacked_actor_critic
 from torchrl_dexgrasp.modules.mlp import RunningNorm
 from torchrl_dexgrasp.modules.specs import PolicySpec, stacked_spec
@@ -95,7 +101,9 @@ class StackedPPO(Algorithm):
         self.schedules = [KLAdaptiveLR(lr, target_kl=oc.desired_kl) for lr in self.lrs]
         self.gae = GAE(gamma=lc.gamma, lmbda=lc.gae_lambda, value_network=self.critic, average_gae=False,
                        deactivate_vmap=True)  # routing by member is data-dependent: no vmap over (s, s')
-        self.autocast = update_autocast(oc.precision, self.device.type)
+        auto = oc.precision == "auto"
+        self.precision = auto_precision([*actors, *critics], self.device.type) if auto else oc.precision
+        self.autocast = update_autocast(self.precision, self.device.type)
 
     def update(self, data: TensorDictBase) -> dict[str, float]:
         lc, oc = self.cfg_loss, self.cfg_optim
