@@ -164,3 +164,49 @@ def test_the_vision_stage_clusters_on_the_backbone_trains_frozen_specialists_and
     with pytest.raises(ValueError, match="vision stage"):
         igsl_loop(env, tmp_path / "x", actor=m["actor"], critic=m["critic"], spec=spec, bank=bank, evaluate=never,
                   config=IGSLConfig(clusters=2, distiller="bc"), stage=VisionStage(bank, first))  # fmt: skip
+
+
+def test_the_specialists_and_ppo_distillers_start_at_igsl_specialist_lr(tmp_path, monkeypatch):
+    """A trained generalist's PPO ended near the lr floor; fresh Adam at optim.lr (3e-4) wrecked it
+    (the first iGSL run's specialist fell from 0.54 to 0.21 held): the specialists' PPO and DAPG's
+    start at igsl.specialist_lr."""
+    import torchrl_dexgrasp.stages.igsl as igsl
+
+    seen = {}
+    real_specialists, real_distiller = igsl.train_specialists, igsl._distiller
+
+    def specialists(*args, **kw):
+        seen["specialists"] = kw["optim"].lr
+        return real_specialists(*args, **kw)
+
+    def distiller(cfg, student, critic, teachers, route, spec, loss, optim, *rest):
+        seen["distiller"] = optim.lr
+        return real_distiller(cfg, student, critic, teachers, route, spec, loss, optim, *rest)
+
+    monkeypatch.setattr(igsl, "train_specialists", specialists)
+    monkeypatch.setattr(igsl, "_distiller", distiller)
+    env, bank, spec = _setup(tmp_path, monkeypatch)
+    record = _loop(tmp_path, env, bank, spec, "sequential", _Scripted([0.5] * 6), distiller="dapg",
+                   distill_frames=16, max_iterations=1, specialist_lr=1e-5)  # fmt: skip
+    assert seen == {"specialists": 1e-5, "distiller": 1e-5} and record["config"]["specialist_lr"] == 1e-5
+    with pytest.raises(ValueError, match="igsl.specialist_lr must be > 0"):
+        IGSLConfig(specialist_lr=0.0)
+
+
+def test_last_ppo_lr_reads_the_run_checkpoint(tmp_path):
+    from torchrl_dexgrasp.algorithms import PPO
+    from torchrl_dexgrasp.runners import CollectorConfig, Runner
+    from torchrl_dexgrasp.stages.train import last_ppo_lr
+
+    def env():
+        return TransformedEnv(DexGraspEnv(TASKS, num_envs=4, seed=0, nthread=1, episode_length=5),
+                              build_observation(mlp_policy_spec(218, 24).observation))  # fmt: skip
+
+    def make(e, device):
+        s = mlp_policy_spec(218, 24, hidden=(8,))
+        return PPO(**s.build(), device=device, spec=s)
+
+    res = Runner(env, make, tmp_path / "run", collector=CollectorConfig(32, 2), progress=False).run()
+    lr = res.algorithm.optim.param_groups[0]["lr"]
+    assert lr != 3e-4 and last_ppo_lr(tmp_path / "run") == lr == last_ppo_lr(tmp_path / "run" / "policy.pt")
+    assert last_ppo_lr(tmp_path) is None

@@ -58,6 +58,10 @@ class IGSLConfig:
     specialist_frames: int = 2_000_000  # per specialist and iteration
     distill_frames: int = 2_000_000  # per iteration
     rollout_steps: int = 8  # the specialists' PPO
+    # the specialists' first PPO lr (then KL-adaptive). None: recipes/igsl.py takes the start run's
+    # last lr (its checkpoint), else optim.lr. A trained policy's lr sits near the floor (1e-5);
+    # fresh Adam at optim.lr (3e-4) takes sign-like steps 30x larger and wrecks it (docs/distillation.md)
+    specialist_lr: float | None = None
     distill_rollout_steps: int = 1  # env steps per distillation update (the reference: 1)
     max_iterations: int = 5
     min_gain: float = 0.005
@@ -73,6 +77,8 @@ class IGSLConfig:
             raise ValueError("igsl: clusters, max_iterations, specialist_frames and distill_frames must be >= 1")
         if self.mode not in MODES:
             raise ValueError(f"igsl.mode must be one of {MODES}, got {self.mode!r}")
+        if self.specialist_lr is not None and not self.specialist_lr > 0:
+            raise ValueError(f"igsl.specialist_lr must be > 0 (or null), got {self.specialist_lr}")
         if self.distiller not in DISTILLERS:
             raise ValueError(f"igsl.distiller must be one of {DISTILLERS}, got {self.distiller!r}")
         if self.criterion not in CRITERIA:
@@ -197,6 +203,8 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
         return clustering, labels, members, probe
 
     clustering, labels, members, probe = clusters_of(actor)
+    optim = optim or PPOOptimConfig()
+    specialist_optim = optim if cfg.specialist_lr is None else dataclasses.replace(optim, lr=cfg.specialist_lr)
     record = {"clusters": cfg.clusters, "cluster_sizes": [len(m) for m in members], "config": dataclasses.asdict(cfg),
               "stage": type(stage).__name__, "centres": clustering.centres.tolist(), "iterations": []}  # fmt: skip
 
@@ -217,13 +225,15 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
         specialists = train_specialists(env_factory, it_dir / "specialists", actor=actor, critic=critic, spec=spec,
                                         bank=bank, labels=labels, mode=cfg.mode,
                                         collector=CollectorConfig(cfg.specialist_frames, cfg.rollout_steps),
-                                        loss=loss, optim=optim, checkpoint=checkpoint, seed=cfg.seed + 100 * i,
+                                        loss=loss, optim=specialist_optim, checkpoint=checkpoint,
+                                        seed=cfg.seed + 100 * i,
                                         device=device, resume=resume, progress=progress,
                                         prepare=stage.prepare)  # fmt: skip
         teachers = StackedModules([a.module[0].module.eval() for a in specialists.actors])
         student, student_critic = clone_actor_critic(actor, critic)
-        make, frames = _distiller(cfg, student, student_critic, teachers, route, spec, loss, optim, distill, dapg, gail,
-                                  stage.teacher_keys)  # fmt: skip
+        # DAPG and GAIL fine-tune the student with PPO: the specialists' lr for the same reason
+        make, frames = _distiller(cfg, student, student_critic, teachers, route, spec, loss, specialist_optim, distill,
+                                  dapg, gail, stage.teacher_keys)  # fmt: skip
         distill_dir = it_dir / "distill"
         runner = Runner(stage.distill_env(env_factory, actor), make, distill_dir, collector=frames,
                         checkpoint=checkpoint, seed=cfg.seed + 100 * i + 99, device=device, progress=progress,

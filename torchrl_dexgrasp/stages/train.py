@@ -174,6 +174,13 @@ def run_igsl_recipe(cfg, raw: DictConfig, out: Path, prog: str = "igsl") -> dict
                          f"(env.latent and env.latent_size must be the ones it was trained with)")  # fmt: skip
     encoder = load_encoder(cfg.env.latent)
     ic = cfg.igsl
+    if ic.specialist_lr is None:  # the start run's last lr, recorded in the result's igsl config
+        lr = last_ppo_lr(cfg.start)
+        if lr is None:
+            logger.warning("igsl.specialist_lr: %s has no PPO checkpoint beside it; the specialists start at "
+                           "optim.lr=%g (fresh Adam at a trained policy's lr can wreck it)", cfg.start, cfg.optim.lr)
+        ic = dataclasses.replace(ic, specialist_lr=lr if lr is not None else cfg.optim.lr)
+        logger.info("igsl.specialist_lr=%g", ic.specialist_lr)
     bank = build_bank(setup.tasks, encoder, max(ic.bank_samples, len(setup.tasks)), ic.bank_seed,
                       append_scale=cfg.env.latent_size)  # fmt: skip
 
@@ -209,6 +216,33 @@ def run_igsl_recipe(cfg, raw: DictConfig, out: Path, prog: str = "igsl") -> dict
                      indent=2))  # fmt: skip
     print(f"run directory: {out}")
     return result
+
+
+def last_ppo_lr(start: str | Path) -> float | None:
+    """The learning rate a PPO run ended with: from ``checkpoint.pt`` in the run directory ``start``
+    (or beside the ``policy.pt`` it names); None where there is none or it holds no Adam state."""
+    path = Path(start)
+    ckpt = (path if path.is_dir() else path.parent) / "checkpoint.pt"
+    if not ckpt.exists():
+        return None
+    try:
+        from torchrl_dexgrasp.runners.runner import read_checkpoint
+
+        groups = read_checkpoint(ckpt)["algorithm"]["optim"]["param_groups"]
+    except (CheckpointError, KeyError, TypeError, IndexError):
+        return None
+    return float(groups[0]["lr"]) if groups else None
+
+
+def _teachers_specialist_lr(teachers: str | Path) -> float | None:
+    """``igsl.specialist_lr`` as the teachers' iGSL run recorded it (its ``result.json``), or None."""
+    path = Path(teachers)
+    path = path if path.is_dir() else path.parent
+    try:
+        lr = json.loads((path / "result.json").read_text())["igsl"]["config"]["specialist_lr"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return float(lr) if lr else None
 
 
 def _same(a, b) -> bool:
@@ -350,6 +384,12 @@ def _vision_loop(cfg, setup: RecipeSetup, student: RecipeSetup, spec, vg1: RunRe
     from torchrl_dexgrasp.stages.igsl import VisionStage, igsl_loop
 
     ic, tasks = cfg.igsl, setup.tasks
+    if ic.specialist_lr is None:  # the state loop's (its specialists started from a trained policy too)
+        lr = _teachers_specialist_lr(cfg.teachers)
+        if lr is None:
+            logger.warning("igsl.specialist_lr: the teachers' run records none; the vision specialists start at "
+                           "optim.lr=%g (fresh Adam at a trained policy's lr can wreck it)", cfg.optim.lr)
+        ic = dataclasses.replace(ic, specialist_lr=lr if lr is not None else cfg.optim.lr)
     task, pose, yaw = draw_entries(tasks, max(ic.bank_samples, len(tasks)), ic.bank_seed)
     bank = TaskBank(task, pose, yaw, np.zeros((len(task), 1), np.float32),
                     np.array([tasks[t].category for t in task], object),
