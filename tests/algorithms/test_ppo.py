@@ -19,6 +19,23 @@ def _batch(actor, n=4, t=8):
     return td
 
 
+def _random_batch(n=8, t=4, d=12, extra=False):
+    """A small actor-critic and a random [n, t] batch it acted on (episodes end at the last step)."""
+    torch.manual_seed(0)
+    actor, critic = make_actor_critic(d, 3, hidden=(16,))
+    done = torch.zeros(n, t, 1, dtype=torch.bool)
+    done[:, -1] = True
+    data = TensorDict({"observation": torch.randn(n, t, d),
+                       "next": {"observation": torch.randn(n, t, d), "reward": torch.randn(n, t, 1), "done": done,
+                                "terminated": torch.zeros_like(done), "truncated": done.clone()}},
+                      [n, t]).refine_names(None, "time")  # fmt: skip
+    if extra:  # a key the loss never reads
+        data["extra"] = torch.randn(n, t, 100)
+    with torch.no_grad():
+        actor(data)
+    return actor, critic, data
+
+
 def test_loss_keys_and_shapes():
     actor, critic = make_actor_critic(218, 24, hidden=(32, 32))
     td = _batch(actor, 4, 5)
@@ -83,17 +100,7 @@ def test_config_rejects_bad_values(cls, field, value, match):
 def test_the_minibatches_gather_only_what_the_loss_reads_with_the_same_result():
     import copy
 
-    torch.manual_seed(0)
-    n, t, d = 8, 4, 12
-    actor, critic = make_actor_critic(d, 3, hidden=(16,))
-    done = torch.zeros(n, t, 1, dtype=torch.bool)
-    done[:, -1] = True
-    data = TensorDict({"observation": torch.randn(n, t, d), "extra": torch.randn(n, t, 100),
-                       "next": {"observation": torch.randn(n, t, d), "reward": torch.randn(n, t, 1), "done": done,
-                                "terminated": torch.zeros_like(done), "truncated": done.clone()}},
-                      [n, t]).refine_names(None, "time")  # fmt: skip
-    with torch.no_grad():
-        actor(data)
+    actor, critic, data = _random_batch(extra=True)
     for kl in ("analytic", "approx"):
         lean, full = (PPO(*copy.deepcopy((actor, critic)), optim=PPOOptimConfig(kl=kl)) for _ in range(2))
         full.train_keys = None  # every key of the batch
@@ -113,17 +120,7 @@ def test_a_compiled_loss_updates_as_the_eager_one():
     """optim.compile=true: torch.compile'd loss forward and backward, the same update to float rounding."""
     import copy
 
-    torch.manual_seed(0)
-    n, t, d = 8, 4, 12
-    actor, critic = make_actor_critic(d, 3, hidden=(16,))
-    done = torch.zeros(n, t, 1, dtype=torch.bool)
-    done[:, -1] = True
-    data = TensorDict({"observation": torch.randn(n, t, d),
-                       "next": {"observation": torch.randn(n, t, d), "reward": torch.randn(n, t, 1), "done": done,
-                                "terminated": torch.zeros_like(done), "truncated": done.clone()}},
-                      [n, t]).refine_names(None, "time")  # fmt: skip
-    with torch.no_grad():
-        actor(data)
+    actor, critic, data = _random_batch()
     eager, compiled = (PPO(*copy.deepcopy((actor, critic)), PPOLossConfig(epochs=2, minibatches=2),
                            optim=PPOOptimConfig(compile=c)) for c in (False, True))  # fmt: skip
     assert compiled.step_loss is not compiled.loss_fn and eager.step_loss is eager.loss_fn

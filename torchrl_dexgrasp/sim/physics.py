@@ -36,6 +36,18 @@ _OBJECT_FIELDS = ("geom_dataid", "geom_size", "geom_aabb", "geom_pos", "geom_qua
 _AFTER_SETCONST = ("geom_rbound", "dof_length")
 
 
+def object_assignment(ids: Sequence[int], objects: Sequence[int], num_objects: int) -> tuple[np.ndarray, np.ndarray]:
+    """``ids`` and ``objects`` of a ``set_objects`` call as int64 arrays, checked (same length, objects
+    in ``[0, num_objects)``); shared by both physics backends."""
+    ids = np.asarray(ids, np.int64).reshape(-1)
+    objects = np.asarray(objects, np.int64).reshape(-1)
+    if ids.shape != objects.shape:
+        raise ValueError("ids and objects must have the same length")
+    if len(objects) and (objects.min() < 0 or objects.max() >= num_objects):
+        raise ValueError(f"object index out of range [0, {num_objects})")
+    return ids, objects
+
+
 class BatchedPhysics:
     """N persistent simulations of a scene, with per-simulation objects and fault detection.
 
@@ -90,12 +102,7 @@ class BatchedPhysics:
 
     def set_objects(self, ids: Sequence[int], objects: Sequence[int]) -> None:
         """Show ``scene.objects[objects[k]]`` in simulation ``ids[k]`` (no recompilation)."""
-        ids = np.asarray(ids, np.int64).reshape(-1)
-        objects = np.asarray(objects, np.int64).reshape(-1)
-        if ids.shape != objects.shape:
-            raise ValueError("ids and objects must have the same length")
-        if len(objects) and (objects.min() < 0 or objects.max() >= len(self.scene.objects)):
-            raise ValueError(f"object index out of range [0, {len(self.scene.objects)})")
+        ids, objects = object_assignment(ids, objects, len(self.scene.objects))
         sc = self.scene
         geoms, body, dof = sc.object_geoms, sc.object_body, sc.object_dof
         bvh = slice(int(sc.model.body_bvhadr[body]), int(sc.model.body_bvhadr[body] + sc.model.body_bvhnum[body]))

@@ -32,7 +32,7 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
-from torchrl_dexgrasp.sim.physics import _AFTER_SETCONST, _OBJECT_FIELDS, MAX_QVEL
+from torchrl_dexgrasp.sim.physics import _AFTER_SETCONST, _OBJECT_FIELDS, MAX_QVEL, object_assignment
 from torchrl_dexgrasp.sim.scene import GraspScene
 
 #: Object-slot fields Warp holds per world (the rest of _OBJECT_FIELDS are one per model).
@@ -144,12 +144,7 @@ class WarpPhysics:
 
     def set_objects(self, ids: Sequence[int], objects: Sequence[int]) -> None:
         """Show ``scene.objects[objects[k]]`` in world ``ids[k]``, then recompute the derived constants."""
-        ids = np.asarray(ids, np.int64).reshape(-1)
-        objects = np.asarray(objects, np.int64).reshape(-1)
-        if ids.shape != objects.shape:
-            raise ValueError("ids and objects must have the same length")
-        if len(objects) and (objects.min() < 0 or objects.max() >= len(self.scene.objects)):
-            raise ValueError(f"object index out of range [0, {len(self.scene.objects)})")
+        ids, objects = object_assignment(ids, objects, len(self.scene.objects))
         if not len(ids):
             return
         geoms, body, f = self.scene.object_geoms, self.scene.object_body, self._mfields
