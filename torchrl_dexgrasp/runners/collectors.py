@@ -104,8 +104,8 @@ def ray_init() -> None:
 
 
 def flatten_workers(data: TensorDictBase, env_batch_dims: int) -> TensorDictBase:
-    """A sync batch ``[W, *env_batch, T]`` as ``[W * prod(env_batch), T]``-shaped as one env's
-    batch would be (``env_batch_dims`` is the number of dims of one worker env's batch)."""
+    """A sync batch with the workers' dim in front, ``[W, N, ..., T]``, merged into the env batch:
+    ``[W * N, ..., T]`` (``env_batch_dims``: the dims of one worker env's batch); others unchanged."""
     if data.batch_dims == env_batch_dims + 2:  # workers, env batch..., time
         return data.flatten(0, 1)
     return data
