@@ -16,7 +16,7 @@
   optimiser (the run's checkpoint has it).
 
 Each specialist starts as a copy of the generalist's actor and critic (observation statistics
-included); ``collector.total_frames`` is each specialist's budget in both modes. A killed stage
+included); ``collector.total_frames`` is each specialist's budget in every mode. A killed stage
 resumes in the run it stopped in (finished sequential specialists are read back).
 """
 
