@@ -11,7 +11,7 @@
 * ``"ray"``: the sequential mode's K runs as K Ray tasks at once (``ray.init`` finds the cluster, or
   starts a local one; docs/distributed.md), each with ``cpus_per_specialist`` CPUs; the same runs
   as the sequential mode's (same seeds, same directories), so on a machine with K x that many cores
-  the stage takes the time of one specialist. Hooks run inside the tasks (their state stays there);
+  the stage should take the time of one specialist. Hooks run inside the tasks (their state stays there);
   a result brings back the trained actor and critic, the metrics and evaluations, not the
   optimiser (the run's checkpoint has it).
 
