@@ -149,3 +149,34 @@ def test_auto_precision_picks_bf16_only_for_wide_networks_on_native_bf16_cpus():
     assert ppo.precision == "fp32"
     with pytest.raises(ValueError, match="optim.precision must be 'fp32', 'bf16' or 'auto'"):
         PPOOptimConfig(precision="fp16")
+
+
+def test_kl_before_the_step_adapts_the_lr_of_that_step_as_the_reference():
+    """optim.kl_timing=before_step: the KL of each minibatch with the current parameters sets the lr
+    its own step uses; the first minibatch's KL is 0 (parameters as at collection), so its lr stays."""
+    import copy
+
+    actor, critic, data = _random_batch()
+    ref, ours = (PPO(*copy.deepcopy((actor, critic)), PPOLossConfig(epochs=2, minibatches=2),
+                     optim=PPOOptimConfig(kl_timing=t)) for t in ("before_step", "after_step"))  # fmt: skip
+    seen = []
+    real = ref.gaussian_kl
+    ref.gaussian_kl = lambda batch: seen.append(float(real(batch))) or torch.tensor(seen[-1])
+    torch.manual_seed(1)
+    a = ref.update(data.clone())
+    torch.manual_seed(1)
+    b = ours.update(data.clone())
+    assert len(seen) == 4 and seen[0] == pytest.approx(0.0, abs=1e-12) and seen[1] > 0
+    lr, used = 3e-4, []  # the reference's rule on the KLs read before each step, applied to that step
+    for kl in seen:
+        if kl > 2 * 0.016:
+            lr = max(1e-5, lr / 1.5)
+        elif 0 < kl < 0.016 / 2:
+            lr = min(1e-2, lr * 1.5)
+        used.append(lr)
+    assert a["train/lr_mean"] == pytest.approx(sum(used) / 4) and a["train/lr"] == pytest.approx(used[-1])
+    assert b["train/lr_mean"] == pytest.approx(3e-4 * (1 + 1.5 + 1.5**2 + 1.5**3) / 4)  # after: from the 2nd on
+    with pytest.raises(ValueError, match="optim.kl_timing=before_step reads the analytic KL"):
+        PPOOptimConfig(kl="approx", kl_timing="before_step")
+    with pytest.raises(ValueError, match="optim.kl_timing must be"):
+        PPOOptimConfig(kl_timing="never")

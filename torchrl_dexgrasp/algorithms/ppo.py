@@ -48,6 +48,10 @@ class PPOOptimConfig:
     lr: float = 3e-4
     desired_kl: float = 0.016  # the reference code's; the paper prints 0.16
     kl: str = "analytic"  # what drives the adaptive lr: the "analytic" Gaussian KL (the reference) or "approx"
+    # when the analytic KL is read: "after_step" (ours so far: after each minibatch's optimiser step,
+    # the lr applies from the next one) or "before_step" (the reference: this minibatch, current
+    # parameters, and the adapted lr applies to this minibatch's step)
+    kl_timing: str = "after_step"
     max_grad_norm: float = 1.0
     precision: str = "fp32"  # "bf16": autocast the update's forward passes; "auto": bf16 where it pays (auto_precision)
     adam: str = "default"  # torch's Adam implementation: "default" (single-tensor on CPU), "foreach" or "fused"
@@ -59,6 +63,10 @@ class PPOOptimConfig:
                 raise ValueError(f"optim.{name} must be > 0, got {getattr(self, name)}")
         if self.kl not in ("analytic", "approx"):
             raise ValueError(f"optim.kl must be 'analytic' or 'approx', got {self.kl!r}")
+        if self.kl_timing not in ("after_step", "before_step"):
+            raise ValueError(f"optim.kl_timing must be 'after_step' or 'before_step', got {self.kl_timing!r}")
+        if self.kl_timing == "before_step" and self.kl != "analytic":
+            raise ValueError("optim.kl_timing=before_step reads the analytic KL: use optim.kl=analytic")
         if self.precision not in ("fp32", "bf16", "auto"):
             raise ValueError(f"optim.precision must be 'fp32', 'bf16' or 'auto', got {self.precision!r}")
         if self.adam not in ("default", "foreach", "fused"):
@@ -200,11 +208,16 @@ class PPO(Algorithm):
             # CPU draws, the same on any device
             for idx in torch.randperm(len(flat), generator=self.generator).to(self.device).split(minibatch):
                 batch = train[idx]
+                if oc.kl_timing == "before_step":  # the reference: adapt, then step with the new lr
+                    kl = self.gaussian_kl(batch)
+                    self.schedule.step(kl)
+                    lrs.append(self.optim.param_groups[0]["lr"])
                 loss = minibatch_step(self.step_loss, self.optim, batch, oc.max_grad_norm, self.autocast,
                                       self.auxiliary_loss)  # fmt: skip
-                kl = self.gaussian_kl(batch) if oc.kl == "analytic" else loss["kl_approx"].detach()
-                lrs.append(self.optim.param_groups[0]["lr"])
-                self.schedule.step(kl)
+                if oc.kl_timing == "after_step":
+                    kl = self.gaussian_kl(batch) if oc.kl == "analytic" else loss["kl_approx"].detach()
+                    lrs.append(self.optim.param_groups[0]["lr"])
+                    self.schedule.step(kl)
                 kls.append(float(kl))
         if self.norm is not None:  # after the epochs: the loss saw the collecting policy's normalisation
             self.norm.update(flat[norm_key(self.actor)])

@@ -77,6 +77,9 @@ class StackedPPO(Algorithm):
         lc, oc = self.cfg_loss, self.cfg_optim
         if oc.kl != "analytic":
             raise ValueError("the stacked specialists adapt each lr on the analytic Gaussian KL: use optim.kl=analytic")
+        if oc.kl_timing != "after_step":
+            raise ValueError("the stacked specialists read the KL after each step: use optim.kl_timing=after_step "
+                             "(or igsl.mode=sequential)")  # fmt: skip
         if len(actors) != len(critics) or not actors:
             raise ValueError(f"one critic per actor: got {len(actors)} actors and {len(critics)} critics")
         if generators is not None and len(generators) != len(actors):
