@@ -384,8 +384,8 @@ def _vision_loop(cfg, setup: RecipeSetup, student: RecipeSetup, spec, vg1: RunRe
     from torchrl_dexgrasp.stages.igsl import VisionStage, igsl_loop
 
     ic, tasks = cfg.igsl, setup.tasks
-    if ic.specialist_lr is None:  # the state loop's (its specialists started from a trained policy too)
-        lr = _teachers_specialist_lr(cfg.teachers)
+    if ic.specialist_lr is None:  # the state loop's, or the teachers' PPO run's last lr
+        lr = _teachers_specialist_lr(cfg.teachers) or last_ppo_lr(cfg.teachers)
         if lr is None:
             logger.warning("igsl.specialist_lr: the teachers' run records none; the vision specialists start at "
                            "optim.lr=%g (fresh Adam at a trained policy's lr can wreck it)", cfg.optim.lr)
