@@ -344,6 +344,9 @@ def test_vision_recipe_distils_a_state_teacher_and_reports_both(tmp_path):
     result = json.loads((run / "result.json").read_text())
     assert result["teachers_are"] == "one generalist" and result["final"]["frames"] == 16
     assert len(result["loop"]["iterations"]) == 1 and result["loop"]["stage"] == "VisionStage"
+    from torchrl_dexgrasp.stages.train import last_ppo_lr  # the vision specialists start at the teacher's last lr
+
+    assert result["loop"]["config"]["specialist_lr"] == last_ppo_lr(tmp_path / "sg1") is not None
     assert (run / "loop" / "policy.pt").exists() and "final_over_teachers" in result["eval"]
     assert set(result["eval"]["student"]) == set(result["eval"]["teachers"]) >= {"train", "unseen_category"}
     student = load_policy(run / "policy.pt")
