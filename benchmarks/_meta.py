@@ -6,7 +6,17 @@ import time
 
 from torchrl_dexgrasp.utils.logging import run_metadata
 
-__all__ = ["median_seconds", "run_metadata"]
+__all__ = ["BatchClock", "median_seconds", "run_metadata"]
+
+
+class BatchClock:
+    """A runner hook: ``times`` holds ``(wall time, frames)`` at the end of each batch."""
+
+    def __init__(self):
+        self.times = []
+
+    def __call__(self, data, metrics):
+        self.times.append((time.perf_counter(), data.numel()))
 
 
 def median_seconds(fn, repeats: int) -> float:

@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 import torch
-from _meta import run_metadata
+from _meta import BatchClock, run_metadata
 from torchrl.envs import TransformedEnv
 
 from torchrl_dexgrasp.algorithms import PPO
@@ -67,21 +67,11 @@ def make_ppo(env, device):
     return PPO(**spec.build(), device=device, spec=spec)
 
 
-class BatchTimes:
-    """A runner hook: the wall time at the end of each batch."""
-
-    def __init__(self):
-        self.times = []
-
-    def __call__(self, data, metrics):
-        self.times.append((time.perf_counter(), data.numel()))
-
-
 def bench(backend: str, workers: int, envs: int, sync: bool, algorithm, batches: int, warmup: int) -> dict:
     cores = os.cpu_count() or 1
     nthread = max(1, cores // workers)
     frames_per_batch = envs * 8 * (workers if sync else 1)
-    clock = BatchTimes()
+    clock = BatchClock()
     cfg = CollectorConfig(frames_per_batch * (batches + warmup), 8, workers=workers,
                           backend="process" if backend == "inprocess" else backend, sync=sync)  # fmt: skip
     t0 = time.perf_counter()

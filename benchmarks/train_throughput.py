@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 
 import torch
-from _meta import run_metadata
+from _meta import BatchClock, run_metadata
 from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.envs import TransformedEnv
@@ -78,16 +78,6 @@ def bench_collect(env, actor, batches: int) -> float:
     return fps
 
 
-class BatchClock:
-    """A runner hook: the wall time at the end of each batch."""
-
-    def __init__(self):
-        self.times = []
-
-    def __call__(self, data, metrics):
-        self.times.append(time.perf_counter())
-
-
 def bench_train(num_envs: int, hidden, updates: int, device: str = "cpu", optim: PPOOptimConfig | None = None,
                 warmup: int = 0) -> dict:  # fmt: skip
     """``train_ppo`` for ``warmup + updates`` updates; ``fps`` over the timed ones (after ``warmup``
@@ -99,7 +89,7 @@ def bench_train(num_envs: int, hidden, updates: int, device: str = "cpu", optim:
                         model=MLPConfig(hidden=hidden), checkpoint=CheckpointConfig(10**9), device=device,
                         optim=optim, hooks=[clock], progress=False)  # fmt: skip
     m = res.metrics
-    times = [start, *clock.times]
+    times = [start, *(t for t, _ in clock.times)]
     fps = num_envs * 8 * updates / (times[-1] - times[warmup]) if warmup else m["time/fps"]
     return {"fps": fps, "collect_s": m["time/collect_s"], "update_s": m["time/update_s"],
             "wall_s": m["time/wall_s"], "frames": m["frames"], "timed_updates": updates}  # fmt: skip

@@ -2,8 +2,6 @@
 RayCollector (``collector.workers``, ``collector.backend``), weight sync after every update, refusals."""
 
 import logging
-import os
-import sys
 
 import pytest
 import torch
@@ -17,7 +15,6 @@ from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
 from torchrl_dexgrasp.modules.specs import mlp_policy_spec
 from torchrl_dexgrasp.objects.builtin import builtin_task
 from torchrl_dexgrasp.runners import CheckpointConfig, CollectorConfig, Runner
-from torchrl_dexgrasp.runners.collectors import ray_available
 
 NUM_ENVS, STEPS = 4, 2
 
@@ -126,32 +123,8 @@ def test_workers_refuse_what_they_cannot_do(tmp_path):
         Runner(_env, _make_ppo(), tmp_path, collector=CollectorConfig(8, STEPS, workers=2), progress=False).run()
 
 
-def _ray_start_failure() -> str | None:
-    why = ray_available()
-    if why is not None:
-        return why
-    import ray
-
-    try:
-        # the workers unpickle this module's policy and env factory: they need this test's sys.path,
-        # as a cluster needs the user's code (docs/distributed.md: runtime_env)
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True,
-                 runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}})
-    except Exception as err:  # noqa: BLE001 (any reason Ray cannot start here is a reason to skip)
-        return f"a local Ray cluster does not start here: {type(err).__name__}: {err}"
-    return None
-
-
-def test_ray_workers_collect_with_the_weights_of_the_last_update(tmp_path):
-    why = _ray_start_failure()
-    if why is not None:
-        pytest.skip(why)
-    import ray
-
-    try:
-        algo, res = _stamped(tmp_path, 2, True, backend="ray", batches=2)
-    finally:
-        ray.shutdown()
+def test_ray_workers_collect_with_the_weights_of_the_last_update(tmp_path, local_ray):
+    algo, res = _stamped(tmp_path, 2, True, backend="ray", batches=2)
     assert [s for s, _ in algo.seen] == [(2 * NUM_ENVS, STEPS)] * 2
     for k, (_, actions) in enumerate(algo.seen):
         assert actions == pytest.approx([0.011 * k]), k

@@ -1,9 +1,6 @@
 """Specialists: clones of the generalist, each trained on its own cluster's tasks; the generalist is
 untouched; a killed stage resumes to the same specialists."""
 
-import os
-import sys
-
 import numpy as np
 import pytest
 import torch
@@ -15,7 +12,6 @@ from torchrl_dexgrasp.modules.mlp import find_norm
 from torchrl_dexgrasp.modules.specs import mlp_policy_spec
 from torchrl_dexgrasp.objects.builtin import builtin_task
 from torchrl_dexgrasp.runners import CheckpointConfig, CollectorConfig
-from torchrl_dexgrasp.runners.collectors import ray_available
 from torchrl_dexgrasp.stages.specialists import train_specialists
 
 NAMES = ["box", "sphere", "cylinder"]
@@ -118,22 +114,8 @@ def test_stacked_specialists_run_each_cluster_in_its_env_group_and_keep_the_shar
                           progress=False)  # fmt: skip
 
 
-def test_ray_mode_trains_the_sequential_modes_specialists_as_ray_tasks(tmp_path):
-    why = ray_available()
-    if why is None:
-        import ray
-
-        try:  # the tasks unpickle this module's env factory: they need this test's sys.path
-            ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True,
-                     runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}})
-        except Exception as err:  # noqa: BLE001 (any reason Ray cannot start here is a reason to skip)
-            why = f"a local Ray cluster does not start here: {type(err).__name__}: {err}"
-    if why is not None:
-        pytest.skip(why)
-    try:
-        remote, _ = _stage(tmp_path / "ray", 24, mode="ray")
-    finally:
-        ray.shutdown()
+def test_ray_mode_trains_the_sequential_modes_specialists_as_ray_tasks(tmp_path, local_ray):
+    remote, _ = _stage(tmp_path / "ray", 24, mode="ray")
     local, _ = _stage(tmp_path / "seq", 24)
     assert remote.clusters == local.clusters == [0, 1] and (tmp_path / "ray" / "specialist_1" / "policy.pt").exists()
     for k in (0, 1):  # the same runs (seeds, clusters); torch's thread count may change the last bits

@@ -96,6 +96,11 @@ def auto_precision(modules, device_type: str = "cpu", cpu_flags: list[str] | Non
     return "bf16" if {"amx_bf16", "avx512_bf16"} & set(cpu_flags) else "fp32"
 
 
+def update_precision(precision: str, modules, device_type: str = "cpu") -> str:
+    """``optim.precision`` as the update runs it: ``"auto"`` resolved by :func:`auto_precision`."""
+    return auto_precision(modules, device_type) if precision == "auto" else precision
+
+
 def update_autocast(precision: str, device_type: str = "cpu") -> torch.autocast:
     """The autocast context of the update for ``precision`` ("fp32": disabled, "bf16": bfloat16)
     on ``device_type`` ("cpu" or "cuda")."""
@@ -186,7 +191,7 @@ class PPO(Algorithm):
         self.gae = GAE(gamma=lc.gamma, lmbda=lc.gae_lambda, value_network=critic, average_gae=True)
         self.norm = find_norm(actor)
         #: the update's precision, ``optim.precision`` with "auto" resolved (:func:`auto_precision`)
-        self.precision = auto_precision((actor, critic), self.device.type) if oc.precision == "auto" else oc.precision
+        self.precision = update_precision(oc.precision, (actor, critic), self.device.type)
         self.autocast = update_autocast(self.precision, self.device.type)
         # what the minibatches need (the loss and the KL): gathering only these keys skips the
         # next-step observations and the rest of the batch, with the same values
@@ -208,15 +213,15 @@ class PPO(Algorithm):
             # CPU draws, the same on any device
             for idx in torch.randperm(len(flat), generator=self.generator).to(self.device).split(minibatch):
                 batch = train[idx]
-                if oc.kl_timing == "before_step":  # the reference: adapt, then step with the new lr
+                before = oc.kl_timing == "before_step"
+                if before:  # the reference: adapt on this minibatch's KL, then step with the new lr
                     kl = self.gaussian_kl(batch)
                     self.schedule.step(kl)
-                    lrs.append(self.optim.param_groups[0]["lr"])
+                lrs.append(self.optim.param_groups[0]["lr"])  # the lr this minibatch's step uses
                 loss = minibatch_step(self.step_loss, self.optim, batch, oc.max_grad_norm, self.autocast,
                                       self.auxiliary_loss)  # fmt: skip
-                if oc.kl_timing == "after_step":
+                if not before:
                     kl = self.gaussian_kl(batch) if oc.kl == "analytic" else loss["kl_approx"].detach()
-                    lrs.append(self.optim.param_groups[0]["lr"])
                     self.schedule.step(kl)
                 kls.append(float(kl))
         if self.norm is not None:  # after the epochs: the loss saw the collecting policy's normalisation

@@ -30,9 +30,9 @@ from torchrl_dexgrasp.algorithms.base import Algorithm
 from torchrl_dexgrasp.algorithms.ppo import (
     PPOLossConfig,
     PPOOptimConfig,
-    auto_precision,
     check_minibatches,
     update_autocast,
+    update_precision,
 )
 from torchrl_dexgrasp.modules.ensemble import MemberByPosition, stacked_actor_critic
 from torchrl_dexgrasp.modules.mlp import RunningNorm
@@ -104,8 +104,7 @@ class StackedPPO(Algorithm):
         self.schedules = [KLAdaptiveLR(lr, target_kl=oc.desired_kl) for lr in self.lrs]
         self.gae = GAE(gamma=lc.gamma, lmbda=lc.gae_lambda, value_network=self.critic, average_gae=False,
                        deactivate_vmap=True)  # routing by member is data-dependent: no vmap over (s, s')
-        auto = oc.precision == "auto"
-        self.precision = auto_precision([*actors, *critics], self.device.type) if auto else oc.precision
+        self.precision = update_precision(oc.precision, [*actors, *critics], self.device.type)
         self.autocast = update_autocast(self.precision, self.device.type)
 
     def update(self, data: TensorDictBase) -> dict[str, float]:

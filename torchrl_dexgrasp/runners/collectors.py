@@ -34,6 +34,8 @@ from tensordict import TensorDictBase
 from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
 from torchrl.envs import EnvBase
 
+from torchrl_dexgrasp.utils.optional import missing
+
 logger = logging.getLogger(__name__)
 
 BACKENDS = ("process", "ray")
@@ -41,11 +43,7 @@ BACKENDS = ("process", "ray")
 
 def ray_available() -> str | None:
     """None where Ray imports, else why not (one line)."""
-    try:
-        import ray  # noqa: F401
-    except ImportError as err:
-        return f"ray is not installed ({err}); pip install 'torchrl-dexgrasp[distributed]'"
-    return None
+    return missing(["ray"], "ray", "distributed")
 
 
 class _WrappedFactory:

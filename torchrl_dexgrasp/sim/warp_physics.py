@@ -34,6 +34,7 @@ import numpy as np
 
 from torchrl_dexgrasp.sim.physics import _AFTER_SETCONST, _OBJECT_FIELDS, MAX_QVEL, object_assignment
 from torchrl_dexgrasp.sim.scene import GraspScene
+from torchrl_dexgrasp.utils.optional import missing
 
 #: Object-slot fields Warp holds per world (the rest of _OBJECT_FIELDS are one per model).
 _BATCHED_OBJECT = ("geom_dataid", "geom_size", "geom_aabb", "geom_pos", "geom_quat", "geom_rgba", "body_mass",
@@ -47,12 +48,7 @@ _DERIVED = ("xpos", "xmat", "site_xpos", "site_xmat", "sensordata", "qfrc_actuat
 
 def warp_available() -> str | None:
     """None where ``mujoco_warp`` imports, else why not (one line)."""
-    try:
-        import mujoco_warp  # noqa: F401
-        import warp  # noqa: F401
-    except ImportError as err:
-        return f"mujoco-warp is not installed ({err}); pip install 'torchrl-dexgrasp[warp]'"
-    return None
+    return missing(["mujoco_warp", "warp"], "mujoco-warp", "warp")
 
 
 class WarpPhysics:
@@ -123,8 +119,8 @@ class WarpPhysics:
     def _upload(self, names: Sequence[str]) -> None:
         if self._host:
             return
-        for name in names:
-            getattr(self.data, name).assign(self._views[name].reshape(getattr(self.data, name).numpy().shape))
+        for name in names:  # the state fields' views have the device arrays' numpy shapes
+            getattr(self.data, name).assign(self._views[name])
 
     def _download(self, names: Sequence[str]) -> None:
         if self._host:

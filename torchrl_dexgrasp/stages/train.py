@@ -175,12 +175,7 @@ def run_igsl_recipe(cfg, raw: DictConfig, out: Path, prog: str = "igsl") -> dict
     encoder = load_encoder(cfg.env.latent)
     ic = cfg.igsl
     if ic.specialist_lr is None:  # the start run's last lr, recorded in the result's igsl config
-        lr = last_ppo_lr(cfg.start)
-        if lr is None:
-            logger.warning("igsl.specialist_lr: %s has no PPO checkpoint beside it; the specialists start at "
-                           "optim.lr=%g (fresh Adam at a trained policy's lr can wreck it)", cfg.start, cfg.optim.lr)
-        ic = dataclasses.replace(ic, specialist_lr=lr if lr is not None else cfg.optim.lr)
-        logger.info("igsl.specialist_lr=%g", ic.specialist_lr)
+        ic = _with_specialist_lr(ic, last_ppo_lr(cfg.start), cfg.start, cfg.optim.lr)
     bank = build_bank(setup.tasks, encoder, max(ic.bank_samples, len(setup.tasks)), ic.bank_seed,
                       append_scale=cfg.env.latent_size)  # fmt: skip
 
@@ -216,6 +211,17 @@ def run_igsl_recipe(cfg, raw: DictConfig, out: Path, prog: str = "igsl") -> dict
                      indent=2))  # fmt: skip
     print(f"run directory: {out}")
     return result
+
+
+def _with_specialist_lr(ic, lr: float | None, source, default: float):
+    """``ic`` (an IGSLConfig) with ``specialist_lr`` set to ``lr`` read from ``source``, or ``default``
+    (optim.lr) with a warning where ``source`` gives none."""
+    if lr is None:
+        logger.warning("igsl.specialist_lr: %s records no PPO lr; the specialists start at optim.lr=%g (fresh Adam "
+                       "at a trained policy's lr can wreck it)", source, default)  # fmt: skip
+    ic = dataclasses.replace(ic, specialist_lr=lr if lr is not None else default)
+    logger.info("igsl.specialist_lr=%g", ic.specialist_lr)
+    return ic
 
 
 def last_ppo_lr(start: str | Path) -> float | None:
@@ -385,11 +391,8 @@ def _vision_loop(cfg, setup: RecipeSetup, student: RecipeSetup, spec, vg1: RunRe
 
     ic, tasks = cfg.igsl, setup.tasks
     if ic.specialist_lr is None:  # the state loop's, or the teachers' PPO run's last lr
-        lr = _teachers_specialist_lr(cfg.teachers) or last_ppo_lr(cfg.teachers)
-        if lr is None:
-            logger.warning("igsl.specialist_lr: the teachers' run records none; the vision specialists start at "
-                           "optim.lr=%g (fresh Adam at a trained policy's lr can wreck it)", cfg.optim.lr)
-        ic = dataclasses.replace(ic, specialist_lr=lr if lr is not None else cfg.optim.lr)
+        ic = _with_specialist_lr(ic, _teachers_specialist_lr(cfg.teachers) or last_ppo_lr(cfg.teachers),
+                                 cfg.teachers, cfg.optim.lr)  # fmt: skip
     task, pose, yaw = draw_entries(tasks, max(ic.bank_samples, len(tasks)), ic.bank_seed)
     bank = TaskBank(task, pose, yaw, np.zeros((len(task), 1), np.float32),
                     np.array([tasks[t].category for t in task], object),
