@@ -308,12 +308,27 @@ def load_teachers(path: str | Path, prog: str = "vision"):
     return StackedModules([loaded.actor.module[0].module]), one, loaded.spec, "one generalist"
 
 
+def vision_student(cfg, setup: RecipeSetup, teacher_spec) -> tuple[RecipeSetup, object]:
+    """The vision recipe's student: its setup (the teachers' tasks, the cloud and honest robot state
+    as its observation stack) and its policy spec (``cfg.model``, ``cfg.cloud``; a privileged state
+    critic on the teachers' observation)."""
+    from torchrl_dexgrasp.modules.specs import vision_observation_stack, vision_policy_spec
+
+    m = cfg.model
+    cloud = dataclasses.asdict(cfg.cloud)
+    stack = vision_observation_stack(teacher_spec.observation, leak_object_pose=m.leak_object_pose, **cloud)
+    spec = vision_policy_spec(m.backbone, teacher_spec.kwargs["action_dim"], m.hidden, m.init_std,
+                              critic_dim=teacher_spec.kwargs["obs_dim"], critic_hidden=m.critic_hidden,
+                              backbone_kwargs=m.backbone_kwargs, observation=stack,
+                              leak_object_pose=m.leak_object_pose)  # fmt: skip
+    return dataclasses.replace(setup, observation=stack), spec
+
+
 def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> dict:
     """``recipes/vision.py``: distil the state ``teachers`` into a vision student (DAgger + value);
     evaluate the student and the routed teachers on the same splits; write ``result.json``."""
     from torchrl_dexgrasp.algorithms import Distillation
     from torchrl_dexgrasp.algorithms.distillation import TeacherActor
-    from torchrl_dexgrasp.modules.specs import vision_observation_stack, vision_policy_spec
 
     if not cfg.teachers:
         raise SystemExit(f"{prog}: teachers=<state policy or iGSL run directory> is required")
@@ -322,14 +337,7 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
     setup = recipe_setup(cfg, prog)
     teachers, route, teacher_spec, described = load_teachers(cfg.teachers, prog)
     teachers.eval()
-    m = cfg.model
-    cloud = dataclasses.asdict(cfg.cloud)
-    stack = vision_observation_stack(teacher_spec.observation, leak_object_pose=m.leak_object_pose, **cloud)
-    spec = vision_policy_spec(m.backbone, teacher_spec.kwargs["action_dim"], m.hidden, m.init_std,
-                              critic_dim=teacher_spec.kwargs["obs_dim"], critic_hidden=m.critic_hidden,
-                              backbone_kwargs=m.backbone_kwargs, observation=stack,
-                              leak_object_pose=m.leak_object_pose)  # fmt: skip
-    student = dataclasses.replace(setup, observation=stack)
+    student, spec = vision_student(cfg, setup, teacher_spec)
 
     def make(env, dev):
         modules = spec.build()
