@@ -96,9 +96,10 @@ def main() -> None:
     parser.add_argument("--teacher", type=Path, default=TEACHER, help="a state policy or an iGSL run directory")
     parser.add_argument("--ratios", type=float, nargs="+", default=[0.5, 1.0, 2.0])
     parser.add_argument("--rollout-steps", type=int, nargs="+", default=[1],
-                        help="env steps per update (collector.rollout_steps; the preset's is 1)")
-    parser.add_argument("--updates", type=int, default=60, help="updates per training measurement (of 1 step; "
-                        "divided by the rollout steps, so that every measurement collects the same frames)")
+                        help="env steps per update (collector.rollout_steps; the preset's is 1)")  # fmt: skip
+    parser.add_argument("--updates", type=int, default=60,
+                        help="updates per measurement at 1 rollout step (divided by the rollout steps: every "
+                             "measurement collects the same frames)")  # fmt: skip
     parser.add_argument("--env-steps", type=int, default=60)
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: all cores)")

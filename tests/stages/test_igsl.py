@@ -49,13 +49,14 @@ class _Scripted:
         return {"success": 0.0, "success_held": next(self.values)}
 
 
-def _loop(tmp_path, env, bank, spec, mode, evaluate, resume=False, criterion="specialists", **kw):
+def _loop(tmp_path, env, bank, spec, mode, evaluate, resume=False, criterion="specialists", out="loop", **kw):
     torch.manual_seed(1)
     m = spec.build()
-    cfg = IGSLConfig(clusters=2, mode=mode, specialist_frames=16, distill_frames=kw.pop("distill_frames", 8),
+    cfg = IGSLConfig(clusters=2, mode=mode, specialist_frames=kw.pop("specialist_frames", 16),
+                     distill_frames=kw.pop("distill_frames", 8),
                      rollout_steps=2, max_iterations=kw.pop("max_iterations", 4), min_gain=0.005, criterion=criterion,
                      eval_entries=3, **kw)  # fmt: skip
-    return igsl_loop(env, tmp_path / "loop", actor=m["actor"], critic=m["critic"], spec=spec, bank=bank,
+    return igsl_loop(env, tmp_path / out, actor=m["actor"], critic=m["critic"], spec=spec, bank=bank,
                      evaluate=evaluate, splits=lambda policy: {"train": {"success_held": 0.5}}, config=cfg,
                      distill=DistillConfig(buffer_steps=4, epochs=1), dapg=DAPGConfig(demo_frames=8, demo_minibatch=4),
                      gail=GAILConfig(demo_frames=8, hidden=(8,), minibatch=4),
@@ -110,6 +111,34 @@ def test_the_table_d_distillers_run_in_the_loop(tmp_path, monkeypatch, distiller
     assert saved["frames"] == (8 if demos else 16)  # the 8 demonstration frames are in the budget
     assert ("updates" in saved["algorithm"]) == (distiller == "dapg")
     assert ("discriminator" in saved["algorithm"]) == (distiller == "gail")
+
+
+def test_another_arm_shares_the_first_runs_specialists(tmp_path, monkeypatch):
+    env, bank, spec = _setup(tmp_path, monkeypatch)
+    _loop(tmp_path, env, bank, spec, "sequential", _Scripted([0.5] * 6), max_iterations=1)
+    source = tmp_path / "loop"
+    with pytest.raises(ValueError, match="specialist_frames is 32"):  # another budget: other teachers
+        _loop(tmp_path, env, bank, spec, "sequential", _Scripted([0.5] * 6), max_iterations=1, out="other",
+              specialist_frames=32, teachers_from=str(source))  # fmt: skip
+    with pytest.raises(ValueError, match="no iter_0/specialists"):
+        _loop(tmp_path, env, bank, spec, "sequential", _Scripted([0.5] * 6), max_iterations=1, out="other",
+              teachers_from=str(tmp_path / "cache"))  # fmt: skip
+    import torchrl_dexgrasp.stages.specialists as specialists_stage
+
+    trained = []
+    real = specialists_stage.Runner.run
+    monkeypatch.setattr(specialists_stage.Runner, "run", lambda self, resume=False: trained.append(resume) or
+                        real(self, resume=resume))  # fmt: skip
+    record = _loop(tmp_path, env, bank, spec, "sequential", _Scripted([0.5] * 6), max_iterations=1, out="bc",
+                   distiller="bc", teachers_from=str(source))  # fmt: skip
+    # the two specialists resume (finished: read back), then the distillation starts fresh
+    assert trained == [True, True, False] and record["config"]["teachers_from"] == str(source)
+    for k in (0, 1):
+        ours = load_policy(tmp_path / "bc" / "iter_0" / "specialists" / f"specialist_{k}").actor.state_dict()
+        theirs = load_policy(source / "iter_0" / "specialists" / f"specialist_{k}").actor.state_dict()
+        assert all(torch.equal(ours[key], theirs[key]) for key in theirs)
+    saved = torch.load(tmp_path / "bc" / "iter_0" / "specialists" / "specialist_0" / "checkpoint.pt", weights_only=True)
+    assert saved["frames"] == 16
 
 
 def test_the_vision_stage_clusters_on_the_backbone_trains_frozen_specialists_and_routes_by_episode(tmp_path):

@@ -20,6 +20,7 @@ import copy
 import dataclasses
 import json
 import logging
+import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -67,6 +68,10 @@ class IGSLConfig:
     min_gain: float = 0.005
     criterion: str = "specialists"  # what the gain compares: "specialists" (the paper's state stage) or "generalist"
     distiller: str = "dagger"  # specialists -> generalist: "dagger" (the paper's), "bc", "dapg", "gail" (Table D)
+    # iteration 0's specialists from another loop's run directory (same start, bank, clusters, seed
+    # and specialist settings; finished there): copied and read back, so that the arms of Table D
+    # and the other distillers' runs share their teachers without training them again
+    teachers_from: str | None = None
     eval_entries: int = 128  # bank entries per cluster each evaluation runs (one episode each)
     bank_samples: int = 4096  # the task bank the clusters are fitted on (as the curriculum's: the same cache)
     bank_seed: int = 0
@@ -211,6 +216,8 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
     def rates(policy: nn.Module) -> list[float]:
         return [float(evaluate(policy, p)["success_held"]) for p in probe]
 
+    if cfg.teachers_from is not None:  # before any evaluation: a bad source fails at once
+        share_specialists(Path(cfg.teachers_from), out_dir / "iter_0" / "specialists", cfg, clustering.centres)
     if saved is not None and "initial" in saved:
         record["initial"] = saved["initial"]
     else:
@@ -222,12 +229,13 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
         if i > 0 and isinstance(stage, VisionStage):  # the clusters of the current backbone
             clustering, labels, members, probe = clusters_of(actor)
         route = stage.route(clustering)
+        shared = i == 0 and cfg.teachers_from is not None
         specialists = train_specialists(env_factory, it_dir / "specialists", actor=actor, critic=critic, spec=spec,
                                         bank=bank, labels=labels, mode=cfg.mode,
                                         collector=CollectorConfig(cfg.specialist_frames, cfg.rollout_steps),
                                         loss=loss, optim=specialist_optim, checkpoint=checkpoint,
                                         seed=cfg.seed + 100 * i,
-                                        device=device, resume=resume, progress=progress,
+                                        device=device, resume=resume or shared, progress=progress,
                                         prepare=stage.prepare)  # fmt: skip
         teachers = StackedModules([a.module[0].module.eval() for a in specialists.actors])
         student, student_critic = clone_actor_critic(actor, critic)
@@ -267,6 +275,42 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
         previous = entry["score"]
     record["final"] = {"actor": actor, "critic": critic}
     return record
+
+
+class SharedTeachersError(ValueError):
+    """``igsl.teachers_from`` names no usable specialists (:func:`share_specialists`)."""
+
+
+def share_specialists(source: Path, dest: Path, cfg: IGSLConfig, centres: np.ndarray) -> None:
+    """Copy the finished iteration-0 specialists of the loop run ``source`` to ``dest`` (once; a
+    resumed run keeps its copy). Refuses, in one line, a source without them, with unfinished ones,
+    another specialist budget, or (where its ``igsl.json`` is written) other GeoClusters."""
+    if dest.exists():
+        return
+    src = source / "iter_0" / "specialists"
+    what = f"igsl.teachers_from={source}"
+    if not src.is_dir():
+        raise SharedTeachersError(f"{what}: no iter_0/specialists there (a loop run directory of recipes/igsl.py)")
+    runs = ["stacked"] if cfg.mode == "stacked" else [f"specialist_{k}" for k in range(cfg.clusters)]
+    for name in runs:
+        metrics = src / name / "metrics.json"
+        if not metrics.exists():
+            raise SharedTeachersError(f"{what}: {name} has not finished there (no metrics.json; "
+                                      f"igsl.mode={cfg.mode}, igsl.clusters={cfg.clusters})")  # fmt: skip
+        frames = json.loads(metrics.read_text())["frames"]
+        per_specialist = frames // cfg.clusters if name == "stacked" else frames
+        # a run stops at the first whole batch past its budget: within 5 % is the same budget
+        if not cfg.specialist_frames <= per_specialist <= 1.05 * cfg.specialist_frames:
+            raise SharedTeachersError(f"{what}: {name} trained {per_specialist} frames per specialist there, "
+                                      f"this run's igsl.specialist_frames is {cfg.specialist_frames}")  # fmt: skip
+    record = source / "igsl.json"
+    if record.exists():
+        theirs = np.asarray(json.loads(record.read_text())["centres"], np.float64)
+        if theirs.shape != np.shape(centres) or not np.allclose(theirs, centres, atol=1e-6):
+            raise SharedTeachersError(f"{what}: its GeoClusters differ from this run's (another start, bank "
+                                      "or igsl.seed)")  # fmt: skip
+    shutil.copytree(src, dest)
+    logger.info("iteration 0's specialists copied from %s", src)
 
 
 def _distiller(cfg: IGSLConfig, student, student_critic, teachers, route, spec, loss, optim,
