@@ -104,6 +104,22 @@ def test_category_and_random_clustering_split_evenly_and_route_by_name():
     assert np.bincount(rnd.fit(np.zeros((18, 2)), cats, objs)).tolist() == [6, 6, 6]
 
 
+def test_task_routing_sends_each_sample_to_its_tasks_named_group():
+    from tensordict import TensorDict
+
+    from torchrl_dexgrasp.curriculum import task_router
+
+    cats = np.array([f"c{i}" for i in range(6) for _ in range(3)], dtype=object)  # task t: category c{t // 3}
+    objs = np.array([f"o{i}" for i in range(18)], dtype=object)
+    cl = Clustering("category", n=3)
+    labels = cl.fit(np.zeros((18, 2)), cats, objs)
+    route = task_router(cl, objs, cats)
+    task = torch.tensor([[17], [0], [4], [4]])  # the env's ("info", "task_id") column
+    assert route(TensorDict({"info": {"task_id": task}}, [4])).tolist() == labels[[17, 0, 4, 4]].tolist()
+    with pytest.raises(ValueError, match="routes by the latent"):
+        task_router(Clustering("geo", n=2), objs, cats)
+
+
 def test_object_curriculum_goes_object_category_representatives():
     z = np.concatenate([_blobs([c]) for c in CORNERS] + [_blobs([[0.2, 0.1]])])
     cats = np.repeat(np.array(["a", "b", "c", "d", "e"], dtype=object), 5)

@@ -113,6 +113,27 @@ def test_the_table_d_distillers_run_in_the_loop(tmp_path, monkeypatch, distiller
     assert ("discriminator" in saved["algorithm"]) == (distiller == "gail")
 
 
+@pytest.mark.parametrize("kind", ["random", "category"])
+def test_the_table_f_clusterings_split_by_name_and_route_distillation_by_task(tmp_path, monkeypatch, kind):
+    env, bank, spec = _setup(tmp_path, monkeypatch)
+    import torchrl_dexgrasp.stages.igsl as igsl_stage
+
+    routed = []
+    real = igsl_stage.task_router
+
+    def spy(clustering, objects, categories):
+        route = real(clustering, objects, categories)
+        return lambda batch: routed.append((batch["info", "task_id"].reshape(-1), route(batch))) or routed[-1][1]
+
+    monkeypatch.setattr(igsl_stage, "task_router", spy)
+    record = _loop(tmp_path, env, bank, spec, "sequential", _Scripted([0.5] * 6), max_iterations=1, clustering=kind)
+    assert record["centres"] is None and set(record["table"]) == {"box", "sphere"}  # one group per object here
+    assert sorted(record["table"].values()) == [0, 1] and record["config"]["clustering"] == kind
+    assert routed, "the distillation routed no sample"
+    for task, cluster in routed:  # every sample to its task's group (task 0 is the box, 1 the sphere)
+        assert cluster.tolist() == [record["table"][["box", "sphere"][t]] for t in task.tolist()]
+
+
 def test_another_arm_shares_the_first_runs_specialists(tmp_path, monkeypatch):
     env, bank, spec = _setup(tmp_path, monkeypatch)
     _loop(tmp_path, env, bank, spec, "sequential", _Scripted([0.5] * 6), max_iterations=1)

@@ -88,3 +88,22 @@ def latent_router(clustering: Clustering, obs_key: str = "observation", latent_d
         return torch.cdist(z, centres.to(z.device)).argmin(dim=1)
 
     return route
+
+
+def task_router(clustering: Clustering, task_object: np.ndarray, task_category: np.ndarray,
+                key=("info", "task_id")):  # fmt: skip
+    """``batch -> [B]`` cluster of every sample by its task (``batch[key]``, the env's task id): the
+    group of the task's object (``random``) or category (``category``), for the clusterings whose
+    groups are named, not placed in the latent (the paper's Table F). ``task_object[t]`` and
+    ``task_category[t]`` name task ``t``'s object and category."""
+    import torch
+
+    if clustering.kind == "geo":
+        raise ValueError("a geo clustering routes by the latent (latent_router)")
+    table = torch.as_tensor(clustering.route(None, np.asarray(task_category), np.asarray(task_object)))
+
+    def route(batch) -> torch.Tensor:
+        task = batch[key].reshape(-1)
+        return table.to(task.device)[task]
+
+    return route

@@ -34,7 +34,7 @@ from torchrl_dexgrasp.algorithms.dapg import DAPG, DAPGConfig, collect_demos
 from torchrl_dexgrasp.algorithms.distillation import Distillation, DistillConfig
 from torchrl_dexgrasp.algorithms.gail import GAIL, GAILConfig
 from torchrl_dexgrasp.algorithms.ppo import PPOLossConfig, PPOOptimConfig
-from torchrl_dexgrasp.curriculum import Clustering, TaskBank, latent_router
+from torchrl_dexgrasp.curriculum import Clustering, TaskBank, latent_router, task_router
 from torchrl_dexgrasp.modules.ensemble import StackedModules
 from torchrl_dexgrasp.modules.mlp import clone_actor_critic
 from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, PolicySpec
@@ -44,6 +44,7 @@ from torchrl_dexgrasp.stages.specialists import MODES, train_specialists
 logger = logging.getLogger(__name__)
 
 CRITERIA = ("specialists", "generalist")
+CLUSTERINGS = ("geo", "random", "category")
 #: the distillers of the paper's Table D: DAgger + value (the paper's), BC + value on the teachers'
 #: rollouts, DAPG (PPO with a decaying BC term on the teachers' demonstrations), GAIL (PPO on a
 #: discriminator's reward)
@@ -55,6 +56,10 @@ class IGSLConfig:
     """The loop's settings (recipe group ``igsl``; the paper: 20 clusters, stop under a 0.5% gain)."""
 
     clusters: int = 4
+    # how the tasks are split: "geo" (GeoClustering: k-means on z, routed by the z in the
+    # observation), "random" (objects at random) or "category" (categories split evenly), both
+    # routed by the sample's task (the paper's Table F)
+    clustering: str = "geo"
     mode: str = "sequential"  # the specialists: sequential | stacked (one vmapped update) | ray (K Ray tasks)
     specialist_frames: int = 2_000_000  # per specialist and iteration
     distill_frames: int = 2_000_000  # per iteration
@@ -80,6 +85,8 @@ class IGSLConfig:
     def __post_init__(self):
         if self.clusters < 1 or self.max_iterations < 1 or self.specialist_frames < 1 or self.distill_frames < 1:
             raise ValueError("igsl: clusters, max_iterations, specialist_frames and distill_frames must be >= 1")
+        if self.clustering not in CLUSTERINGS:
+            raise ValueError(f"igsl.clustering must be one of {CLUSTERINGS}, got {self.clustering!r}")
         if self.mode not in MODES:
             raise ValueError(f"igsl.mode must be one of {MODES}, got {self.mode!r}")
         if self.specialist_lr is not None and not self.specialist_lr > 0:
@@ -97,23 +104,35 @@ EntryEvaluator = Callable[[nn.Module, np.ndarray], dict]
 
 
 class StateStage:
-    """The state stage of the loop: GeoClusters fitted once on the bank's latents z, samples routed
-    by the z in their observation, teachers reading ``"observation"``."""
+    """The state stage of the loop: clusters fitted once on the bank (GeoClusters on the latents z
+    by default, routed by the z in each sample's observation; ``kind="random"|"category"``: named
+    groups, routed by each sample's task), teachers reading ``"observation"``."""
 
     teacher_keys = "observation"
     prepare = None
 
-    def __init__(self, bank: TaskBank):
-        self.bank, self._fitted = bank, None
+    def __init__(self, bank: TaskBank, kind: str = "geo"):
+        self.bank, self.kind, self._fitted = bank, kind, None
 
     def cluster(self, actor: nn.Module, n: int, seed: int) -> tuple[Clustering, np.ndarray]:
         if self._fitted is None:
-            clustering = Clustering("geo", n=n, seed=seed)
+            clustering = Clustering(self.kind, n=n, seed=seed)
             self._fitted = clustering, clustering.fit(self.bank.z, self.bank.category, self.bank.object_id)
         return self._fitted
 
     def route(self, clustering: Clustering):
-        return latent_router(clustering)
+        if clustering.kind == "geo":
+            return latent_router(clustering)
+        first: dict[int, int] = {}  # each task's first bank entry: its object and category
+        for i, t in enumerate(self.bank.task.tolist()):
+            first.setdefault(int(t), i)
+        n = int(self.bank.meta.get("tasks", max(first) + 1))
+        missing = [t for t in range(n) if t not in first]
+        if missing:
+            raise ValueError(f"{clustering.kind} clustering routes by task: tasks {missing[:5]} have no entry in "
+                             f"the bank (raise igsl.bank_samples)")  # fmt: skip
+        idx = [first[t] for t in range(n)]
+        return task_router(clustering, self.bank.object_id[idx], self.bank.category[idx])
 
     def distill_env(self, env_factory: Callable[[], EnvBase], actor: nn.Module) -> Callable[[], EnvBase]:
         return env_factory
@@ -193,9 +212,11 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
         seconds), with ``"final"``: the last generalist's ``{"actor", "critic"}`` (not written).
     """
     cfg = config or IGSLConfig()
-    stage = stage or StateStage(bank)
-    if isinstance(stage, VisionStage) and (cfg.distiller != "dagger" or cfg.mode != "sequential"):
-        raise ValueError("the vision stage distils with igsl.distiller=dagger and igsl.mode=sequential")
+    stage = stage or StateStage(bank, cfg.clustering)
+    if isinstance(stage, VisionStage) and (cfg.distiller != "dagger" or cfg.mode != "sequential"
+                                           or cfg.clustering != "geo"):  # fmt: skip
+        raise ValueError("the vision stage distils with igsl.distiller=dagger, igsl.mode=sequential and "
+                         "igsl.clustering=geo")  # fmt: skip
     out_dir = Path(out_dir)
     saved = _read_record(out_dir) if resume else None
     actor, critic = clone_actor_critic(actor, critic)
@@ -211,13 +232,13 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
     optim = optim or PPOOptimConfig()
     specialist_optim = optim if cfg.specialist_lr is None else dataclasses.replace(optim, lr=cfg.specialist_lr)
     record = {"clusters": cfg.clusters, "cluster_sizes": [len(m) for m in members], "config": dataclasses.asdict(cfg),
-              "stage": type(stage).__name__, "centres": clustering.centres.tolist(), "iterations": []}  # fmt: skip
+              "stage": type(stage).__name__, **_clustering_record(clustering), "iterations": []}  # fmt: skip
 
     def rates(policy: nn.Module) -> list[float]:
         return [float(evaluate(policy, p)["success_held"]) for p in probe]
 
     if cfg.teachers_from is not None:  # before any evaluation: a bad source fails at once
-        share_specialists(Path(cfg.teachers_from), out_dir / "iter_0" / "specialists", cfg, clustering.centres)
+        share_specialists(Path(cfg.teachers_from), out_dir / "iter_0" / "specialists", cfg, clustering)
     if saved is not None and "initial" in saved:
         record["initial"] = saved["initial"]
     else:
@@ -281,10 +302,17 @@ class SharedTeachersError(ValueError):
     """``igsl.teachers_from`` names no usable specialists (:func:`share_specialists`)."""
 
 
-def share_specialists(source: Path, dest: Path, cfg: IGSLConfig, centres: np.ndarray) -> None:
+def _clustering_record(clustering: Clustering) -> dict:
+    """What ``igsl.json`` records of the clusters: the centres (geo) or the named groups' table."""
+    if clustering.kind == "geo":
+        return {"centres": clustering.centres.tolist()}
+    return {"centres": None, "table": dict(clustering.table)}
+
+
+def share_specialists(source: Path, dest: Path, cfg: IGSLConfig, clustering: Clustering) -> None:
     """Copy the finished iteration-0 specialists of the loop run ``source`` to ``dest`` (once; a
     resumed run keeps its copy). Refuses, in one line, a source without them, with unfinished ones,
-    another specialist budget, or (where its ``igsl.json`` is written) other GeoClusters."""
+    another specialist budget, or (where its ``igsl.json`` is written) other clusters."""
     if dest.exists():
         return
     src = source / "iter_0" / "specialists"
@@ -305,10 +333,15 @@ def share_specialists(source: Path, dest: Path, cfg: IGSLConfig, centres: np.nda
                                       f"this run's igsl.specialist_frames is {cfg.specialist_frames}")  # fmt: skip
     record = source / "igsl.json"
     if record.exists():
-        theirs = np.asarray(json.loads(record.read_text())["centres"], np.float64)
-        if theirs.shape != np.shape(centres) or not np.allclose(theirs, centres, atol=1e-6):
-            raise SharedTeachersError(f"{what}: its GeoClusters differ from this run's (another start, bank "
-                                      "or igsl.seed)")  # fmt: skip
+        theirs, ours = json.loads(record.read_text()), _clustering_record(clustering)
+        if ours["centres"] is None or theirs.get("centres") is None:
+            differ = ours["centres"] is not theirs.get("centres") or theirs.get("table") != ours.get("table")
+        else:
+            a, b = np.asarray(theirs["centres"], np.float64), np.asarray(ours["centres"], np.float64)
+            differ = a.shape != b.shape or not np.allclose(a, b, atol=1e-6)
+        if differ:
+            raise SharedTeachersError(f"{what}: its clusters differ from this run's (another start, bank, "
+                                      "igsl.clustering or igsl.seed)")  # fmt: skip
     shutil.copytree(src, dest)
     logger.info("iteration 0's specialists copied from %s", src)
 

@@ -283,6 +283,10 @@ def load_teachers(path: str | Path, prog: str = "vision"):
             last = len(record["iterations"]) - 1
             if last < 0:
                 raise ValueError("the iGSL run has no finished iteration")
+            kind = record["config"].get("clustering", "geo")
+            if kind != "geo":
+                raise ValueError(f"its specialists are split by igsl.clustering={kind} (a Table F ablation); the "
+                                 f"vision recipe routes teachers by GeoClusters")  # fmt: skip
             runs = path / f"iter_{last}" / "specialists"
             k = record["clusters"]
             if (runs / "stacked").exists():
