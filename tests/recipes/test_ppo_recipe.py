@@ -61,10 +61,10 @@ def _other_value(path: str, default, kind):
                "scene.hand_start": [0.0, 0.0, 0.25], "scene.target": [0.0, 0.0, 0.35],
                "tasks.splits": ["train"], "env.latent": "runs/ae/encoder.pt", "benchmark.objects": "procedural",
                "data.rotation": "so3", "model.normalize": "fixed", "benchmark.preset": "tiny", "start": "a/run",
-               "igsl.mode": "stacked", "igsl.criterion": "generalist", "igsl.distiller": "bc", "gail.hidden": [7, 5],
+               "igsl.mode": "stacked", "igsl.criterion": "generalist", "igsl.clustering": "random", "igsl.distiller": "bc", "gail.hidden": [7, 5],
                "cloud.geoms": "visual", "cloud.sampling": "random", "cloud.pad": "repeat", "model.backbone": "transpn",
                "model.backbone_kwargs": {"point_widths": [7, 5], "head_widths": [7], "out_dim": 32}, "loop": True,
-               "teachers": "a/run",
+               "teachers": "a/run", "igsl.teachers_from": "a/run",
                "distill.act": "teacher", "collector.backend": "ray",
                "optim.kl_timing": "before_step"}  # fmt: skip
     if path in choices:

@@ -88,6 +88,29 @@ def test_sampling_without_points_gives_zeros():
     assert mask[1, :, 0].sum() + mask[1, :, 1].sum() == 16  # two points repeated
 
 
+def test_dropout_removes_that_fraction_of_the_seen_points_reproducibly():
+    hits = np.random.default_rng(0).uniform(-0.1, 0.1, (4, 300, 3))
+    labels = np.tile(np.array([1, 2, 2]), 100)[None].repeat(4, 0)  # 300 hits per env, more than 256 points
+    full_pts, full_mask = ScenePointCloud(num_points=256, sampling="random", seed=3)._sample(hits, labels)
+    pts, mask = ScenePointCloud(num_points=256, sampling="random", seed=3, dropout=0.25)._sample(hits, labels)
+    seen = mask.sum(-1) > 0
+    assert 0.65 < seen.mean() < 0.85  # about 75 % of the 256 seen points kept
+    assert (pts[~seen] == 0).all() and (mask[~seen] == 0).all()  # dropped as padding: zero point, zero mask
+    assert ((mask.sum(-1) == 1) | ~seen).all()
+    again, _ = ScenePointCloud(num_points=256, sampling="random", seed=3, dropout=0.25)._sample(hits, labels)
+    np.testing.assert_array_equal(pts, again)
+    with pytest.raises(ValueError, match="dropout"):
+        ScenePointCloud(dropout=1.0)
+
+
+def test_the_mask_is_a_binary_spec(tasks):
+    from torchrl.data import Binary
+
+    env = TransformedEnv(DexGraspEnv(tasks, num_envs=2, seed=0, nthread=1), ScenePointCloud(resolution=8))
+    spec = env.observation_spec["pointcloud", "mask"]
+    assert isinstance(spec, Binary) and spec.dtype == torch.float32 and spec.shape == (2, 1024, 2)
+
+
 def test_the_cloud_holds_no_duplicated_point():
     """With pad="zeros" every masked point is its own ray hit, also where fewer hits than points."""
     from torchrl_dexgrasp.objects.builtin import builtin_task

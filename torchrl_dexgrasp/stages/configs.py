@@ -262,6 +262,7 @@ class CloudConfig:
     geoms: str = "collision"
     sampling: str = "fps"
     noise_std: float = 0.0
+    dropout: float = 0.0  # fraction of the seen points dropped at random every step (robustness; 0: off)
     pad: str = "zeros"  # fewer hits than num_points: zeros of zero mask ("repeat": the reference's repeats)
 
     def __post_init__(self):
@@ -273,6 +274,8 @@ class CloudConfig:
         if self.num_points < 1 or self.resolution < 1 or not 0 < self.fovy < 180 or self.noise_std < 0:
             raise ValueError("cloud.num_points and cloud.resolution must be >= 1, cloud.fovy in (0, 180), "
                              "cloud.noise_std >= 0")  # fmt: skip
+        if not 0 <= self.dropout < 1:
+            raise ValueError(f"cloud.dropout must lie in [0, 1), got {self.dropout}")
 
 
 @dataclasses.dataclass

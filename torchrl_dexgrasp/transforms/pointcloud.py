@@ -17,7 +17,7 @@ import mujoco
 import numpy as np
 import torch
 from tensordict import TensorDictBase
-from torchrl.data import Composite, Unbounded
+from torchrl.data import Binary, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
 from torchrl_dexgrasp.sim.scene import GROUP_OBJECT
@@ -75,9 +75,11 @@ class ScenePointCloud(Transform):
             meshes, as a camera would see them).
         sampling: ``"fps"`` or ``"random"``.
         noise_std: standard deviation of Gaussian noise added to every point, metres (0: off).
+        dropout: fraction of the seen points dropped at random at every step (point and mask set to
+            zero, as padding), for robustness to missing returns (0: off).
         pad: ``"zeros"`` or ``"repeat"``: how a cloud with fewer hits than ``num_points`` is filled.
         cameras: names of the scene cameras to use (default the five of the paper).
-        seed: seed of the random sub-sampling and the noise.
+        seed: seed of the random sub-sampling, the noise and the dropout.
 
     The defaults, 5 x 28 x 28 rays at fovy 36 deg, give a typical object of the benchmark a
     median of about 280 points before sampling at the start of an episode (mujoco.md section 3
@@ -96,7 +98,7 @@ class ScenePointCloud(Transform):
                  geoms: Literal["collision", "visual"] = "collision", sampling: Literal["fps", "random"] = "fps",
                  noise_std: float = 0.0, cameras: Sequence[str] = ("cam0", "cam1", "cam2", "cam3", "cam4"),
                  seed: int = 0, out_keys: Sequence = (("pointcloud", "points"), ("pointcloud", "mask")),
-                 pad: Literal["zeros", "repeat"] = "zeros"):  # fmt: skip
+                 pad: Literal["zeros", "repeat"] = "zeros", dropout: float = 0.0):  # fmt: skip
         if pad not in ("zeros", "repeat"):
             raise ValueError(f"pad must be 'zeros' or 'repeat', got {pad!r}")
         if geoms not in _GEOM_GROUPS:
@@ -105,10 +107,12 @@ class ScenePointCloud(Transform):
             raise ValueError(f"sampling must be 'fps' or 'random', got {sampling!r}")
         if num_points < 1 or resolution < 1 or not 0 < fovy < 180 or noise_std < 0:
             raise ValueError("num_points and resolution must be >= 1, fovy in (0, 180), noise_std >= 0")
+        if not 0 <= dropout < 1:
+            raise ValueError(f"dropout must lie in [0, 1), got {dropout}")
         super().__init__(in_keys=[], out_keys=list(out_keys))
         self.num_points, self.resolution, self.fovy = int(num_points), int(resolution), float(fovy)
         self.geoms, self.sampling, self.noise_std, self.cameras = geoms, sampling, float(noise_std), tuple(cameras)
-        self.pad = pad
+        self.pad, self.dropout = pad, float(dropout)
         self._rng = np.random.default_rng(seed)
         self._rays = None
 
@@ -152,7 +156,7 @@ class ScenePointCloud(Transform):
         return points, labels
 
     def get_env_state(self) -> dict:
-        """The generator of the random sub-sampling and noise, for exact resume."""
+        """The generator of the random sub-sampling, noise and dropout, for exact resume."""
         return {"rng": self._rng.bit_generator.state}
 
     def set_env_state(self, state: dict) -> None:
@@ -185,6 +189,10 @@ class ScenePointCloud(Transform):
         if self.noise_std > 0:
             seen = mask.sum(-1, keepdims=True) > 0
             out += self._rng.normal(0.0, self.noise_std, out.shape).astype(np.float32) * seen
+        if self.dropout > 0:
+            keep = (self._rng.random((n, k, 1)) >= self.dropout).astype(np.float32)
+            out *= keep
+            mask *= keep
         return out, mask
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -202,7 +210,9 @@ class ScenePointCloud(Transform):
         shape = observation_spec.shape
         device = observation_spec.device
         observation_spec[self.out_keys[0]] = Unbounded((*shape, self.num_points, 3), dtype=torch.float32, device=device)
-        observation_spec[self.out_keys[1]] = Unbounded((*shape, self.num_points, 2), dtype=torch.float32, device=device)
+        # float {0, 1}: the backbones multiply by it
+        observation_spec[self.out_keys[1]] = Binary(shape=(*shape, self.num_points, 2), dtype=torch.float32,
+                                                    device=device)  # fmt: skip
         return observation_spec
 
 
