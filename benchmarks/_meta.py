@@ -1,12 +1,25 @@
 """What every result file records: commit, versions, machine (see torchrl_dexgrasp.utils.logging); and
 the benchmarks' timing helper."""
 
+import json
 import statistics
 import time
+from pathlib import Path
 
 from torchrl_dexgrasp.utils.logging import run_metadata
 
-__all__ = ["BatchClock", "median_seconds", "run_metadata"]
+__all__ = ["RESULTS", "BatchClock", "median_seconds", "run_metadata", "write_result"]
+
+RESULTS = Path(__file__).parent / "results"
+
+
+def write_result(name: str, out: dict) -> Path:
+    """Write ``out`` to ``results/<name>.json`` and say so."""
+    path = RESULTS / f"{name}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=2))
+    print(f"wrote {path}")
+    return path
 
 
 class BatchClock:

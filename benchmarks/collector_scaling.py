@@ -17,15 +17,13 @@ physics threads are split evenly: each worker's MuJoCo pool gets ``cores // work
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import tempfile
 import time
-from pathlib import Path
 
 import torch
-from _meta import BatchClock, run_metadata
+from _meta import BatchClock, run_metadata, write_result
 from torchrl.envs import TransformedEnv
 
 from torchrl_dexgrasp.algorithms import PPO
@@ -35,7 +33,6 @@ from torchrl_dexgrasp.modules.specs import mlp_policy_spec
 from torchrl_dexgrasp.objects.builtin import builtin_task
 from torchrl_dexgrasp.runners import CheckpointConfig, CollectorConfig, Runner
 
-RESULTS = Path(__file__).parent / "results"
 DEFAULT_ROWS = ["inprocess:1:256", "process:2:128", "process:2:128:async", "process:2:256", "ray:2:128"]
 
 
@@ -124,9 +121,7 @@ def main():
                    "learns nothing (collector + weight push); train: PPO CPU preset; frames/s per batch after "
                    "warm-up batches, median; MuJoCo threads per worker = cores // workers")  # fmt: skip
     if not args.quick:
-        path = RESULTS / f"{args.name}.json"
-        path.write_text(json.dumps(out, indent=2))
-        print(f"wrote {path}")
+        write_result(args.name, out)
 
 
 if __name__ == "__main__":

@@ -32,14 +32,13 @@ import time
 from pathlib import Path
 
 import torch
-from _meta import run_metadata
+from _meta import RESULTS, run_metadata, write_result
 from hydra import compose, initialize_config_dir
 
 from torchrl_dexgrasp.stages import configs
 from torchrl_dexgrasp.stages.train import load_teachers, recipe_setup, run_vision_recipe, vision_student
 
 ROOT = Path(__file__).resolve().parents[1]
-RESULTS = Path(__file__).parent / "results"
 TEACHER = RESULTS / "policies" / "curriculum_geo4_20M.pt"
 configs.register()  # the recipes' structured schemas, which their yaml files extend
 
@@ -144,9 +143,7 @@ def main() -> None:
                    "collect_s and update_s are the runner's own metrics"}  # fmt: skip
     print(json.dumps(med, indent=2))
     if not args.quick:
-        path = RESULTS / f"{args.name}.json"
-        path.write_text(json.dumps(out, indent=2))
-        print(f"wrote {path}")
+        write_result(args.name, out)
 
 
 if __name__ == "__main__":
