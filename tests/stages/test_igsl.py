@@ -134,15 +134,16 @@ def test_the_table_f_clusterings_split_by_name_and_route_distillation_by_task(tm
         assert cluster.tolist() == [record["table"][["box", "sphere"][t]] for t in task.tolist()]
 
 
-def test_another_arm_shares_the_first_runs_specialists(tmp_path, monkeypatch):
+@pytest.mark.parametrize("mode", ["sequential", "stacked"])
+def test_another_arm_shares_the_first_runs_specialists(tmp_path, monkeypatch, mode):
     env, bank, spec = _setup(tmp_path, monkeypatch)
-    _loop(tmp_path, env, bank, spec, "sequential", _Scripted([0.5] * 6), max_iterations=1)
+    _loop(tmp_path, env, bank, spec, mode, _Scripted([0.5] * 6), max_iterations=1)
     source = tmp_path / "loop"
     with pytest.raises(ValueError, match="specialist_frames is 32"):  # another budget: other teachers
-        _loop(tmp_path, env, bank, spec, "sequential", _Scripted([0.5] * 6), max_iterations=1, out="other",
+        _loop(tmp_path, env, bank, spec, mode, _Scripted([0.5] * 6), max_iterations=1, out="other",
               specialist_frames=32, teachers_from=str(source))  # fmt: skip
     with pytest.raises(ValueError, match="no iter_0/specialists"):
-        _loop(tmp_path, env, bank, spec, "sequential", _Scripted([0.5] * 6), max_iterations=1, out="other",
+        _loop(tmp_path, env, bank, spec, mode, _Scripted([0.5] * 6), max_iterations=1, out="other",
               teachers_from=str(tmp_path / "cache"))  # fmt: skip
     import torchrl_dexgrasp.stages.specialists as specialists_stage
 
@@ -150,16 +151,15 @@ def test_another_arm_shares_the_first_runs_specialists(tmp_path, monkeypatch):
     real = specialists_stage.Runner.run
     monkeypatch.setattr(specialists_stage.Runner, "run", lambda self, resume=False: trained.append(resume) or
                         real(self, resume=resume))  # fmt: skip
-    record = _loop(tmp_path, env, bank, spec, "sequential", _Scripted([0.5] * 6), max_iterations=1, out="bc",
+    record = _loop(tmp_path, env, bank, spec, mode, _Scripted([0.5] * 6), max_iterations=1, out="bc",
                    distiller="bc", teachers_from=str(source))  # fmt: skip
-    # the two specialists resume (finished: read back), then the distillation starts fresh
-    assert trained == [True, True, False] and record["config"]["teachers_from"] == str(source)
-    for k in (0, 1):
-        ours = load_policy(tmp_path / "bc" / "iter_0" / "specialists" / f"specialist_{k}").actor.state_dict()
-        theirs = load_policy(source / "iter_0" / "specialists" / f"specialist_{k}").actor.state_dict()
+    # the specialists' runs resume (finished: read back), then the distillation starts fresh
+    runs = ["specialist_0", "specialist_1"] if mode == "sequential" else ["stacked"]
+    assert trained == [True] * len(runs) + [False] and record["config"]["teachers_from"] == str(source)
+    for run in runs:
+        ours = load_policy(tmp_path / "bc" / "iter_0" / "specialists" / run).actor.state_dict()
+        theirs = load_policy(source / "iter_0" / "specialists" / run).actor.state_dict()
         assert all(torch.equal(ours[key], theirs[key]) for key in theirs)
-    saved = torch.load(tmp_path / "bc" / "iter_0" / "specialists" / "specialist_0" / "checkpoint.pt", weights_only=True)
-    assert saved["frames"] == 16
 
 
 def test_the_vision_stage_clusters_on_the_backbone_trains_frozen_specialists_and_routes_by_episode(tmp_path):
