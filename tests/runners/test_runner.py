@@ -168,6 +168,20 @@ def test_learner_on_another_device_than_the_env(tmp_path):
     _same_weights(same, cross)
 
 
+def test_checkpoints_wait_min_seconds_but_the_last_is_always_written(tmp_path, monkeypatch):
+    saved = []
+    real = Runner._save
+    monkeypatch.setattr(Runner, "_save", lambda self, algo, env, col, frames, *a: saved.append(frames) or
+                        real(self, algo, env, col, frames, *a))  # fmt: skip
+    for floor, out in ((0.0, "every"), (3600.0, "floor")):
+        saved.clear()
+        Runner(_env, _make_ppo(), tmp_path / out, collector=CollectorConfig(8 * 4 * 3, 4),
+               checkpoint=CheckpointConfig(1, min_seconds=floor), progress=False).run()  # fmt: skip
+        assert saved == ([32, 64, 96] if floor == 0 else [96]), (floor, saved)
+    with pytest.raises(ValueError, match="min_seconds"):
+        CheckpointConfig(min_seconds=-1)
+
+
 def test_resume_without_checkpoint_says_so(tmp_path):
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
         _run(tmp_path / "none", 64, resume=True)

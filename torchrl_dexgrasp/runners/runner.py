@@ -56,11 +56,16 @@ class CheckpointConfig:
     """When to write ``checkpoint.pt`` and ``policy.pt`` (recipe group ``checkpoint``); always at the end."""
 
     every: int = 50  # batches (updates)
+    # and at least this many seconds after the last one (0: no floor): a distiller's checkpoint holds
+    # its label buffer (about 150 MB, ~1 s to write), and its updates come every fraction of a second
+    min_seconds: float = 0.0
     allow_pickle: bool = False  # resume from a checkpoint written before the safe format (only one you wrote)
 
     def __post_init__(self):
         if int(self.every) != self.every or self.every < 1:
             raise ValueError(f"checkpoint.every must be an integer >= 1, got {self.every}")
+        if not self.min_seconds >= 0:
+            raise ValueError(f"checkpoint.min_seconds must be >= 0, got {self.min_seconds}")
 
 
 def learner_device(name: str | torch.device) -> torch.device:
@@ -283,6 +288,7 @@ class Runner:
                     torch.cuda.set_rng_state(ckpt["cuda_rng"], device)
 
         wall0 = time.perf_counter() - collect_time - update_time
+        last_save = time.perf_counter()
         bar = tqdm(total=total, initial=frames, desc=self.desc, unit="frame", disable=not self.progress)
         t_collect = time.perf_counter()
         for data in collector if collector is not None else ():
@@ -316,8 +322,10 @@ class Runner:
                 bar.set_postfix(post)
             if self.log is not None and (updates % self.log_every == 0 or any(k.startswith("eval/") for k in metrics)):
                 self.log.log_metrics({k: v for k, v in metrics.items() if k not in ("frames", "updates")}, frames)
-            if updates % self.checkpoint_cfg.every == 0 or frames >= total:
+            due = updates % self.checkpoint_cfg.every == 0
+            if (due and time.perf_counter() - last_save >= self.checkpoint_cfg.min_seconds) or frames >= total:
                 self._save(algo, env, collector, frames, updates, metrics, evals, collect_time, update_time, scene)
+                last_save = time.perf_counter()
             t_collect = time.perf_counter()
         bar.close()
         if collector is not None:

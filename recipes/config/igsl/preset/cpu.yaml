@@ -20,3 +20,5 @@ distill:
   # last 500 steps of every env (128k labels, about 150 MB); docs/distillation.md
   replay_ratio: 8
   buffer_steps: 500
+checkpoint:
+  min_seconds: 120  # the distiller's checkpoint holds its 150 MB buffer: every 2 min, not every 50 updates (~8 s)

@@ -28,3 +28,5 @@ collector:
 eval:
   episodes_per_task: 4
   max_tasks: 16
+checkpoint:
+  min_seconds: 120  # the distiller's checkpoint holds its 140 MB buffer: every 2 min, not every 50 updates (~13 s)
