@@ -39,11 +39,17 @@ def _rel(path: Path) -> str:
 
 
 def _start_frames(run: Path) -> int:
-    """The frames of the loop's start policy, where its run's result file says (else 0)."""
-    result = run / "result.json"
-    if not result.is_file():
+    """The frames of the loop's start policy, where its run's result file (or, for a loop still
+    running, its hydra config) names the start run (else 0)."""
+    result, config = run / "result.json", run / ".hydra" / "config.yaml"
+    if result.is_file():
+        start = json.loads(result.read_text()).get("start")
+    elif config.is_file():
+        import yaml
+
+        start = (yaml.safe_load(config.read_text()) or {}).get("start")
+    else:
         return 0
-    start = json.loads(result.read_text()).get("start")
     start_result = (Path(start) if Path(start).is_absolute() else ROOT / start) / "result.json" if start else None
     if start_result is not None and start_result.is_file():
         return int(json.loads(start_result.read_text())["final"]["frames"])
