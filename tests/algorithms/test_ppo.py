@@ -64,6 +64,20 @@ def test_update_learns_and_adapts_the_lr():
     assert find_norm(actor).count == 2 * 32  # statistics folded in once per update, after the epochs
 
 
+def test_the_adaptive_lr_keeps_to_optim_min_lr_and_max_lr():
+    from torchrl_dexgrasp.modules.specs import mlp_policy_spec
+
+    spec = mlp_policy_spec(218, 24, hidden=(8,))
+    low = PPO(**spec.build(), optim=PPOOptimConfig(lr=2e-6, min_lr=1e-7), spec=spec)
+    low.schedule.step(1.0)  # a KL far above target lowers the lr, here under the reference's 1e-5 floor
+    assert low.optim.param_groups[0]["lr"] == pytest.approx(2e-6 / 1.5)
+    default = PPO(**spec.build(), optim=PPOOptimConfig(lr=2e-6), spec=spec)
+    default.schedule.step(1.0)  # the reference's floor: a fine-tuning lr under it is raised to it
+    assert default.optim.param_groups[0]["lr"] == pytest.approx(1e-5)
+    with pytest.raises(ValueError, match="min_lr"):
+        PPOOptimConfig(min_lr=0.1, max_lr=0.01)
+
+
 def test_state_dict_restores_optimiser_and_schedule():
     torch.manual_seed(0)
     actor, critic = make_actor_critic(218, 24, hidden=(16,))

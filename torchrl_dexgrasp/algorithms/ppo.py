@@ -47,6 +47,10 @@ class PPOOptimConfig:
 
     lr: float = 3e-4
     desired_kl: float = 0.016  # the reference code's; the paper prints 0.16
+    # the adaptive lr's bounds (the reference's 1e-5 and 1e-2): a fine-tuning run that starts below
+    # 1e-5 needs a lower min_lr, or the first KL above target raises its lr to the floor
+    min_lr: float = 1e-5
+    max_lr: float = 1e-2
     kl: str = "analytic"  # what drives the adaptive lr: the "analytic" Gaussian KL (the reference) or "approx"
     # when the analytic KL is read: "after_step" (ours so far: after each minibatch's optimiser step,
     # the lr applies from the next one) or "before_step" (the reference: this minibatch, current
@@ -58,9 +62,11 @@ class PPOOptimConfig:
     compile: bool = False  # torch.compile the loss (forward and backward); the first update compiles (about a minute)
 
     def __post_init__(self):
-        for name in ("lr", "desired_kl", "max_grad_norm"):
+        for name in ("lr", "desired_kl", "max_grad_norm", "min_lr", "max_lr"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"optim.{name} must be > 0, got {getattr(self, name)}")
+        if self.min_lr > self.max_lr:
+            raise ValueError(f"optim.min_lr ({self.min_lr}) must not exceed optim.max_lr ({self.max_lr})")
         if self.kl not in ("analytic", "approx"):
             raise ValueError(f"optim.kl must be 'analytic' or 'approx', got {self.kl!r}")
         if self.kl_timing not in ("after_step", "before_step"):
@@ -187,7 +193,7 @@ class PPO(Algorithm):
         # the loss each minibatch calls: the module, or with optim.compile its torch.compile'd
         # forward (AOTAutograd compiles the backward too); same parameters, same optimiser
         self.step_loss = torch.compile(self.loss_fn) if oc.compile else self.loss_fn
-        self.schedule = KLAdaptiveLR(self.optim, target_kl=oc.desired_kl)
+        self.schedule = KLAdaptiveLR(self.optim, target_kl=oc.desired_kl, min_lr=oc.min_lr, max_lr=oc.max_lr)
         self.gae = GAE(gamma=lc.gamma, lmbda=lc.gae_lambda, value_network=critic, average_gae=True)
         self.norm = find_norm(actor)
         #: the update's precision, ``optim.precision`` with "auto" resolved (:func:`auto_precision`)

@@ -101,7 +101,8 @@ class StackedPPO(Algorithm):
             raise ValueError("every trained parameter must be stacked over the members")
         self.optim = torch.optim.Adam(self.params, lr=1.0)  # each member's step is scaled by its own lr
         self.lrs = [_LearningRate(oc.lr) for _ in range(self.num)]
-        self.schedules = [KLAdaptiveLR(lr, target_kl=oc.desired_kl) for lr in self.lrs]
+        self.schedules = [KLAdaptiveLR(lr, target_kl=oc.desired_kl, min_lr=oc.min_lr, max_lr=oc.max_lr)
+                          for lr in self.lrs]  # fmt: skip
         self.gae = GAE(gamma=lc.gamma, lmbda=lc.gae_lambda, value_network=self.critic, average_gae=False,
                        deactivate_vmap=True)  # routing by member is data-dependent: no vmap over (s, s')
         self.precision = update_precision(oc.precision, [*actors, *critics], self.device.type)
