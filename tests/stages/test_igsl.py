@@ -243,6 +243,12 @@ def test_the_specialists_and_ppo_distillers_start_at_igsl_specialist_lr(tmp_path
         IGSLConfig(specialist_lr=0.0)
 
 
+def test_a_specialist_lr_under_the_adaptive_floor_is_refused(tmp_path, monkeypatch):
+    env, bank, spec = _setup(tmp_path, monkeypatch)
+    with pytest.raises(ValueError, match="below optim.min_lr"):
+        _loop(tmp_path, env, bank, spec, "sequential", _Scripted([0.5] * 6), max_iterations=1, specialist_lr=2e-6)
+
+
 def test_last_ppo_lr_reads_the_run_checkpoint(tmp_path):
     from torchrl_dexgrasp.algorithms import PPO
     from torchrl_dexgrasp.runners import CollectorConfig, Runner

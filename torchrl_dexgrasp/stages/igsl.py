@@ -231,6 +231,10 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
     clustering, labels, members, probe = clusters_of(actor)
     optim = optim or PPOOptimConfig()
     specialist_optim = optim if cfg.specialist_lr is None else dataclasses.replace(optim, lr=cfg.specialist_lr)
+    if specialist_optim.lr < specialist_optim.min_lr:
+        raise IGSLInputError(f"igsl.specialist_lr={specialist_optim.lr:g} is below optim.min_lr="
+                         f"{specialist_optim.min_lr:g}: the adaptive lr would raise it to that floor at the first "
+                         "KL above target; lower optim.min_lr too")  # fmt: skip
     record = {"clusters": cfg.clusters, "cluster_sizes": [len(m) for m in members], "config": dataclasses.asdict(cfg),
               "stage": type(stage).__name__, **_clustering_record(clustering), "iterations": []}  # fmt: skip
 
@@ -298,7 +302,11 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
     return record
 
 
-class SharedTeachersError(ValueError):
+class IGSLInputError(ValueError):
+    """A setting of the loop that cannot work with its inputs (the recipe says it in one line)."""
+
+
+class SharedTeachersError(IGSLInputError):
     """``igsl.teachers_from`` names no usable specialists (:func:`share_specialists`)."""
 
 

@@ -158,7 +158,7 @@ def run_igsl_recipe(cfg, raw: DictConfig, out: Path, prog: str = "igsl") -> dict
     from torchrl_dexgrasp.curriculum import build_bank
     from torchrl_dexgrasp.modules.specs import load_policy, save_policy
     from torchrl_dexgrasp.stages.evaluate import evaluate_entries
-    from torchrl_dexgrasp.stages.igsl import SharedTeachersError, igsl_loop
+    from torchrl_dexgrasp.stages.igsl import IGSLInputError, igsl_loop
 
     try:
         cfg.required()
@@ -196,7 +196,7 @@ def run_igsl_recipe(cfg, raw: DictConfig, out: Path, prog: str = "igsl") -> dict
                            optim=cfg.optim, distill=cfg.distill, dapg=cfg.dapg, gail=cfg.gail,
                            checkpoint=cfg.checkpoint,
                            device=cfg.device, resume=cfg.resume)  # fmt: skip
-    except (CheckpointError, SharedTeachersError) as err:
+    except (CheckpointError, IGSLInputError) as err:
         raise SystemExit(f"{prog}: {err}") from None
     final = record.pop("final")
     save_policy(out / "policy.pt", start.spec, {k: v.cpu() for k, v in final.items()}, meta)
