@@ -69,12 +69,11 @@ def bench_env(cfg, steps: int) -> float:
     return fps
 
 
-def bench_train(overrides: list[str], ratio: float, rollout_steps: int, updates: int) -> dict:
-    """The vision distillation for ``updates`` updates of ``rollout_steps`` env steps at
-    ``replay_ratio=ratio``: the runner's timings."""
+def bench_train(overrides: list[str], ratio: float, rollout_steps: int, updates: int, num_envs: int) -> dict:
+    """The vision distillation of ``num_envs`` envs for ``updates`` updates of ``rollout_steps`` env
+    steps at ``replay_ratio=ratio``: the runner's timings."""
     with tempfile.TemporaryDirectory() as tmp:
-        cfg, _ = vision_config(overrides)
-        frames = cfg.env.num_envs * rollout_steps * updates
+        frames = num_envs * rollout_steps * updates
         cfg, raw = vision_config([*overrides, f"distill.replay_ratio={ratio}", f"collector.total_frames={frames}",
                                   f"collector.rollout_steps={rollout_steps}", "eval.episodes_per_task=0",
                                   "eval.every=0", "logger.backend=none"])  # fmt: skip
@@ -118,7 +117,7 @@ def main() -> None:
     for r in range(rounds):
         row = {"env_fps": bench_env(cfg, 5 if args.quick else args.env_steps)}
         for ratio, steps in itertools.product(args.ratios, args.rollout_steps):
-            res = bench_train(overrides, ratio, steps, max(1, updates // steps))
+            res = bench_train(overrides, ratio, steps, max(1, updates // steps), n)
             row[f"train_{variant(ratio, steps)}"] = res
             row[f"ratio_train_{variant(ratio, steps)}_env"] = res["fps"] / row["env_fps"]
         rows.append(row)

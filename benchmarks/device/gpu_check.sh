@@ -11,18 +11,12 @@ OUT="${OUT:-/tmp/gpu_check_out}"
 LEARNER="${LEARNER:-cuda}"
 SIZES="${SIZES:-paper}"
 mkdir -p "$OUT"
-have=$(python3 -c 'import sys; print(f"cp{sys.version_info[0]}{sys.version_info[1]}")')
-[ "$have" = "$(cat .devsite/python)" ] \
-    || { echo "the wheels in .devsite are for $(cat .devsite/python), this python is $have: rerun prepare.sh with PYVER"; exit 1; }
-python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site \
-    .devsite/wheels/*.whl || exit 1
-export PYTHONPATH="/tmp/site:$PWD/.devsite/site:$PWD" PYTHONUNBUFFERED=1 MUJOCO_GL=egl WANDB_MODE=offline
-export DEXGRASP_COMMIT="$(cat .devsite/commit)"  # the copy sent here has no .git
+. benchmarks/device/_site.sh
 command -v nvidia-smi >/dev/null && nvidia-smi -L
 python3 -c "import torch, torchrl, tensordict, mujoco; print('torch', torch.__version__, 'cuda', torch.cuda.is_available(),
     'torchrl', torchrl.__version__, 'tensordict', tensordict.__version__, 'mujoco', mujoco.__version__)" || exit 1
 # the runner's tests (the CUDA learner one runs only where CUDA is) and the PPO algorithm's; not the
-# point-cloud one: it builds procedural objects, whose unions need manifold3d (not carried)
+# point-cloud one (procedural objects: slow to build, and not what this check is for)
 timeout 240 python3 -m pytest -q -p no:cacheprovider tests/runners tests/algorithms/test_ppo.py -k "not point_cloud" 2>&1 | tee "$OUT/pytest.log"
 # the paper's sizes, learner on $LEARNER, side by side with env-only stepping on this machine
 rounds=2; [ "$LEARNER" = cpu ] && rounds=1

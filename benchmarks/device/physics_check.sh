@@ -9,10 +9,7 @@ set -uo pipefail
 cd "$(dirname "$0")/../.."
 OUT="${OUT:-/tmp/physics_check_out}"
 mkdir -p "$OUT"
-python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site \
-    .devsite/wheels/*.whl || exit 1
-export PYTHONPATH="/tmp/site:$PWD/.devsite/site:$PWD" PYTHONUNBUFFERED=1 MUJOCO_GL=egl WANDB_MODE=offline
-export DEXGRASP_COMMIT="$(cat .devsite/commit)"
+. benchmarks/device/_site.sh
 nproc; lscpu | grep -E "Model name|^CPU\(s\)"
 timeout 170 python3 benchmarks/env_throughput.py --sizes 1024 4096 --rounds 2 --frames 40000 --distinct 1 \
     --name env_throughput_device 2>&1 | tee "$OUT/env_throughput.log"

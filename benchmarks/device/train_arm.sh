@@ -22,10 +22,7 @@ LIMIT="${LIMIT:-480}"  # seconds for the recipe; the call's own limit is 600
 DEVICE="${DEVICE:-cuda}"  # the learner's (DEVICE=cpu for a dry run here)
 : "${ARM:?set ARM to a recipe and its settings, e.g. ARM=\"recipes/vision.py teachers=outputs/igsl\"}"
 mkdir -p "$OUT"
-python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site \
-    .devsite/wheels/*.whl || exit 1
-export PYTHONPATH="/tmp/site:$PWD/.devsite/site:$PWD" PYTHONUNBUFFERED=1 MUJOCO_GL=egl WANDB_MODE=offline
-export DEXGRASP_COMMIT="$(cat .devsite/commit)"
+. benchmarks/device/_site.sh
 nproc; command -v nvidia-smi >/dev/null && nvidia-smi -L
 resume=()
 if [ -n "${RESUME:-}" ]; then

@@ -215,11 +215,11 @@ class PPO(Algorithm):
         minibatch = len(flat) // lc.minibatches
         train = flat.select(*self.train_keys) if self.train_keys is not None else flat
         kls, lrs = [], []
+        before = oc.kl_timing == "before_step"
         for _ in range(lc.epochs):
             # CPU draws, the same on any device
             for idx in torch.randperm(len(flat), generator=self.generator).to(self.device).split(minibatch):
                 batch = train[idx]
-                before = oc.kl_timing == "before_step"
                 if before:  # the reference: adapt on this minibatch's KL, then step with the new lr
                     kl = self.gaussian_kl(batch)
                     self.schedule.step(kl)

@@ -7,6 +7,9 @@ import numpy as np
 
 from torchrl_dexgrasp.curriculum.geo import kmeans
 
+#: the clusterings: GeoClustering (k-means on z) and the paper's Table F ablations (named groups)
+KINDS = ("geo", "random", "category")
+
 
 class Clustering:
     """A partition of the task space into ``n`` clusters, with online routing of new tasks.
@@ -22,7 +25,7 @@ class Clustering:
     """
 
     def __init__(self, kind: str = "geo", n: int = 20, seed: int = 0):
-        if kind not in ("geo", "random", "category"):
+        if kind not in KINDS:
             raise ValueError(f"kind must be 'geo', 'random' or 'category', got {kind!r}")
         if n < 1:
             raise ValueError(f"n must be >= 1, got {n}")

@@ -35,6 +35,7 @@ from torchrl_dexgrasp.algorithms.distillation import Distillation, DistillConfig
 from torchrl_dexgrasp.algorithms.gail import GAIL, GAILConfig
 from torchrl_dexgrasp.algorithms.ppo import PPOLossConfig, PPOOptimConfig
 from torchrl_dexgrasp.curriculum import Clustering, TaskBank, latent_router, task_router
+from torchrl_dexgrasp.curriculum.clustering import KINDS
 from torchrl_dexgrasp.modules.ensemble import StackedModules
 from torchrl_dexgrasp.modules.mlp import clone_actor_critic
 from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, PolicySpec
@@ -44,7 +45,6 @@ from torchrl_dexgrasp.stages.specialists import MODES, train_specialists
 logger = logging.getLogger(__name__)
 
 CRITERIA = ("specialists", "generalist")
-CLUSTERINGS = ("geo", "random", "category")
 #: the distillers of the paper's Table D: DAgger + value (the paper's), BC + value on the teachers'
 #: rollouts, DAPG (PPO with a decaying BC term on the teachers' demonstrations), GAIL (PPO on a
 #: discriminator's reward)
@@ -85,8 +85,8 @@ class IGSLConfig:
     def __post_init__(self):
         if self.clusters < 1 or self.max_iterations < 1 or self.specialist_frames < 1 or self.distill_frames < 1:
             raise ValueError("igsl: clusters, max_iterations, specialist_frames and distill_frames must be >= 1")
-        if self.clustering not in CLUSTERINGS:
-            raise ValueError(f"igsl.clustering must be one of {CLUSTERINGS}, got {self.clustering!r}")
+        if self.clustering not in KINDS:
+            raise ValueError(f"igsl.clustering must be one of {KINDS}, got {self.clustering!r}")
         if self.mode not in MODES:
             raise ValueError(f"igsl.mode must be one of {MODES}, got {self.mode!r}")
         if self.specialist_lr is not None and not self.specialist_lr > 0:
