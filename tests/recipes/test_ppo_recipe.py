@@ -319,6 +319,13 @@ def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     again = json.loads((run / "result.json").read_text())
     assert again["igsl"]["iterations"] == its
+    from torchrl_dexgrasp.stages.train import load_teachers  # the vision recipe's teachers from this loop
+
+    teachers, _, _, described = load_teachers(run, iteration=0)
+    assert described == "2 specialists of iteration 0" and teachers.num == 2
+    for where, iteration, message in ((run, 1, "has 1 finished iteration"), (tmp_path / "sg1", 0, "no iGSL run")):
+        with pytest.raises(SystemExit, match=message):
+            load_teachers(where, iteration=iteration)
     proc = _recipe("igsl", f"hydra.run.dir={tmp_path / 'bad'}", *tasks)
     assert proc.returncode != 0 and "start=" in proc.stderr.strip().splitlines()[-1]
 

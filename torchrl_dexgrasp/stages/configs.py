@@ -299,6 +299,9 @@ class VisionRecipeConfig(TrainRecipeConfig):
     """``recipes/vision.py``: distil state teachers into the vision student with DAgger + value."""
 
     teachers: str | None = None  # a state policy (run dir / policy.pt) or an iGSL run (its last specialists)
+    # which iteration's specialists of an iGSL run: -1 the last, or an index (e.g. the best-scoring one
+    # when the stop rule ended the loop on an iteration whose specialists did worse)
+    teachers_iteration: int = -1
     cloud: CloudConfig = dataclasses.field(default_factory=CloudConfig)
     model: VisionModelConfig = dataclasses.field(default_factory=VisionModelConfig)
     collector: CollectorConfig = dataclasses.field(default_factory=lambda: CollectorConfig(2_000_000, 1))

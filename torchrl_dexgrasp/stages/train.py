@@ -264,11 +264,11 @@ def _same(a, b) -> bool:
     return a == b
 
 
-def load_teachers(path: str | Path, prog: str = "vision"):
+def load_teachers(path: str | Path, prog: str = "vision", iteration: int = -1):
     """The state teachers at ``path``: a policy (run directory or ``policy.pt``: one teacher, every
-    sample routed to it) or an iGSL run directory (``igsl.json``: its last iteration's specialists,
-    routed online by its GeoClusters' centres). Returns ``(stacked teachers, route, teacher spec,
-    description)``."""
+    sample routed to it) or an iGSL run directory (``igsl.json``: the specialists of its finished
+    ``iteration``, -1 the last, routed online by its GeoClusters' centres). Returns ``(stacked
+    teachers, route, teacher spec, description)``."""
     import numpy as np
     import torch
 
@@ -280,14 +280,18 @@ def load_teachers(path: str | Path, prog: str = "vision"):
     try:
         if (path / "igsl.json").exists():
             record = json.loads((path / "igsl.json").read_text())
-            last = len(record["iterations"]) - 1
-            if last < 0:
+            finished = len(record["iterations"])
+            if finished == 0:
                 raise ValueError("the iGSL run has no finished iteration")
+            if not -finished <= iteration < finished:
+                raise ValueError(f"teachers_iteration={iteration}: the iGSL run has {finished} finished "
+                                 f"iteration(s), 0..{finished - 1}")  # fmt: skip
+            chosen = iteration % finished
             kind = record["config"].get("clustering", "geo")
             if kind != "geo":
                 raise ValueError(f"its specialists are split by igsl.clustering={kind} (a Table F ablation); the "
                                  f"vision recipe routes teachers by GeoClusters")  # fmt: skip
-            runs = path / f"iter_{last}" / "specialists"
+            runs = path / f"iter_{chosen}" / "specialists"
             k = record["clusters"]
             if (runs / "stacked").exists():
                 loaded = load_policy(runs / "stacked")
@@ -299,7 +303,10 @@ def load_teachers(path: str | Path, prog: str = "vision"):
                 spec = members[0].spec
             clustering = Clustering("geo", n=k, seed=record["config"]["seed"])
             clustering.centres = np.asarray(record["centres"], np.float64)
-            return teachers, latent_router(clustering), spec, f"{k} specialists of iteration {last}"
+            return teachers, latent_router(clustering), spec, f"{k} specialists of iteration {chosen}"
+        if iteration != -1:
+            raise ValueError(f"teachers_iteration={iteration} picks the specialists of an iGSL run, and this is "
+                             f"no iGSL run directory (no igsl.json)")  # fmt: skip
         loaded = load_policy(path)
     except (OSError, ValueError, KeyError, CheckpointError) as err:
         raise SystemExit(f"{prog}: teachers={str(path)!r}: {err}") from None
@@ -339,7 +346,7 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
     if cfg.resume and not (out / "checkpoint.pt").exists():
         raise SystemExit(f"{prog}: resume=true needs hydra.run.dir=<the run to continue> (no checkpoint.pt in {out})")
     setup = recipe_setup(cfg, prog)
-    teachers, route, teacher_spec, described = load_teachers(cfg.teachers, prog)
+    teachers, route, teacher_spec, described = load_teachers(cfg.teachers, prog, cfg.teachers_iteration)
     teachers.eval()
     student, spec = vision_student(cfg, setup, teacher_spec)
 
