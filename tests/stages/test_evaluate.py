@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 from torchrl.envs import Compose, StepCounter, TransformedEnv
+from torchrl.envs.utils import ExplorationType
 
 from torchrl_dexgrasp.envs import DexGraspEnv
 from torchrl_dexgrasp.modules import ScriptedGraspPolicy
@@ -123,8 +124,8 @@ def test_bank_entries_run_at_their_pose_and_yaw_one_episode_each(monkeypatch):
     seen = []
     run_chunk = ev._run_chunk
 
-    def spy(env, base, policy, recorder, frames):
-        out = run_chunk(env, base, policy, recorder, frames)
+    def spy(env, base, policy, recorder, frames, deterministic=True):
+        out = run_chunk(env, base, policy, recorder, frames, deterministic)
         seen.append((base.task_of.tolist(), base.task_sampler.yaws[np.arange(base.num_envs)].tolist()))
         return out
 
@@ -135,6 +136,19 @@ def test_bank_entries_run_at_their_pose_and_yaw_one_episode_each(monkeypatch):
     assert seen[0][1] == [1.0, 0.5] and seen[1][1][0] == 0.0
     with pytest.raises(ValueError, match="no bank entries"):
         evaluate_entries(ScriptedGraspPolicy(), tasks, bank, [], env_transform=StepCounter)
+    from torchrl.envs.utils import exploration_type
+
+    modes = []
+
+    def policy(td):  # the scripted grasp, recording how the evaluation asks it to act
+        modes.append(exploration_type())
+        return scripted(td)
+
+    scripted = ScriptedGraspPolicy()
+    for deterministic in (True, False):
+        modes.clear()
+        evaluate_entries(policy, tasks, bank, [0], num_envs=1, env_transform=StepCounter, deterministic=deterministic)
+        assert set(modes) == {ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM}
 
 
 def test_a_vision_rollout_video_draws_the_cloud_beside_the_camera(tmp_path):

@@ -244,10 +244,12 @@ def _entry_chunks(tasks: Sequence[Task], bank, entries: Sequence[int], what: str
 
 def evaluate_entries(policy: Callable, tasks: Sequence[Task], bank, entries: Sequence[int], *, num_envs: int = 256,
                      env_transform: Callable[[], Transform] | None = None, reward: str = "paper", seed: int = 0,
-                     scene_config: SceneConfig | None = None, nthread: int = 0) -> dict:  # fmt: skip
+                     scene_config: SceneConfig | None = None, nthread: int = 0,
+                     deterministic: bool = True) -> dict:  # fmt: skip
     """One deterministic episode of each task-bank entry (task, resting pose and yaw as the bank
     gives them): the rates of a policy on a cluster of pose-level tasks (the specialists' "own
-    cluster"). ``tasks`` are the env's tasks the bank's task ids index.
+    cluster"). ``tasks`` are the env's tasks the bank's task ids index. ``deterministic=False``
+    samples the policy's actions instead (as it acts while training; the torch RNG draws them).
 
     Returns:
         ``{"entries": M, "success": rate, "success_held": rate}``.
@@ -256,7 +258,7 @@ def evaluate_entries(policy: Callable, tasks: Sequence[Task], bank, entries: Seq
     for env, base, k in _entry_chunks(tasks, bank, entries, "evaluate", num_envs, env_transform, reward=reward,
                                       seed=seed, scene_config=scene_config, nthread=nthread,
                                       device=_policy_device(policy)):  # fmt: skip
-        r, h = _run_chunk(env, base, policy, None, [])
+        r, h = _run_chunk(env, base, policy, None, [], deterministic)
         reached.append(r[:k])
         held.append(h[:k])
     return {"entries": len(np.concatenate(reached)), "success": float(np.concatenate(reached).mean()),
@@ -301,8 +303,10 @@ def _policy_device(policy) -> torch.device:
 
 
 @torch.no_grad()
-def _run_chunk(env: EnvBase, base: DexGraspEnv, policy, recorder, frames) -> tuple[np.ndarray, np.ndarray]:
-    """One episode in every env; each env's outcome is frozen at its first done."""
+def _run_chunk(env: EnvBase, base: DexGraspEnv, policy, recorder, frames,
+               deterministic: bool = True) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """One episode in every env (the policy's mean action, or sampled ones); each env's outcome is
+    frozen at its first done."""
     n = base.num_envs
     reached = np.zeros(n, bool)
     at_end = np.zeros(n, bool)
@@ -310,7 +314,7 @@ def _run_chunk(env: EnvBase, base: DexGraspEnv, policy, recorder, frames) -> tup
     td = env.reset()
     if hasattr(policy, "reset"):
         policy.reset()
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
+    with set_exploration_type(ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM):
         for t in range(base.episode_length):
             td = policy(td)
             td = env.step(td)

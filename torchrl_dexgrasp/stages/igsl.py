@@ -223,9 +223,7 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
 
     def clusters_of(policy: nn.Module):
         clustering, labels = stage.cluster(policy, cfg.clusters, cfg.seed)
-        members = [np.flatnonzero(labels == k) for k in range(cfg.clusters)]
-        probe = [m[np.random.default_rng(cfg.seed + k).permutation(len(m))[: cfg.eval_entries]]
-                 for k, m in enumerate(members)]  # fmt: skip
+        members, probe = cluster_probe(labels, cfg)
         return clustering, labels, members, probe
 
     clustering, labels, members, probe = clusters_of(actor)
@@ -300,6 +298,15 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
         previous = entry["score"]
     record["final"] = {"actor": actor, "critic": critic}
     return record
+
+
+def cluster_probe(labels: np.ndarray, cfg: IGSLConfig) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Each cluster's bank entries (``labels == k``) and the ``cfg.eval_entries`` of them, drawn
+    with seed ``cfg.seed + k``, that the loop evaluates its policies on (one episode each)."""
+    members = [np.flatnonzero(labels == k) for k in range(cfg.clusters)]
+    probe = [m[np.random.default_rng(cfg.seed + k).permutation(len(m))[: cfg.eval_entries]]
+             for k, m in enumerate(members)]  # fmt: skip
+    return members, probe
 
 
 class IGSLInputError(ValueError):

@@ -151,14 +151,27 @@ def run_training_recipe(cfg, raw: DictConfig, out: Path, prog: str, train: Calla
     return record
 
 
-def run_igsl_recipe(cfg, raw: DictConfig, out: Path, prog: str = "igsl") -> dict:
-    """``recipes/igsl.py``: the iGSL loop from ``cfg.start`` on the recipe's tasks; writes
-    ``out/igsl.json`` (every iteration, as it ends), ``out/policy.pt`` (the last generalist) and
-    ``out/result.json``, and returns the result."""
+@dataclasses.dataclass
+class IGSLInputs:
+    """What the iGSL recipe reads before its loop (:func:`igsl_inputs`): the recipe's setup, the
+    start generalist, the loop's settings (``specialist_lr`` resolved), the task bank and the two
+    evaluations (``on_entries(policy, entries, deterministic=True)`` on bank entries,
+    ``on_splits(policy)`` per split)."""
+
+    setup: RecipeSetup
+    start: object
+    igsl: object
+    bank: object
+    on_entries: Callable
+    on_splits: Callable
+
+
+def igsl_inputs(cfg, prog: str = "igsl") -> IGSLInputs:
+    """The iGSL recipe's inputs from its config (errors as one-line SystemExit): shared by
+    ``recipes/igsl.py`` and the benchmarks that probe one of its parts (``specialist_sweep.py``)."""
     from torchrl_dexgrasp.curriculum import build_bank
-    from torchrl_dexgrasp.modules.specs import load_policy, save_policy
+    from torchrl_dexgrasp.modules.specs import load_policy
     from torchrl_dexgrasp.stages.evaluate import evaluate_entries
-    from torchrl_dexgrasp.stages.igsl import IGSLInputError, igsl_loop
 
     try:
         cfg.required()
@@ -179,14 +192,28 @@ def run_igsl_recipe(cfg, raw: DictConfig, out: Path, prog: str = "igsl") -> dict
     bank = build_bank(setup.tasks, encoder, max(ic.bank_samples, len(setup.tasks)), ic.bank_seed,
                       append_scale=cfg.env.latent_size)  # fmt: skip
 
-    def on_entries(policy, entries) -> dict:
+    def on_entries(policy, entries, deterministic: bool = True) -> dict:
         return evaluate_entries(policy, setup.tasks, bank, entries, num_envs=cfg.env.num_envs,
-                                env_transform=setup.transform, seed=cfg.seed + 1, **setup.env_kwargs)  # fmt: skip
+                                env_transform=setup.transform, seed=cfg.seed + 1, deterministic=deterministic,
+                                **setup.env_kwargs)  # fmt: skip
 
     def on_splits(policy) -> dict:
         return {split: {m: s[m] for m in ("tasks", "success", "success_held", "per_scale")}
                 for split, s in setup.evaluate(policy).summary().items()}  # fmt: skip
 
+    return IGSLInputs(setup, start, ic, bank, on_entries, on_splits)
+
+
+def run_igsl_recipe(cfg, raw: DictConfig, out: Path, prog: str = "igsl") -> dict:
+    """``recipes/igsl.py``: the iGSL loop from ``cfg.start`` on the recipe's tasks; writes
+    ``out/igsl.json`` (every iteration, as it ends), ``out/policy.pt`` (the last generalist) and
+    ``out/result.json``, and returns the result."""
+    from torchrl_dexgrasp.modules.specs import save_policy
+    from torchrl_dexgrasp.stages.igsl import IGSLInputError, igsl_loop
+
+    inputs = igsl_inputs(cfg, prog)
+    setup, start, ic, bank = inputs.setup, inputs.start, inputs.igsl, inputs.bank
+    on_entries, on_splits = inputs.on_entries, inputs.on_splits
     meta = run_metadata(cfg.seed, cfg.preset_name)
     config = OmegaConf.to_container(raw, resolve=True)
     try:

@@ -1,0 +1,138 @@
+"""One cluster's specialist under several fine-tuning settings, with its own-cluster success as it
+trains: does PPO on a cluster improve the generalist there, and with which lr / epochs?
+
+    python benchmarks/specialist_sweep.py start=outputs/curr_geo4 --cluster 3 --frames 1000000 \\
+        --variant base= --variant lr2e-6=igsl.specialist_lr=2e-6,optim.min_lr=1e-7
+
+Everything is the iGSL recipe's (its config, its cpu preset, overrides as on its command line before
+the options): the same bank, GeoClusters and evaluation entries as ``recipes/igsl.py``'s loop
+(``stages.igsl.cluster_probe``), the specialist's seed as iteration 0's, so the ``base`` variant
+retraces the loop's first specialist of that cluster. Each variant's own-cluster held success
+(one deterministic episode per entry, the loop's ``igsl.eval_entries``) is measured at the start
+and every ``--eval-every`` frames, with the policy's mean actions (the loop's measure) and with
+sampled actions (as it acts while it trains). Runs live in ``--out/<variant>`` and resume where they stopped.
+Writes ``results/<name>.json`` and ``docs/figures/<name>.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+from pathlib import Path
+
+import torch
+from _meta import run_metadata, write_result
+from hydra import compose, initialize_config_dir
+
+from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE
+from torchrl_dexgrasp.runners import CollectorConfig
+from torchrl_dexgrasp.stages import configs
+from torchrl_dexgrasp.stages.igsl import StateStage, cluster_probe
+from torchrl_dexgrasp.stages.specialists import train_specialists
+from torchrl_dexgrasp.stages.train import igsl_inputs
+
+ROOT = Path(__file__).resolve().parents[1]
+FIGURES = ROOT / "docs" / "figures"
+configs.register()
+
+
+def igsl_config(overrides: list[str]):
+    with initialize_config_dir(str(ROOT / "recipes" / "config" / "igsl"), version_base=None):
+        raw = compose("igsl", overrides=overrides)
+    return configs.to_object(raw, "igsl")
+
+
+def parse_variant(text: str) -> tuple[str, list[str]]:
+    name, _, rest = text.partition("=")
+    if not name:
+        raise argparse.ArgumentTypeError(f"--variant {text!r}: NAME=override,override,... (NAME= for none)")
+    return name, [o for o in rest.split(",") if o]
+
+
+def run_variant(overrides: list[str], cluster: int, frames: int, eval_every: int, out: Path) -> dict:
+    cfg = igsl_config(overrides)
+    inputs = igsl_inputs(cfg, "specialist_sweep")
+    ic = inputs.igsl
+    if not 0 <= cluster < ic.clusters:
+        sys.exit(f"specialist_sweep: --cluster {cluster}: igsl.clusters is {ic.clusters}")
+    _, labels = StateStage(inputs.bank, ic.clustering).cluster(None, ic.clusters, ic.seed)
+    _, probe = cluster_probe(labels, ic)
+    entries = probe[cluster]
+
+    def own(policy) -> dict:  # the loop's measure (mean actions) and the policy as it acts in training
+        return {"own_cluster_held": inputs.on_entries(policy, entries)["success_held"],
+                "own_cluster_held_sampled": inputs.on_entries(policy, entries, deterministic=False)["success_held"]}
+
+    start = inputs.start.modules
+    with torch.random.fork_rng():  # the sampled evaluation leaves training's draws as the loop's
+        initial = own(start["actor"])
+    optim = dataclasses.replace(cfg.optim, lr=ic.specialist_lr)
+    res = train_specialists(inputs.setup.make_env, out, actor=start["actor"], critic=start["critic"],
+                            spec=inputs.start.spec, bank=inputs.bank, labels=labels, clusters=[cluster],
+                            collector=CollectorConfig(frames, ic.rollout_steps), loss=cfg.loss, optim=optim,
+                            checkpoint=cfg.checkpoint, seed=ic.seed, device=cfg.device,
+                            resume=(out / f"specialist_{cluster}" / CHECKPOINT_FILE).exists(),
+                            evaluator=own, eval_every=eval_every)  # fmt: skip
+    run = res.results[f"specialist_{cluster}"]
+    curve = [(0, initial["own_cluster_held"], initial["own_cluster_held_sampled"])]
+    curve += [(e["frames"], e["eval/own_cluster_held"], e["eval/own_cluster_held_sampled"]) for e in run.evals]
+    if curve[-1][0] != run.metrics["frames"]:
+        last = own(res.actors[0])
+        curve.append((run.metrics["frames"], last["own_cluster_held"], last["own_cluster_held_sampled"]))
+    final = curve[-1][1]
+    return {"overrides": overrides, "specialist_lr": ic.specialist_lr, "min_lr": cfg.optim.min_lr,
+            "epochs": cfg.loss.epochs, "entries": len(entries), "curve": curve, "final_held": final,
+            "last_lr": run.metrics.get("train/lr"), "kl": run.metrics.get("train/kl"),
+            "seconds": run.metrics.get("time/wall_s")}  # fmt: skip
+
+
+def plot(rows: dict, cluster: int, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for i, (name, row) in enumerate(rows.items()):
+        f, h, sampled = zip(*row["curve"], strict=True)
+        x = [v / 1e6 for v in f]
+        ax.plot(x, h, marker="o", color=f"C{i}", label=f"{name} (mean action)")
+        ax.plot(x, sampled, marker=".", ls="--", color=f"C{i}", label=f"{name} (sampled)")
+    ax.set_xlabel("specialist frames (M)")
+    ax.set_ylabel(f"held success, cluster {cluster}'s entries")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    print(f"wrote {path}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("overrides", nargs="*", help="the iGSL recipe's overrides (start=... required)")
+    parser.add_argument("--cluster", type=int, default=0)
+    parser.add_argument("--frames", type=int, default=1_000_000, help="per variant")
+    parser.add_argument("--eval-every", type=int, default=250_000)
+    parser.add_argument("--variant", type=parse_variant, action="append", required=True,
+                        help="NAME=override,override (the variant's iGSL overrides; NAME= for none)")  # fmt: skip
+    parser.add_argument("--out", type=Path, default=Path("outputs/specialist_sweep"))
+    parser.add_argument("--name", default="specialist_sweep")
+    args = parser.parse_args()
+    cfg = igsl_config(args.overrides)
+    torch.set_num_threads(cfg.threads or os.cpu_count())
+    rows = {}
+    for name, extra in args.variant:
+        rows[name] = run_variant([*args.overrides, *extra], args.cluster, args.frames, args.eval_every,
+                                 args.out / name)  # fmt: skip
+        print(name, [(f, round(h, 3), round(p, 3)) for f, h, p in rows[name]["curve"]])
+    out = {"benchmark": "specialist_sweep", **run_metadata(cfg.seed, cfg.preset_name),
+           "overrides": args.overrides, "cluster": args.cluster, "frames": args.frames, "variants": rows}  # fmt: skip
+    write_result(args.name, out)
+    plot(rows, args.cluster, FIGURES / f"{args.name}.png")
+
+
+if __name__ == "__main__":
+    main()
