@@ -62,12 +62,14 @@ def run_variant(overrides: list[str], cluster: int, frames: int, eval_every: int
     entries = probe[cluster]
 
     def own(policy) -> dict:  # the loop's measure (mean actions) and the policy as it acts in training
+        with torch.random.fork_rng():  # the sampled actions' draws: the same at every point, none of training's
+            torch.manual_seed(ic.seed + 1)
+            sampled = inputs.on_entries(policy, entries, deterministic=False)["success_held"]
         return {"own_cluster_held": inputs.on_entries(policy, entries)["success_held"],
-                "own_cluster_held_sampled": inputs.on_entries(policy, entries, deterministic=False)["success_held"]}
+                "own_cluster_held_sampled": sampled}
 
     start = inputs.start.modules
-    with torch.random.fork_rng():  # the sampled evaluation leaves training's draws as the loop's
-        initial = own(start["actor"])
+    initial = own(start["actor"])
     optim = dataclasses.replace(cfg.optim, lr=ic.specialist_lr)
     res = train_specialists(inputs.setup.make_env, out, actor=start["actor"], critic=start["critic"],
                             spec=inputs.start.spec, bank=inputs.bank, labels=labels, clusters=[cluster],
