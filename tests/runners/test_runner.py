@@ -135,6 +135,7 @@ def test_periodic_evaluation_is_logged_and_leaves_training_unchanged(tmp_path):
     plain = _run(tmp_path / "plain", 8 * 4 * 4)
     evald = _run(tmp_path / "eval", 8 * 4 * 4, evaluator=evaluator, eval_every=64)
     assert len(calls) == 2 and [e["frames"] for e in evald.evals] == [64, 128]
+    assert 0 < evald.evals[0]["time/train_s"] < evald.evals[1]["time/train_s"]
     assert "eval/train/success_held" in evald.metrics
     _same_weights(plain, evald)
 

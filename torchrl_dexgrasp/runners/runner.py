@@ -313,7 +313,8 @@ class Runner:
                 t_eval = time.perf_counter()
                 eval_metrics = self._evaluate(algo.policy)
                 eval_metrics["time/eval_s"] = time.perf_counter() - t_eval  # in time/wall_s, not in collect/update
-                evals.append({"frames": frames, **eval_metrics})
+                # the training seconds so far (collection + updates, across resumes): learning per wall-clock second
+                evals.append({"frames": frames, "time/train_s": collect_time + update_time, **eval_metrics})
                 metrics.update(eval_metrics)
             if "train/episode_return" in metrics:  # only batches in which episodes ended have these
                 post = {"ret": f"{metrics['train/episode_return']:.1f}"}
