@@ -65,3 +65,35 @@ def test_dapg_resumes_exactly(tmp_path, same_weights):
     resumed = run(tmp_path / "split", 8 * 4, resume=True)
     assert resumed.algorithm.updates == 4
     same_weights(whole.algorithm.modules, resumed.algorithm.modules)
+
+
+def test_the_kl_before_the_step_is_the_ppo_losss_not_the_demonstrations():
+    """optim.kl_timing=before_step reads the KL from the loss's forward pass; DAPG's behaviour-cloning
+    term runs the actor again on its demonstrations, and that output must not be taken for it."""
+    from tensordict import TensorDict
+
+    from torchrl_dexgrasp.algorithms.ppo import PPOOptimConfig
+
+    teachers, _ = _teachers(constant=True)
+    demos = collect_demos(_one(), teachers, _zero, 40)
+    algos = []
+    for from_loss in (True, False):
+        torch.manual_seed(0)
+        actor, critic = make_actor_critic(218, 24, hidden=(32,))
+        algo = DAPG(actor, critic, demos, PPOLossConfig(epochs=2, minibatches=2),
+                    optim=PPOOptimConfig(kl_timing="before_step"), config=DAPGConfig(demo_minibatch=8))  # fmt: skip
+        algo.kl_from_loss_forward = from_loss
+        algos.append(algo)
+    torch.manual_seed(1)
+    obs = torch.randn(4, 3, 218)
+    data = TensorDict({"observation": obs, "next": {"observation": obs + 0.1, "reward": torch.randn(4, 3, 1),
+                       "done": torch.zeros(4, 3, 1, dtype=torch.bool),
+                       "terminated": torch.zeros(4, 3, 1, dtype=torch.bool)}}, [4, 3]).refine_names(None, "time")  # fmt: skip
+    with torch.no_grad():
+        algos[0].actor(data)
+    data["loc"] = data["loc"] + 0.05  # the collecting policy differed: a KL above zero from the first minibatch
+    metrics = []
+    for algo in algos:
+        torch.manual_seed(2)
+        metrics.append(algo.update(data.clone()))
+    assert metrics[0] == metrics[1] and metrics[0]["train/kl"] > 0

@@ -165,21 +165,35 @@ def test_auto_precision_picks_bf16_only_for_wide_networks_on_native_bf16_cpus():
         PPOOptimConfig(precision="fp16")
 
 
-def test_kl_before_the_step_adapts_the_lr_of_that_step_as_the_reference():
+def test_kl_before_the_step_adapts_the_lr_of_that_step_as_the_reference(monkeypatch):
     """optim.kl_timing=before_step: the KL of each minibatch with the current parameters sets the lr
-    its own step uses; the first minibatch's KL is 0 (parameters as at collection), so its lr stays."""
+    its own step uses; the first minibatch's KL is 0 (parameters as at collection), so its lr stays.
+    It is read from the loss's own forward pass, the same as a second forward would give."""
     import copy
 
+    from torchrl_dexgrasp.algorithms import ppo as ppo_module
+
     actor, critic, data = _random_batch()
-    ref, ours = (PPO(*copy.deepcopy((actor, critic)), PPOLossConfig(epochs=2, minibatches=2),
-                     optim=PPOOptimConfig(kl_timing=t)) for t in ("before_step", "after_step"))  # fmt: skip
+    timings = ("before_step", "after_step", "before_step")
+    ref, ours, second = (PPO(*copy.deepcopy((actor, critic)), PPOLossConfig(epochs=2, minibatches=2),
+                             optim=PPOOptimConfig(kl_timing=t)) for t in timings)  # fmt: skip
+    second.kl_from_loss_forward = False
     seen = []
-    real = ref.gaussian_kl
-    ref.gaussian_kl = lambda batch: seen.append(float(real(batch))) or torch.tensor(seen[-1])
+    real = ppo_module.gaussian_kl
+    monkeypatch.setattr(ppo_module, "gaussian_kl", lambda *a: seen.append(float(real(*a))) or real(*a))
+    forwards = []
+    ref.actor.module[0].register_forward_hook(lambda *_: forwards.append(1))
     torch.manual_seed(1)
     a = ref.update(data.clone())
+    assert len(forwards) == 4  # one actor forward per minibatch: the loss's
+    monkeypatch.setattr(ppo_module, "gaussian_kl", real)
     torch.manual_seed(1)
     b = ours.update(data.clone())
+    torch.manual_seed(1)
+    c = second.update(data.clone())
+    assert a == c  # the loss's forward gives the KL a second forward gives, to the bit
+    for p, q in zip(ref.actor.parameters(), second.actor.parameters(), strict=True):
+        assert torch.equal(p, q)
     assert len(seen) == 4 and seen[0] == pytest.approx(0.0, abs=1e-12) and seen[1] > 0
     lr, used = 3e-4, []  # the reference's rule on the KLs read before each step, applied to that step
     for kl in seen:

@@ -3,7 +3,9 @@ KLAdaptiveLR, with the reference code's update (UniDexGrasp++ Table B; method.md
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import functools
 
 import torch
 from tensordict import TensorDictBase
@@ -132,9 +134,11 @@ def check_minibatches(frames: int, minibatches: int) -> None:
 
 
 def minibatch_step(loss_fn: ClipPPOLoss, optim: torch.optim.Optimizer, batch: TensorDictBase, max_grad_norm: float,
-                   autocast, extra=None) -> TensorDictBase:  # fmt: skip
+                   autocast, extra=None, before_step=None) -> TensorDictBase:  # fmt: skip
     """One PPO minibatch step: loss (under ``autocast``) plus ``extra()`` if given (e.g. DAPG's
-    behaviour-cloning term), backward, grad-norm clip, optimiser step. Returns the loss tensordict."""
+    behaviour-cloning term), backward, grad-norm clip, ``before_step()`` if given (the parameters
+    still those of the forward pass: the reference's lr adaptation), optimiser step. Returns the
+    loss tensordict."""
     with autocast:
         loss = loss_fn(batch)
         total = loss["loss_objective"] + loss["loss_critic"] + loss.get("loss_entropy", 0.0)
@@ -143,8 +147,44 @@ def minibatch_step(loss_fn: ClipPPOLoss, optim: torch.optim.Optimizer, batch: Te
     optim.zero_grad()
     total.backward()
     torch.nn.utils.clip_grad_norm_(loss_fn.parameters(), max_grad_norm)
+    if before_step is not None:
+        before_step()
     optim.step()
     return loss
+
+
+def gaussian_kl(loc0: torch.Tensor, scale0: torch.Tensor, loc1: torch.Tensor, scale1: torch.Tensor) -> torch.Tensor:
+    """Mean over samples of KL(N(loc0, scale0) || N(loc1, scale1)), diagonal Gaussians summed over the
+    action dims."""
+    kl = torch.log(scale1 / scale0) + (scale0.square() + (loc0 - loc1).square()) / (2 * scale1.square()) - 0.5
+    return kl.sum(-1).mean()
+
+
+class _HeadOutput:
+    """The ``loc``/``scale`` the actor's head wrote first since the last :meth:`take` (a forward
+    hook, while in a ``with``): the loss's own forward pass (an auxiliary term's later forward,
+    as DAPG's on its demonstrations, is not kept), so that the KL before the step needs no second
+    actor forward."""
+
+    def __init__(self, head: nn.Module):
+        self.head, self.first, self._handle = head, None, None
+
+    def _hook(self, module, args, out):
+        if self.first is None:
+            self.first = out["loc"].detach(), out["scale"].detach()
+
+    def take(self) -> tuple[torch.Tensor, torch.Tensor]:
+        out, self.first = self.first, None
+        if out is None:
+            raise RuntimeError("the loss ran no forward pass of the actor's head")
+        return out
+
+    def __enter__(self):
+        self._handle = self.head.register_forward_hook(self._hook)
+        return self
+
+    def __exit__(self, *exc):
+        self._handle.remove()
 
 
 class PPO(Algorithm):
@@ -216,20 +256,32 @@ class PPO(Algorithm):
         train = flat.select(*self.train_keys) if self.train_keys is not None else flat
         kls, lrs = [], []
         before = oc.kl_timing == "before_step"
-        for _ in range(lc.epochs):
-            # CPU draws, the same on any device
-            for idx in torch.randperm(len(flat), generator=self.generator).to(self.device).split(minibatch):
-                batch = train[idx]
-                if before:  # the reference: adapt on this minibatch's KL, then step with the new lr
-                    kl = self.gaussian_kl(batch)
-                    self.schedule.step(kl)
-                lrs.append(self.optim.param_groups[0]["lr"])  # the lr this minibatch's step uses
-                loss = minibatch_step(self.step_loss, self.optim, batch, oc.max_grad_norm, self.autocast,
-                                      self.auxiliary_loss)  # fmt: skip
-                if not before:
-                    kl = self.gaussian_kl(batch) if oc.kl == "analytic" else loss["kl_approx"].detach()
-                    self.schedule.step(kl)
-                kls.append(float(kl))
+        # before the step, the KL of the loss's own forward pass (its head's output), as the reference
+        # computes it; not through a compiled loss or bf16 autocast, where a second forward reads it
+        head = _HeadOutput(self.actor.module[0])
+        reuse = before and self.kl_from_loss_forward and not oc.compile and self.precision == "fp32"
+
+        def adapt(batch):  # the reference: adapt on this minibatch's KL, then step with the new lr
+            kl = gaussian_kl(batch["loc"], batch["scale"], *head.take()) if reuse else self.gaussian_kl(batch)
+            self.schedule.step(kl)
+            kls.append(float(kl))
+
+        with head if reuse else contextlib.nullcontext():
+            for _ in range(lc.epochs):
+                # CPU draws, the same on any device
+                for idx in torch.randperm(len(flat), generator=self.generator).to(self.device).split(minibatch):
+                    batch = train[idx]
+                    lr = self.optim.param_groups[0]["lr"]
+                    before_step = functools.partial(adapt, batch) if before else None
+                    loss = minibatch_step(self.step_loss, self.optim, batch, oc.max_grad_norm, self.autocast,
+                                          self.auxiliary_loss, before_step)  # fmt: skip
+                    if before:
+                        lr = self.optim.param_groups[0]["lr"]  # adapted before this step
+                    else:
+                        kl = self.gaussian_kl(batch) if oc.kl == "analytic" else loss["kl_approx"].detach()
+                        self.schedule.step(kl)
+                        kls.append(float(kl))
+                    lrs.append(lr)  # the lr this minibatch's step used
         if self.norm is not None:  # after the epochs: the loss saw the collecting policy's normalisation
             self.norm.update(flat[norm_key(self.actor)])
         return {"train/loss_objective": loss["loss_objective"].item(), "train/loss_critic": loss["loss_critic"].item(),
@@ -240,6 +292,9 @@ class PPO(Algorithm):
 
     #: a callable adding a term to every minibatch's loss (None for PPO; DAPG's behaviour cloning)
     auxiliary_loss = None
+    #: ``optim.kl_timing=before_step``: the KL from the loss's own forward pass of the actor (True) or
+    #: from a second forward with the same parameters (False: the same value, one forward more)
+    kl_from_loss_forward = True
 
     @torch.no_grad()
     def gaussian_kl(self, batch: TensorDictBase) -> torch.Tensor:
@@ -247,9 +302,7 @@ class PPO(Algorithm):
         and the current policy's on ``batch``: what the reference's adaptive lr reads."""
         head = self.actor.module[0]
         new = head(batch.select(*head.in_keys).clone())
-        loc0, scale0, loc1, scale1 = batch["loc"], batch["scale"], new["loc"], new["scale"]
-        kl = torch.log(scale1 / scale0) + (scale0.square() + (loc0 - loc1).square()) / (2 * scale1.square()) - 0.5
-        return kl.sum(-1).mean()
+        return gaussian_kl(batch["loc"], batch["scale"], new["loc"], new["scale"])
 
     def state_dict(self) -> dict:
         out = {"optim": self.optim.state_dict(), "schedule": self.schedule.state_dict()}
