@@ -7,6 +7,10 @@ and the frames each curriculum stage ended at; one plot of the evaluations again
         -> benchmarks/results/curriculum_compare.json, docs/figures/curriculum_compare.png
 
 A run still training is read as far as it got (its last periodic evaluation), and marked so.
+``--x wall`` plots against training seconds instead (collection + updates, from the CSV logs'
+``time/collect_s`` and ``time/update_s`` at the last logged update before each evaluation): learning
+per wall-clock second, e.g. of the vision distiller's data-reuse ratios
+(``python benchmarks/curriculum_table.py r0.5=outputs/vision_r05 r1=outputs/vision_pn --x wall``).
 """
 
 from __future__ import annotations
@@ -31,6 +35,9 @@ def arm(run: Path) -> dict:
     scalars = read_scalars(run)
     evals = {s: {"held": sorted(scalars.get(f"eval/{s}/success_held", {}).items()),
                  "reached": sorted(scalars.get(f"eval/{s}/success", {}).items())} for s in SPLITS}  # fmt: skip
+    seconds = _train_seconds(scalars)
+    for s in SPLITS:
+        evals[s]["train_s"] = [seconds(f) for f, _ in evals[s]["held"]]
     out = {"run": run.as_posix(), "evals": evals, "finished": (run / "result.json").is_file()}
     if out["finished"]:
         result = json.loads((run / "result.json").read_text())
@@ -46,10 +53,25 @@ def arm(run: Path) -> dict:
     return out
 
 
+def _train_seconds(scalars: dict):
+    """``frames -> training seconds`` (collection + updates) at the last logged update at or before
+    ``frames`` (None where the logs have no timings)."""
+    collect, update = scalars.get("time/collect_s", {}), scalars.get("time/update_s", {})
+    logged = sorted(set(collect) & set(update))
+
+    def at(frames: int) -> float | None:
+        before = [f for f in logged if f <= frames]
+        return collect[before[-1]] + update[before[-1]] if before else None
+
+    return at
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("runs", nargs="+", metavar="LABEL=RUN")
     parser.add_argument("--name", default="curriculum_compare")
+    parser.add_argument("--x", choices=("frames", "wall"), default="frames",
+                        help="the plot's x axis: frames, or training seconds (collection + updates)")  # fmt: skip
     args = parser.parse_args()
     arms = {}
     for item in args.runs:
@@ -64,11 +86,16 @@ def main() -> None:
     fig, axes = plt.subplots(1, 3, figsize=(15, 4), sharey=True)
     for ax, split in zip(axes, SPLITS):
         for label, a in arms.items():
-            pts = a["evals"][split]["held"]
+            pts, seconds = a["evals"][split]["held"], a["evals"][split]["train_s"]
+            if args.x == "wall":
+                xs = [t / 3600 if t is not None else None for t in seconds]
+                pts = [(x, v) for x, (_, v) in zip(xs, pts, strict=True) if x is not None]
+            else:
+                pts = [(f / 1e6, v) for f, v in pts]
             if pts:
-                ax.plot([f / 1e6 for f, _ in pts], [v for _, v in pts], marker="o", label=label)
+                ax.plot([x for x, _ in pts], [v for _, v in pts], marker="o", label=label)
         ax.set_title(f"{split.replace('_', ' ')}: held (deterministic)")
-        ax.set_xlabel("frames (M)")
+        ax.set_xlabel("frames (M)" if args.x == "frames" else "training hours (collection + updates)")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("success rate")
     axes[0].legend(fontsize=8)
