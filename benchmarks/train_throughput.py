@@ -118,6 +118,13 @@ def bench_learner(hidden, minibatch: int, precision: str, steps: int, device: st
     return (time.perf_counter() - start) / steps
 
 
+#: the optim settings ``--variants`` trains with besides the default (issue 15); "before": the
+#: reference's KL timing, read from the loss's own forward (one actor forward per minibatch fewer)
+VARIANTS = {"compile": {"compile": True}, "fused": {"adam": "fused"},
+            "compile+fused": {"compile": True, "adam": "fused"}, "before": {"kl_timing": "before_step"},
+            "before+fused": {"kl_timing": "before_step", "adam": "fused"}}
+
+
 def bench_matmul(dtype: torch.dtype, threads: int, reps: int = 10) -> float:
     """GFLOP/s of a 2048x1024 @ 1024x1024 matmul (a paper-size layer on one minibatch)."""
     torch.set_num_threads(threads)
@@ -140,7 +147,7 @@ def main() -> None:
     parser.add_argument("--device", default="cpu", help="the learner's device (cpu | cuda); physics stays on CPU")
     parser.add_argument("--sizes", nargs="+", choices=sorted(SIZES), default=sorted(SIZES))
     parser.add_argument("--updates", type=int, default=None, help="timed updates per training run (6 / 2 by size)")
-    parser.add_argument("--variants", nargs="*", choices=["compile", "fused", "compile+fused"], default=[],
+    parser.add_argument("--variants", nargs="*", default=[], choices=list(VARIANTS),
                         help="also train with these optim settings (timed after 2 warm-up updates)")
     parser.add_argument("--out", type=Path, default=None,
                         help="result file (default: results/train_throughput.json, _cuda.json for --device cuda)")
@@ -170,9 +177,8 @@ def main() -> None:
             env.close()
             row["train"] = bench_train(num_envs, hidden, updates, args.device)
             for variant in args.variants:  # the same training with optim settings of issue 15
-                opts = {"compile": {"compile": True}, "fused": {"adam": "fused"},
-                        "compile+fused": {"compile": True, "adam": "fused"}}[variant]  # fmt: skip
-                row[f"train_{variant}"] = bench_train(num_envs, hidden, updates, args.device, PPOOptimConfig(**opts),
+                row[f"train_{variant}"] = bench_train(num_envs, hidden, updates, args.device,
+                                                      PPOOptimConfig(**VARIANTS[variant]),
                                                       warmup=2)  # fmt: skip
                 row[f"ratio_train_{variant}_env"] = row[f"train_{variant}"]["fps"] / row["env_fps"]
             row["ratio_train_env"] = row["train"]["fps"] / row["env_fps"]
