@@ -246,10 +246,10 @@ def evaluate_entries(policy: Callable, tasks: Sequence[Task], bank, entries: Seq
                      env_transform: Callable[[], Transform] | None = None, reward: str = "paper", seed: int = 0,
                      scene_config: SceneConfig | None = None, nthread: int = 0,
                      deterministic: bool = True) -> dict:  # fmt: skip
-    """One deterministic episode of each task-bank entry (task, resting pose and yaw as the bank
-    gives them): the rates of a policy on a cluster of pose-level tasks (the specialists' "own
-    cluster"). ``tasks`` are the env's tasks the bank's task ids index. ``deterministic=False``
-    samples the policy's actions instead (as it acts while training; the torch RNG draws them).
+    """One episode of each task-bank entry (task, resting pose and yaw as the bank gives them), with
+    the policy's mean action (``deterministic=False``: sampled actions, as it acts while training,
+    drawn from the torch RNG): the rates of a policy on a cluster of pose-level tasks (the
+    specialists' "own cluster"). ``tasks`` are the env's tasks the bank's task ids index.
 
     Returns:
         ``{"entries": M, "success": rate, "success_held": rate}``.
