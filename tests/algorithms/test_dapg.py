@@ -86,9 +86,9 @@ def test_the_kl_before_the_step_is_the_ppo_losss_not_the_demonstrations():
         algos.append(algo)
     torch.manual_seed(1)
     obs = torch.randn(4, 3, 218)
+    no = torch.zeros(4, 3, 1, dtype=torch.bool)
     data = TensorDict({"observation": obs, "next": {"observation": obs + 0.1, "reward": torch.randn(4, 3, 1),
-                       "done": torch.zeros(4, 3, 1, dtype=torch.bool),
-                       "terminated": torch.zeros(4, 3, 1, dtype=torch.bool)}}, [4, 3]).refine_names(None, "time")  # fmt: skip
+                       "done": no, "terminated": no.clone()}}, [4, 3]).refine_names(None, "time")  # fmt: skip
     with torch.no_grad():
         algos[0].actor(data)
     data["loc"] = data["loc"] + 0.05  # the collecting policy differed: a KL above zero from the first minibatch
