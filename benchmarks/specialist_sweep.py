@@ -17,7 +17,6 @@ Writes ``results/<name>.json`` and ``docs/figures/<name>.png``.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import sys
 from pathlib import Path
@@ -29,7 +28,7 @@ from hydra import compose, initialize_config_dir
 from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE
 from torchrl_dexgrasp.runners import CollectorConfig
 from torchrl_dexgrasp.stages import configs
-from torchrl_dexgrasp.stages.igsl import StateStage, cluster_probe
+from torchrl_dexgrasp.stages.igsl import IGSLInputError, StateStage, cluster_probe, specialists_optim
 from torchrl_dexgrasp.stages.specialists import train_specialists
 from torchrl_dexgrasp.stages.train import igsl_inputs
 
@@ -70,7 +69,10 @@ def run_variant(overrides: list[str], cluster: int, frames: int, eval_every: int
 
     start = inputs.start.modules
     initial = own(start["actor"])
-    optim = dataclasses.replace(cfg.optim, lr=ic.specialist_lr)
+    try:
+        optim = specialists_optim(cfg.optim, ic)
+    except IGSLInputError as err:
+        sys.exit(f"specialist_sweep: {err}")
     res = train_specialists(inputs.setup.make_env, out, actor=start["actor"], critic=start["critic"],
                             spec=inputs.start.spec, bank=inputs.bank, labels=labels, clusters=[cluster],
                             collector=CollectorConfig(frames, ic.rollout_steps), loss=cfg.loss, optim=optim,

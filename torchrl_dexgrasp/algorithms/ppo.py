@@ -153,11 +153,17 @@ def minibatch_step(loss_fn: ClipPPOLoss, optim: torch.optim.Optimizer, batch: Te
     return loss
 
 
-def gaussian_kl(loc0: torch.Tensor, scale0: torch.Tensor, loc1: torch.Tensor, scale1: torch.Tensor) -> torch.Tensor:
-    """Mean over samples of KL(N(loc0, scale0) || N(loc1, scale1)), diagonal Gaussians summed over the
-    action dims."""
+def gaussian_kl_per_sample(loc0: torch.Tensor, scale0: torch.Tensor, loc1: torch.Tensor,
+                           scale1: torch.Tensor) -> torch.Tensor:  # fmt: skip
+    """KL(N(loc0, scale0) || N(loc1, scale1)) of each sample, diagonal Gaussians summed over the last
+    (action) dim."""
     kl = torch.log(scale1 / scale0) + (scale0.square() + (loc0 - loc1).square()) / (2 * scale1.square()) - 0.5
-    return kl.sum(-1).mean()
+    return kl.sum(-1)
+
+
+def gaussian_kl(loc0: torch.Tensor, scale0: torch.Tensor, loc1: torch.Tensor, scale1: torch.Tensor) -> torch.Tensor:
+    """The mean over samples of :func:`gaussian_kl_per_sample`: what the adaptive lr reads."""
+    return gaussian_kl_per_sample(loc0, scale0, loc1, scale1).mean()
 
 
 class _HeadOutput:

@@ -31,6 +31,7 @@ from torchrl_dexgrasp.algorithms.ppo import (
     PPOLossConfig,
     PPOOptimConfig,
     check_minibatches,
+    gaussian_kl_per_sample,
     update_autocast,
     update_precision,
 )
@@ -186,9 +187,7 @@ class StackedPPO(Algorithm):
     def gaussian_kl(self, batch: TensorDictBase) -> torch.Tensor:
         """``[K]`` each member's mean KL(old || new) over its samples of ``batch`` (PPO's analytic KL)."""
         new = self.actor.module[0](batch.select(*self.actor.module[0].in_keys).clone())
-        loc0, scale0, loc1, scale1 = batch["loc"], batch["scale"], new["loc"], new["scale"]
-        kl = (torch.log(scale1 / scale0) + (scale0.square() + (loc0 - loc1).square()) / (2 * scale1.square())
-              - 0.5).sum(-1)  # fmt: skip
+        kl = gaussian_kl_per_sample(batch["loc"], batch["scale"], new["loc"], new["scale"])
         member = batch["member"].long()
         counts = torch.bincount(member, minlength=self.num).clamp_min(1)
         return torch.zeros(self.num, device=kl.device).index_add_(0, member, kl) / counts

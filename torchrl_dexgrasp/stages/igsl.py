@@ -227,12 +227,7 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
         return clustering, labels, members, probe
 
     clustering, labels, members, probe = clusters_of(actor)
-    optim = optim or PPOOptimConfig()
-    specialist_optim = optim if cfg.specialist_lr is None else dataclasses.replace(optim, lr=cfg.specialist_lr)
-    if specialist_optim.lr < specialist_optim.min_lr:
-        raise IGSLInputError(f"igsl.specialist_lr={specialist_optim.lr:g} is below optim.min_lr="
-                         f"{specialist_optim.min_lr:g}: the adaptive lr would raise it to that floor at the first "
-                         "KL above target; lower optim.min_lr too")  # fmt: skip
+    specialist_optim = specialists_optim(optim or PPOOptimConfig(), cfg)
     record = {"clusters": cfg.clusters, "cluster_sizes": [len(m) for m in members], "config": dataclasses.asdict(cfg),
               "stage": type(stage).__name__, **_clustering_record(clustering), "iterations": []}  # fmt: skip
 
@@ -298,6 +293,17 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
         previous = entry["score"]
     record["final"] = {"actor": actor, "critic": critic}
     return record
+
+
+def specialists_optim(optim: PPOOptimConfig, cfg: IGSLConfig) -> PPOOptimConfig:
+    """The specialists' PPO optimiser settings: ``optim`` starting at ``cfg.specialist_lr`` where set;
+    an lr under ``optim.min_lr`` is refused (:class:`IGSLInputError`): the adaptive lr would raise it
+    to that floor at the first KL above target."""
+    out = optim if cfg.specialist_lr is None else dataclasses.replace(optim, lr=cfg.specialist_lr)
+    if out.lr < out.min_lr:
+        raise IGSLInputError(f"igsl.specialist_lr={out.lr:g} is below optim.min_lr={out.min_lr:g}: the adaptive "
+                             "lr would raise it to that floor at the first KL above target; lower optim.min_lr too")
+    return out
 
 
 def cluster_probe(labels: np.ndarray, cfg: IGSLConfig) -> tuple[list[np.ndarray], list[np.ndarray]]:
