@@ -20,7 +20,7 @@ from torchrl_dexgrasp.modules.specs import (
     vision_observation_stack,
     vision_policy_spec,
 )
-from torchrl_dexgrasp.modules.vision import PointNetBackbone, TransPNBackbone
+from torchrl_dexgrasp.modules.vision import PointMLP, PointNetBackbone, TransPNBackbone
 from torchrl_dexgrasp.objects.builtin import builtin_task
 from torchrl_dexgrasp.runners import CheckpointConfig, CollectorConfig, Runner
 
@@ -51,6 +51,40 @@ def test_backbones_do_not_depend_on_the_order_of_the_points(kind):
     moved[mask.sum(-1) == 0] = 100.0
     torch.testing.assert_close(out, net(moved, mask, state), atol=1e-5, rtol=1e-5)
     assert torch.isfinite(net(points, torch.zeros_like(mask), state)).all()
+
+
+def _masked_pool(features, weight):
+    """The pool as written in ManiSkill: mask the whole [..., P, C] map, max over half its channels,
+    mean over the rest, zeros for an empty set."""
+    half = features.shape[-1] // 2
+    w = weight.unsqueeze(-1)
+    mx = features[..., :half].masked_fill(w == 0, float("-inf")).amax(-2)
+    mx = torch.where(weight.sum(-1, keepdim=True) > 0, mx, torch.zeros_like(mx))
+    mean = (features[..., half:] * w).sum(-2) / w.sum(-2).clamp_min(1.0)
+    return torch.cat([mx, mean], -1)
+
+
+def test_the_point_mlp_pool_equals_pooling_the_masked_feature_map():
+    """PointMLP.pool (the last layer in two halves, max over features x weight) gives the masked
+    formula's values and parameter gradients: partial, full and empty clouds, two leading dims."""
+    torch.manual_seed(0)
+    mlp = PointMLP([8, 16, 32])
+    x = torch.randn(2, 3, 40, 8)
+    weight = (torch.rand(2, 3, 40) > 0.4).float()
+    weight[0, 0] = 0.0  # an empty cloud
+    weight[0, 1] = 1.0  # a full one
+    grads = []
+    for pool in (lambda: mlp.pool(x, weight), lambda: _masked_pool(mlp(x), weight)):
+        mlp.zero_grad()
+        out = pool()
+        (out * torch.linspace(-1, 1, out.shape[-1])).sum().backward()
+        grads.append((out.detach(), [p.grad.clone() for p in mlp.parameters()]))
+    (fast, fast_grads), (plain, plain_grads) = grads
+    assert fast.shape == (2, 3, 32)
+    torch.testing.assert_close(fast, plain, atol=1e-6, rtol=1e-5)
+    assert (fast[0, 0] == 0).all()
+    for a, b in zip(fast_grads, plain_grads, strict=True):
+        torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5)
 
 
 def test_the_honest_robot_state_reads_no_object_state():

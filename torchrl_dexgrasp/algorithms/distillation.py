@@ -25,6 +25,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives.value import GAE
 
 from torchrl_dexgrasp.algorithms.base import Algorithm
+from torchrl_dexgrasp.algorithms.ppo import update_autocast
 from torchrl_dexgrasp.modules.ensemble import StackedModules
 from torchrl_dexgrasp.modules.mlp import find_norm, norm_key
 from torchrl_dexgrasp.modules.specs import PolicySpec
@@ -48,8 +49,13 @@ class DistillConfig:
     # samples per collected frame once full); a number r trains each update's epochs on a random
     # subset of r x (frames collected) buffered samples: epochs x r gradient samples per frame
     replay_ratio: float | None = None
+    # "bf16": autocast the update's forward passes to bfloat16 (the students' point-cloud layers run
+    # ~1.5x faster on a CPU with AMX; docs/vision.md); the labels and the collection stay fp32
+    precision: str = "fp32"
 
     def __post_init__(self):
+        if self.precision not in ("fp32", "bf16"):
+            raise ValueError(f"distill.precision must be 'fp32' or 'bf16', got {self.precision!r}")
         if self.replay_ratio is not None and not self.replay_ratio > 0:
             raise ValueError(f"distill.replay_ratio must be > 0 (or null: the whole buffer), got {self.replay_ratio}")
         if self.act not in ("student", "teacher"):
@@ -130,6 +136,7 @@ class Distillation(Algorithm):
         self.optim_critic = torch.optim.Adam(critic.parameters(), lr=c.lr)
         self.gae = GAE(gamma=c.gamma, lmbda=c.gae_lambda, value_network=critic, average_gae=False)
         self.norm = find_norm(actor)
+        self.autocast = update_autocast(c.precision, self.device.type)
         self.buffer: ReplayBuffer | None = None  # sized at the first batch (buffer_steps x envs)
         self.capacity = 0
 
@@ -168,7 +175,8 @@ class Distillation(Algorithm):
         """One shuffled pass of ``minibatches`` optimiser steps on ``loss_of(minibatch)``."""
         losses = []
         for idx in torch.randperm(len(data)).to(self.device).chunk(self.cfg.minibatches):
-            loss = loss_of(data[idx])
+            with self.autocast:
+                loss = loss_of(data[idx])
             optim.zero_grad()
             loss.backward()
             optim.step()

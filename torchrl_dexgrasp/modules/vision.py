@@ -28,25 +28,36 @@ from torchrl.modules import IndependentNormal, ProbabilisticActor
 from torchrl_dexgrasp.modules.mlp import RunningNorm, mlp
 
 
-def _point_mlp(sizes: Sequence[int]) -> nn.Sequential:
-    """A shared per-point MLP (Linear on the last dim, ReLU after every layer, as the reference's Conv1d)."""
-    layers: list[nn.Module] = []
-    for a, b in zip(sizes[:-1], sizes[1:]):
-        layers += [nn.Linear(a, b), nn.ReLU()]
-    return nn.Sequential(*layers)
+class PointMLP(nn.Sequential):
+    """A shared per-point MLP (Linear on the last dim, ReLU after every layer, as the reference's
+    Conv1d) whose :meth:`pool` is ManiSkill's max/mean mix over the points."""
 
+    def __init__(self, sizes: Sequence[int]):
+        layers: list[nn.Module] = []
+        for a, b in zip(sizes[:-1], sizes[1:]):
+            layers += [nn.Linear(a, b), nn.ReLU()]
+        super().__init__(*layers)
 
-def _pool(features: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
-    """ManiSkill's max/mean mix over the points of ``features [..., P, C]`` where ``weight [..., P]``
-    is 1: max over the first C/2 channels, mean over the rest; zeros for an empty set."""
-    half = features.shape[-1] // 2
-    w = weight.unsqueeze(-1)
-    present = w.sum(-2).clamp_min(1.0)
-    neg = torch.finfo(features.dtype).min
-    mx = torch.where(w > 0, features[..., :half], torch.full_like(features[..., :half], neg)).amax(-2)
-    mx = torch.where(weight.sum(-1, keepdim=True) > 0, mx, torch.zeros_like(mx))
-    mean = (features[..., half:] * w).sum(-2) / present
-    return torch.cat([mx, mean], -1)
+    def pool(self, x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+        """``self(x) [..., P, C]`` pooled over the points where ``weight [..., P]`` is 1: max over the
+        first C/2 channels, mean over the rest; zeros for an empty set.
+
+        The last layer is computed as its two halves (no ``[..., P, C]`` map to slice, whose
+        backward writes a zero map of that size), the mean is one batched product with the weights,
+        and the max is taken over ``features x weight``: the features are ReLU outputs (>= 0), so the
+        excluded points' zeros never exceed the included points' max, and an empty set gives 0. The
+        same values as masking the map and pooling it, to float rounding (tested), 1.4x faster
+        forward + backward on a 2-core CPU (docs/vision.md).
+        """
+        for layer in list(self)[:-2]:
+            x = layer(x)
+        last = self[-2]
+        half = last.out_features // 2
+        top = torch.relu(nn.functional.linear(x, last.weight[:half], last.bias[:half]))
+        rest = torch.relu(nn.functional.linear(x, last.weight[half:], last.bias[half:]))
+        mx = (top * weight.unsqueeze(-1)).max(-2).values
+        mean = torch.einsum("...p,...pc->...c", weight, rest) / weight.sum(-1, keepdim=True).clamp_min(1.0)
+        return torch.cat([mx, mean], -1)
 
 
 def _point_input(points: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
@@ -68,14 +79,14 @@ class PointNetBackbone(nn.Module):
     def __init__(self, point_widths: Sequence[int] = (128, 256), head_widths: Sequence[int] = (256,),
                  out_dim: int = 128):  # fmt: skip
         super().__init__()
-        self.points = _point_mlp([8, *point_widths])
+        self.points = PointMLP([8, *point_widths])
         self.head = mlp(point_widths[-1], out_dim, head_widths, activation=nn.ReLU)
         self.out_dim = out_dim
 
     def forward(self, points: torch.Tensor, mask: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
         seen = (mask.sum(-1) > 0).to(points.dtype)  # an all-zero cloud (nothing in view) has no point
         x = torch.cat([_point_input(points, seen), mask], -1)
-        return self.head(_pool(self.points(x), seen))
+        return self.head(self.points.pool(x, seen))
 
 
 class TransPNBackbone(nn.Module):
@@ -95,7 +106,7 @@ class TransPNBackbone(nn.Module):
                  point_widths: Sequence[int] = (128, 128), out_dim: int = 128):  # fmt: skip
         super().__init__()
         self.out_dim = out_dim
-        self.nets = nn.ModuleList(nn.ModuleDict({"points": _point_mlp([6 + state_dim, *point_widths]),
+        self.nets = nn.ModuleList(nn.ModuleDict({"points": PointMLP([6 + state_dim, *point_widths]),
                                                  "head": mlp(point_widths[-1], embed, (embed,), activation=nn.ReLU)})
                                   for _ in self.GROUPS)  # fmt: skip
         self.state = mlp(state_dim, embed, (embed,), activation=nn.ReLU)
@@ -116,7 +127,7 @@ class TransPNBackbone(nn.Module):
         tokens, present = [], []
         for net, w in zip(self.nets, weights, strict=True):
             x = torch.cat([_point_input(points, w), broadcast], -1)
-            tokens.append(net["head"](_pool(net["points"](x), w)))
+            tokens.append(net["head"](net["points"].pool(x, w)))
             present.append(w.sum(-1) > 0)
         tokens += [self.state(state), self.task_token.expand(len(state), -1)]
         present += [torch.ones_like(present[0])] * 2
