@@ -1,0 +1,126 @@
+"""The vision students beside their state teachers (issue 18): held and reached success per split
+with 95 % intervals, each student's ratio to a reference teacher, and the goal (vision >= 90 % of
+the teacher's success on every split); one bar plot.
+
+    python benchmarks/vision_table.py SG_1=outputs/curr_geo4 VG_1=outputs/vision_pn_sg1 \\
+        leak=outputs/vision_leak_sg1 --reference SG_1 --name vision_compare
+        -> benchmarks/results/vision_compare.json, docs/figures/vision_compare.png
+
+Each ``LABEL=RUN`` is a run directory with a ``result.json``: a ``recipes/vision.py`` run (its
+student, and its routed teachers on the same evaluation as ``LABEL (teachers)``), a
+``recipes/evaluate.py`` run (its policy, e.g. a student re-evaluated on more episodes), or a state
+training run (its final evaluation). A vision run's own evaluation is the recipe's (``eval.max_tasks``
+tasks per split): compare students and teachers evaluated on the same episodes, or re-evaluate both
+with ``recipes/evaluate.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import matplotlib
+from _meta import run_metadata
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SPLITS = ("train", "unseen_object", "unseen_category")
+GOAL = 0.9  # the issue's bar: vision >= 90 % of the teacher's success on every split
+
+
+def _rel(path: Path) -> str:
+    try:
+        return path.resolve().relative_to(ROOT).as_posix()
+    except ValueError:
+        return path.as_posix()
+
+
+def _split(v: dict, episodes_per_task: int | None) -> dict:
+    episodes = v.get("episodes") or (v["tasks"] * episodes_per_task if episodes_per_task else None)
+    held, reached = v["success_held"], v["success"]
+    half = 1.96 * math.sqrt(held * (1 - held) / episodes) if episodes else None
+    return {"held": held, "reached": reached, "tasks": v["tasks"], "episodes": episodes, "held_ci95": half,
+            "per_scale": v.get("per_scale", {})}  # fmt: skip
+
+
+def policies(label: str, run: Path) -> dict[str, dict]:
+    """``{label: {split: {...}}}`` for the policy (or policies) of one run's ``result.json``."""
+    path = run / "result.json"
+    if not path.is_file():
+        raise SystemExit(f"vision_table: {run} has no result.json (a finished run or evaluation is needed)")
+    result = json.loads(path.read_text())
+    per_task = (result.get("config") or {}).get("eval", {}).get("episodes_per_task") \
+        or (result.get("config") or {}).get("episodes_per_task")  # fmt: skip
+    recipe = result.get("recipe")
+    if recipe == "vision":
+        ev = result["eval"]
+        return {label: {s: _split(ev["student"][s], per_task) for s in SPLITS if s in ev["student"]},
+                f"{label} (teachers)": {s: _split(ev["teachers"][s], per_task) for s in SPLITS
+                                        if s in ev["teachers"]}}  # fmt: skip
+    ev = result["summary"] if recipe == "evaluate" else result.get("eval") or {}
+    return {label: {s: _split(ev[s], per_task) for s in SPLITS if s in ev}}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("runs", nargs="+", metavar="LABEL=RUN")
+    parser.add_argument("--reference", help="the label of the teacher the goal compares with (default: none)")
+    parser.add_argument("--name", default="vision_compare")
+    args = parser.parse_args()
+    rows: dict[str, dict] = {}
+    sources: dict[str, str] = {}
+    for item in args.runs:
+        label, sep, path = item.partition("=")
+        if not sep:
+            parser.error(f"{item!r}: expected LABEL=RUN")
+        for name, splits in policies(label, Path(path)).items():
+            rows[name], sources[name] = splits, _rel(Path(path))
+    if args.reference is not None and args.reference not in rows:
+        parser.error(f"--reference {args.reference!r} is none of the labels {sorted(rows)}")
+    ref = rows.get(args.reference)
+    for name, splits in rows.items():
+        if ref is not None and name != args.reference:
+            ratios = {s: splits[s]["held"] / ref[s]["held"] if s in ref and ref[s]["held"] else None for s in splits}
+            splits["ratio_to_reference"] = ratios
+            splits["goal_met"] = all(r is not None and r >= GOAL for r in ratios.values()) and len(ratios) == 3
+    head = " ".join(f"{s.replace('_', ' ') + ' held / reached':>34}" for s in SPLITS)
+    print(f"{'policy':>22} {head}")
+    for name, splits in rows.items():
+        cells = []
+        for s in SPLITS:
+            v = splits.get(s)
+            ci = f" +-{v['held_ci95'] * 100:.1f}" if v and v["held_ci95"] is not None else ""
+            cells.append(f"{v['held'] * 100:.1f}{ci} / {v['reached'] * 100:.1f} ({v['episodes']})" if v else "-")
+        goal = splits.get("goal_met")
+        print(f"{name:>22} " + " ".join(f"{c:>34}" for c in cells)
+              + ("" if goal is None else f"  goal {'met' if goal else 'not met'}"))
+    fig, ax = plt.subplots(figsize=(10, 4))
+    width = 0.8 / len(rows)
+    for k, (name, splits) in enumerate(rows.items()):
+        xs = [i + (k - (len(rows) - 1) / 2) * width for i, s in enumerate(SPLITS) if s in splits]
+        vals = [splits[s]["held"] for s in SPLITS if s in splits]
+        errs = [splits[s]["held_ci95"] or 0.0 for s in SPLITS if s in splits]
+        ax.bar(xs, vals, width, yerr=errs, capsize=3, label=name)
+    if ref is not None:
+        for i, s in enumerate(SPLITS):
+            if s in ref:
+                ax.hlines(GOAL * ref[s]["held"], i - 0.45, i + 0.45, colors="k", linestyles="dashed")
+        ax.plot([], [], "k--", label=f"{GOAL:.0%} of {args.reference}")
+    ax.set_xticks(range(len(SPLITS)), [s.replace("_", " ") for s in SPLITS])
+    ax.set_ylabel("held success (deterministic), 95 % CI")
+    ax.set_ylim(0, 1.05)
+    ax.legend(fontsize=8, loc="lower left")
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    fig.savefig(ROOT / "docs" / "figures" / f"{args.name}.png", dpi=100)
+    record = {"benchmark": args.name, **run_metadata(0, "cpu"), "reference": args.reference, "goal": GOAL,
+              "sources": sources, "policies": rows}  # fmt: skip
+    (ROOT / "benchmarks" / "results" / f"{args.name}.json").write_text(json.dumps(record, indent=1))
+
+
+if __name__ == "__main__":
+    main()
