@@ -10,9 +10,10 @@ generalist):
 
 * ``env``: the student's env (DexGraspEnv + the cloud + the honest robot state) stepped with random
   actions, no policy: the ceiling;
-* ``train_r{r}[_t{T}][_bf16]``: ``run_vision_recipe`` with ``distill.replay_ratio=r``,
+* ``train_r{r}[_t{T}][_bf16][_fused]``: ``run_vision_recipe`` with ``distill.replay_ratio=r``,
   ``collector.rollout_steps=T`` (1, the preset's, unless said) and ``distill.precision=bf16``
-  where said (``--precisions``), for the same frames at every T
+  where said (``--precisions``; ``_fused``/``_foreach``: ``distill.adam``, ``--adams``), for the
+  same frames at every T
   (every update: T env steps of every env with the student acting and the teacher labelling, then
   ``distill.epochs`` epochs over ``r x 64 x T`` buffered samples in ``distill.minibatches``
   minibatches), its frames/s and the split between collection and update time from the runner's
@@ -71,26 +72,27 @@ def bench_env(cfg, steps: int) -> float:
 
 
 def bench_train(overrides: list[str], ratio: float, rollout_steps: int, updates: int, num_envs: int,
-                precision: str = "fp32") -> dict:  # fmt: skip
+                precision: str = "fp32", adam: str = "default") -> dict:  # fmt: skip
     """The vision distillation of ``num_envs`` envs for ``updates`` updates of ``rollout_steps`` env
-    steps at ``replay_ratio=ratio`` and ``distill.precision=precision``: the runner's timings."""
+    steps at ``replay_ratio=ratio``, ``distill.precision=precision`` and ``distill.adam=adam``: the
+    runner's timings."""
     with tempfile.TemporaryDirectory() as tmp:
         frames = num_envs * rollout_steps * updates
         cfg, raw = vision_config([*overrides, f"distill.replay_ratio={ratio}", f"collector.total_frames={frames}",
                                   f"collector.rollout_steps={rollout_steps}", f"distill.precision={precision}",
-                                  "eval.episodes_per_task=0",
-                                  "eval.every=0", "logger.backend=none"])  # fmt: skip
+                                  f"distill.adam={adam}", "eval.episodes_per_task=0", "eval.every=0",
+                                  "logger.backend=none"])  # fmt: skip
         final = run_vision_recipe(cfg, raw, Path(tmp))["final"]
     return {"fps": final["time/fps"], "collect_s": final["time/collect_s"], "update_s": final["time/update_s"],
             "frames": final["frames"], "updates": final["updates"],
             "gradient_samples_per_frame": cfg.distill.epochs * ratio}  # fmt: skip
 
 
-def variant(ratio: float, rollout_steps: int, precision: str = "fp32") -> str:
-    """A measurement's key: ``r{replay_ratio}`` plus ``_t{rollout_steps}`` where it is not 1 and
-    ``_{precision}`` where it is not fp32."""
+def variant(ratio: float, rollout_steps: int, precision: str = "fp32", adam: str = "default") -> str:
+    """A measurement's key: ``r{replay_ratio}`` plus ``_t{rollout_steps}`` where it is not 1,
+    ``_{precision}`` where it is not fp32 and ``_{adam}`` where it is not the default Adam."""
     return (f"r{ratio:g}" + (f"_t{rollout_steps}" if rollout_steps != 1 else "")
-            + (f"_{precision}" if precision != "fp32" else ""))
+            + (f"_{precision}" if precision != "fp32" else "") + (f"_{adam}" if adam != "default" else ""))
 
 
 def main() -> None:
@@ -105,6 +107,8 @@ def main() -> None:
                              "measurement collects the same frames)")  # fmt: skip
     parser.add_argument("--precisions", nargs="+", default=["fp32"], choices=["fp32", "bf16"],
                         help="distill.precision of the update (bf16: autocast, for CPUs with AMX/AVX512-BF16)")
+    parser.add_argument("--adams", nargs="+", default=["default"], choices=["default", "foreach", "fused"],
+                        help="distill.adam of the update")
     parser.add_argument("--env-steps", type=int, default=60)
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: all cores)")
@@ -120,19 +124,20 @@ def main() -> None:
     rounds, updates = (1, 4) if args.quick else (args.rounds, args.updates)
     cfg, _ = vision_config(overrides)
     n = cfg.env.num_envs
+    variants = list(itertools.product(args.ratios, args.rollout_steps, args.precisions, args.adams))
     rows = []
     for r in range(rounds):
         row = {"env_fps": bench_env(cfg, 5 if args.quick else args.env_steps)}
-        for ratio, steps, precision in itertools.product(args.ratios, args.rollout_steps, args.precisions):
-            res = bench_train(overrides, ratio, steps, max(1, updates // steps), n, precision)
-            key = variant(ratio, steps, precision)
+        for ratio, steps, precision, adam in variants:
+            res = bench_train(overrides, ratio, steps, max(1, updates // steps), n, precision, adam)
+            key = variant(ratio, steps, precision, adam)
             row[f"train_{key}"] = res
             row[f"ratio_train_{key}_env"] = res["fps"] / row["env_fps"]
         rows.append(row)
         print(f"round {r}", json.dumps(row))
     med = {"env_fps": statistics.median(r["env_fps"] for r in rows)}
-    for ratio, steps, precision in itertools.product(args.ratios, args.rollout_steps, args.precisions):
-        key = variant(ratio, steps, precision)
+    for ratio, steps, precision, adam in variants:
+        key = variant(ratio, steps, precision, adam)
         med[f"train_{key}_fps"] = statistics.median(r[f"train_{key}"]["fps"] for r in rows)
         med[f"ratio_train_{key}_env"] = statistics.median(r[f"ratio_train_{key}_env"] for r in rows)
         med[f"update_over_collect_{key}"] = statistics.median(

@@ -69,11 +69,12 @@ def test_labels_come_from_each_envs_routed_teacher(tmp_path):
         assert torch.allclose(labels[i], nets[task](td["observation"][i:i + 1])[0][0], atol=1e-5)
 
 
-@pytest.mark.parametrize("precision", ["fp32", "bf16"])
-def test_the_student_moves_toward_its_teacher_and_acts_with_its_mean(tmp_path, precision):
-    """Also with the update autocast to bfloat16 (distill.precision=bf16): the student still learns."""
+@pytest.mark.parametrize(("precision", "adam"), [("fp32", "default"), ("bf16", "default"), ("fp32", "fused")])
+def test_the_student_moves_toward_its_teacher_and_acts_with_its_mean(tmp_path, precision, adam):
+    """Also with the update autocast to bfloat16 (distill.precision=bf16) and with torch's fused Adam
+    (distill.adam=fused): the student still learns."""
     made, losses = [], []
-    cfg = DistillConfig(buffer_steps=20, epochs=5, minibatches=2, lr=3e-3, precision=precision)
+    cfg = DistillConfig(buffer_steps=20, epochs=5, minibatches=2, lr=3e-3, precision=precision, adam=adam)
     one = lambda: _env(one_task=True)  # noqa: E731 (every env runs the box: teacher 0, the constant 0.5)
     Runner(one, _make(cfg, made, constant=True), tmp_path, collector=CollectorConfig(8 * 12, 2), progress=False,
            hooks=[lambda data, metrics: losses.append(metrics["train/loss_actor"])]).run()  # fmt: skip
@@ -122,6 +123,8 @@ def test_behaviour_cloning_collects_with_the_teachers_and_learns_the_same_labels
         DistillConfig(act="expert")
     with pytest.raises(ValueError, match="distill.precision must be 'fp32' or 'bf16'"):
         DistillConfig(precision="fp16")
+    with pytest.raises(ValueError, match="distill.adam must be"):
+        DistillConfig(adam="sgd")
 
 
 def test_the_replay_ratio_bounds_the_samples_each_update_trains_on(tmp_path):

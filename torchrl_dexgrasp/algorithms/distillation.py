@@ -25,7 +25,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives.value import GAE
 
 from torchrl_dexgrasp.algorithms.base import Algorithm
-from torchrl_dexgrasp.algorithms.ppo import update_autocast
+from torchrl_dexgrasp.algorithms.ppo import make_adam, update_autocast
 from torchrl_dexgrasp.modules.ensemble import StackedModules
 from torchrl_dexgrasp.modules.mlp import find_norm, norm_key
 from torchrl_dexgrasp.modules.specs import PolicySpec
@@ -52,8 +52,11 @@ class DistillConfig:
     # "bf16": autocast the update's forward passes to bfloat16 (the students' point-cloud layers run
     # ~1.5x faster on a CPU with AMX; docs/vision.md); the labels and the collection stay fp32
     precision: str = "fp32"
+    adam: str = "default"  # the actor's and critic's Adam: "foreach" / "fused" are faster and round differently
 
     def __post_init__(self):
+        if self.adam not in ("default", "foreach", "fused"):
+            raise ValueError(f"distill.adam must be 'default', 'foreach' or 'fused', got {self.adam!r}")
         if self.precision not in ("fp32", "bf16"):
             raise ValueError(f"distill.precision must be 'fp32' or 'bf16', got {self.precision!r}")
         if self.replay_ratio is not None and not self.replay_ratio > 0:
@@ -132,8 +135,8 @@ class Distillation(Algorithm):
         self.spec = spec
         c = self.cfg
         self.loss_fn = DAggerValueLoss(actor, critic, value_clip=c.value_clip, value_coeff=c.value_coeff)
-        self.optim_actor = torch.optim.Adam(actor.parameters(), lr=c.lr)
-        self.optim_critic = torch.optim.Adam(critic.parameters(), lr=c.lr)
+        self.optim_actor = make_adam(actor.parameters(), c.lr, c.adam)
+        self.optim_critic = make_adam(critic.parameters(), c.lr, c.adam)
         self.gae = GAE(gamma=c.gamma, lmbda=c.gae_lambda, value_network=critic, average_gae=False)
         self.norm = find_norm(actor)
         self.autocast = update_autocast(c.precision, self.device.type)
