@@ -77,6 +77,19 @@ def test_scene_point_cloud_defaults_see_enough_of_the_object(tasks):
     assert np.median((labels == 2).sum(axis=1)) >= 200
 
 
+def test_cast_points_are_each_rays_hit_and_zero_where_it_missed(tasks):
+    """cast(): origin + distance x direction where a ray hit the hand or the object, 0 elsewhere."""
+    env = TransformedEnv(DexGraspEnv(tasks, num_envs=2, seed=0, nthread=1), ScenePointCloud(resolution=8))
+    env.reset()
+    points, labels = env.transform.cast()
+    origins, dirs, groups, _ = env.transform._rays
+    dist, _ = env.base_env.physics.batch.ray(origins, dirs, geomgroup=groups, flg_static=False)
+    hit = labels > 0
+    assert hit.any() and (~hit).any()
+    np.testing.assert_array_equal(points[hit], (origins + dirs * dist[..., None])[hit])
+    assert (points[~hit] == 0).all() and not np.signbit(points[~hit]).any()
+
+
 def test_sampling_without_points_gives_zeros():
     hits = np.zeros((2, 5, 3))
     hits[1, :2] = [[0.1, 0, 0], [0, 0.2, 0]]
