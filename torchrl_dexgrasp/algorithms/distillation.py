@@ -49,8 +49,8 @@ class DistillConfig:
     # samples per collected frame once full); a number r trains each update's epochs on a random
     # subset of r x (frames collected) buffered samples: epochs x r gradient samples per frame
     replay_ratio: float | None = None
-    # "bf16": autocast the update's forward passes to bfloat16 (the students' point-cloud layers run
-    # ~1.5x faster on a CPU with AMX; docs/vision.md); the labels and the collection stay fp32
+    # "bf16": autocast the update's forward passes to bfloat16 (the labels and the collection stay
+    # fp32); no faster at the vision CPU preset on an AMX Xeon (docs/vision.md), for wider students
     precision: str = "fp32"
     adam: str = "default"  # the actor's and critic's Adam: "foreach" / "fused" are faster and round differently
 

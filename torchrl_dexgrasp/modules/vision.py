@@ -46,8 +46,8 @@ class PointMLP(nn.Sequential):
         backward writes a zero map of that size), the mean is one batched product with the weights,
         and the max is taken over ``features x weight``: the features are ReLU outputs (>= 0), so the
         excluded points' zeros never exceed the included points' max, and an empty set gives 0. The
-        same values as masking the map and pooling it, to float rounding (tested), 1.4x faster
-        forward + backward on a 2-core CPU (docs/vision.md).
+        same values as masking the map and pooling it, to float rounding (tested); training per
+        sample 1.4-1.8x faster on a 2-core CPU (docs/vision.md).
         """
         for layer in list(self)[:-2]:
             x = layer(x)
