@@ -208,3 +208,20 @@ def test_kl_before_the_step_adapts_the_lr_of_that_step_as_the_reference(monkeypa
         PPOOptimConfig(kl="approx", kl_timing="before_step")
     with pytest.raises(ValueError, match="optim.kl_timing must be"):
         PPOOptimConfig(kl_timing="never")
+
+
+def test_critic_lr_keeps_the_critic_off_the_adaptive_lr():
+    """optim.critic_lr: the critic's parameter group keeps its constant lr while the KL adapts the
+    actor's; the same update otherwise (without it, both share one adapted lr, as the reference)."""
+    actor, critic, data = _random_batch()
+    ppo = PPO(actor, critic, PPOLossConfig(epochs=2, minibatches=2), optim=PPOOptimConfig(critic_lr=1e-3))
+    groups = ppo.optim.param_groups
+    assert [len(g["params"]) for g in groups] == [len(list(actor.parameters())), len(list(critic.parameters()))]
+    before = [p.detach().clone() for p in critic.parameters()]
+    metrics = ppo.update(data.clone())
+    assert groups[1]["lr"] == 1e-3 and groups[0]["lr"] == metrics["train/lr"] != 3e-4  # the KL moved the actor's
+    assert any(not torch.equal(a, b) for a, b in zip(before, critic.parameters(), strict=True))
+    shared = PPO(*make_actor_critic(12, 3, hidden=(16,)))
+    assert len(shared.optim.param_groups) == 1
+    with pytest.raises(ValueError, match="optim.critic_lr must be > 0"):
+        PPOOptimConfig(critic_lr=0.0)

@@ -62,11 +62,17 @@ class PPOOptimConfig:
     precision: str = "fp32"  # "bf16": autocast the update's forward passes; "auto": bf16 where it pays (auto_precision)
     adam: str = "default"  # torch's Adam implementation: "default" (single-tensor on CPU), "foreach" or "fused"
     compile: bool = False  # torch.compile the loss (forward and backward); the first update compiles (about a minute)
+    # the critic's own constant lr (its own Adam parameter group, not adapted by the KL); None: the
+    # reference's one adaptive lr for actor and critic, which at a small KL target leaves a warm-started
+    # critic (a distilled generalist's) almost frozen (docs/distillation.md)
+    critic_lr: float | None = None
 
     def __post_init__(self):
         for name in ("lr", "desired_kl", "max_grad_norm", "min_lr", "max_lr"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"optim.{name} must be > 0, got {getattr(self, name)}")
+        if self.critic_lr is not None and not self.critic_lr > 0:
+            raise ValueError(f"optim.critic_lr must be > 0 (or null: the actor's adaptive lr), got {self.critic_lr}")
         if self.min_lr > self.max_lr:
             raise ValueError(f"optim.min_lr ({self.min_lr}) must not exceed optim.max_lr ({self.max_lr})")
         if self.kl not in ("analytic", "approx"):
@@ -193,6 +199,14 @@ class _HeadOutput:
         self._handle.remove()
 
 
+class _ParamGroups:
+    """The parameter groups KLAdaptiveLR rescales, as it sees an optimiser: with ``optim.critic_lr``
+    the actor's group only."""
+
+    def __init__(self, groups: list[dict]):
+        self.param_groups = groups
+
+
 class PPO(Algorithm):
     """Clipped PPO with GAE and a KL-adaptive learning rate, as the reference code updates.
 
@@ -235,11 +249,16 @@ class PPO(Algorithm):
         self.loss_fn = ClipPPOLoss(actor, critic, clip_epsilon=lc.clip_epsilon, entropy_coeff=lc.entropy_coeff,
                                    entropy_bonus=lc.entropy_coeff > 0, critic_coeff=lc.value_coeff,
                                    loss_critic_type="l2", normalize_advantage=False)  # fmt: skip
-        self.optim = make_adam(self.loss_fn.parameters(), oc.lr, oc.adam)
+        if oc.critic_lr is None:
+            self.optim = make_adam(self.loss_fn.parameters(), oc.lr, oc.adam)
+        else:  # group 0 the actor's (adapted), group 1 the critic's (constant)
+            self.optim = make_adam([{"params": list(actor.parameters())},
+                                    {"params": list(critic.parameters()), "lr": oc.critic_lr}], oc.lr, oc.adam)
         # the loss each minibatch calls: the module, or with optim.compile its torch.compile'd
         # forward (AOTAutograd compiles the backward too); same parameters, same optimiser
         self.step_loss = torch.compile(self.loss_fn) if oc.compile else self.loss_fn
-        self.schedule = KLAdaptiveLR(self.optim, target_kl=oc.desired_kl, min_lr=oc.min_lr, max_lr=oc.max_lr)
+        adapted = self.optim if oc.critic_lr is None else _ParamGroups(self.optim.param_groups[:1])
+        self.schedule = KLAdaptiveLR(adapted, target_kl=oc.desired_kl, min_lr=oc.min_lr, max_lr=oc.max_lr)
         self.gae = GAE(gamma=lc.gamma, lmbda=lc.gae_lambda, value_network=critic, average_gae=True)
         self.norm = find_norm(actor)
         #: the update's precision, ``optim.precision`` with "auto" resolved (:func:`auto_precision`)

@@ -81,6 +81,9 @@ class StackedPPO(Algorithm):
         if oc.kl_timing != "after_step":
             raise ValueError("the stacked specialists read the KL after each step: use optim.kl_timing=after_step "
                              "(or igsl.mode=sequential)")  # fmt: skip
+        if oc.critic_lr is not None:
+            raise ValueError("the stacked specialists share one adaptive lr per member: use igsl.mode=sequential "
+                             "with optim.critic_lr")  # fmt: skip
         if len(actors) != len(critics) or not actors:
             raise ValueError(f"one critic per actor: got {len(actors)} actors and {len(critics)} critics")
         if generators is not None and len(generators) != len(actors):
