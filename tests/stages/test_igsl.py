@@ -17,7 +17,7 @@ from torchrl_dexgrasp.modules.pointnet import PointNetEncoder
 from torchrl_dexgrasp.modules.specs import build_observation, latent_state_observation, load_policy, mlp_policy_spec
 from torchrl_dexgrasp.objects.builtin import builtin_task
 from torchrl_dexgrasp.runners import CheckpointConfig
-from torchrl_dexgrasp.stages.igsl import IGSLConfig, igsl_loop
+from torchrl_dexgrasp.stages.igsl import IGSLConfig, best_generalist, igsl_loop
 
 TASKS = [builtin_task("box", 0.06), builtin_task("sphere", 0.08)]
 
@@ -83,6 +83,9 @@ def test_the_loop_stops_when_the_gain_is_small_and_records_every_iteration(tmp_p
         assert (tmp_path / "loop" / f"iter_{i}" / "distill" / "policy.pt").exists()
     saved = json.loads((tmp_path / "loop" / "igsl.json").read_text())
     assert [it["score"] for it in saved["iterations"]] == [0.6, 0.601]
+    # generalists 0.15 (the start), 0.5, 0.55: the last is the best here
+    assert saved["best"] == {"iteration": 1, "mean_held": 0.55, "policy": "iter_1/distill/policy.pt"}
+    assert best_generalist({"initial": {"mean_held": 0.6}, "iterations": saved["iterations"]})["iteration"] == "initial"
 
     def never(policy, entries):
         raise AssertionError("a resumed loop reuses the recorded evaluations")

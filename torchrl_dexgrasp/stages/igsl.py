@@ -283,6 +283,7 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
         else:
             entry = done
         record["iterations"].append(entry)
+        record["best"] = best_generalist(record)
         gain = entry["gain"]
         logger.info("igsl iteration %d: score %.4f (gain %s)", i, entry["score"],
                     "n/a" if gain is None else f"{gain:+.4f}")  # fmt: skip
@@ -293,6 +294,18 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
         previous = entry["score"]
     record["final"] = {"actor": actor, "critic": critic}
     return record
+
+
+def best_generalist(record: dict) -> dict:
+    """The loop's best generalist so far by its mean held success on the clusters' entries: the
+    start's (``"initial"``) or an iteration's (the earliest of equals), and where its policy is. The
+    loop's final generalist is its last; an iteration whose specialists got worse can leave it below
+    an earlier one."""
+    candidates = [("initial", record["initial"]["mean_held"])]
+    candidates += [(it["iteration"], it["generalist"]["mean_held"]) for it in record["iterations"]]
+    which, held = max(candidates, key=lambda c: c[1])
+    return {"iteration": which, "mean_held": held,
+            "policy": None if which == "initial" else f"iter_{which}/distill/policy.pt"}  # fmt: skip
 
 
 def specialists_optim(optim: PPOOptimConfig, cfg: IGSLConfig) -> PPOOptimConfig:
