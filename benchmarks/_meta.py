@@ -8,9 +8,18 @@ from pathlib import Path
 
 from torchrl_dexgrasp.utils.logging import run_metadata
 
-__all__ = ["RESULTS", "BatchClock", "median_seconds", "run_metadata", "write_result"]
+__all__ = ["RESULTS", "BatchClock", "median_seconds", "repo_path", "run_metadata", "write_result"]
 
 RESULTS = Path(__file__).parent / "results"
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def repo_path(path: Path) -> str:
+    """``path`` relative to the repository where it lies inside it (no absolute paths in results)."""
+    try:
+        return path.resolve().relative_to(ROOT).as_posix()
+    except ValueError:
+        return path.as_posix()
 
 
 def write_result(name: str, out: dict) -> Path:

@@ -21,21 +21,13 @@ import json
 from pathlib import Path
 
 import matplotlib
-from _meta import run_metadata
+from _meta import repo_path, run_metadata
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SPLITS = ("train", "unseen_object", "unseen_category")
-
-
-def _rel(path: Path) -> str:
-    """``path`` relative to the repository where it lies inside it (no absolute paths in results)."""
-    try:
-        return path.resolve().relative_to(ROOT).as_posix()
-    except ValueError:
-        return path.as_posix()
 
 
 def _start_frames(run: Path) -> int:
@@ -69,7 +61,7 @@ def loop(run: Path) -> dict:
                      "own_cluster": it["specialists"]["own_cluster_held"], "generalist": it["generalist"]["mean_held"],
                      "generalist_over_specialists": it.get("generalist_over_specialists"), "gain": it["gain"],
                      "splits": _splits(it["generalist"]), "seconds": it.get("seconds")})  # fmt: skip
-    return {"run": _rel(run), "stage": record.get("stage", "StateStage"), "clusters": record["clusters"],
+    return {"run": repo_path(run), "stage": record.get("stage", "StateStage"), "clusters": record["clusters"],
             "distiller": record["config"].get("distiller", "dagger"), "rows": rows}  # fmt: skip
 
 
@@ -80,7 +72,7 @@ def _splits(generalist: dict) -> dict:
 
 def ppo(run: Path) -> dict:
     result = json.loads((run / "result.json").read_text())
-    return {"run": _rel(run), "frames": result["final"]["frames"],
+    return {"run": repo_path(run), "frames": result["final"]["frames"],
             "splits": {s: {"held": v["success_held"], "reached": v["success"], "per_scale": v.get("per_scale")}
                        for s, v in (result.get("eval") or {}).items() if s in SPLITS}}  # fmt: skip
 

@@ -22,7 +22,7 @@ import math
 from pathlib import Path
 
 import matplotlib
-from _meta import run_metadata
+from _meta import repo_path, run_metadata
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -30,13 +30,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 SPLITS = ("train", "unseen_object", "unseen_category")
 GOAL = 0.9  # the bar: vision >= 90 % of the teacher's success on every split
-
-
-def _rel(path: Path) -> str:
-    try:
-        return path.resolve().relative_to(ROOT).as_posix()
-    except ValueError:
-        return path.as_posix()
 
 
 def _split(v: dict, episodes_per_task: int | None) -> dict:
@@ -78,7 +71,7 @@ def main() -> None:
         if not sep:
             parser.error(f"{item!r}: expected LABEL=RUN")
         for name, splits in policies(label, Path(path)).items():
-            rows[name], sources[name] = splits, _rel(Path(path))
+            rows[name], sources[name] = splits, repo_path(Path(path))
     if args.reference is not None and args.reference not in rows:
         parser.error(f"--reference {args.reference!r} is none of the labels {sorted(rows)}")
     ref = rows.get(args.reference)

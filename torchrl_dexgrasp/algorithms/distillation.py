@@ -25,7 +25,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives.value import GAE
 
 from torchrl_dexgrasp.algorithms.base import Algorithm
-from torchrl_dexgrasp.algorithms.ppo import make_adam, update_autocast
+from torchrl_dexgrasp.algorithms.ppo import ADAM_IMPLS, make_adam, update_autocast
 from torchrl_dexgrasp.modules.ensemble import StackedModules
 from torchrl_dexgrasp.modules.mlp import find_norm, norm_key
 from torchrl_dexgrasp.modules.specs import PolicySpec
@@ -55,7 +55,7 @@ class DistillConfig:
     adam: str = "default"  # the actor's and critic's Adam: "foreach" / "fused" are faster and round differently
 
     def __post_init__(self):
-        if self.adam not in ("default", "foreach", "fused"):
+        if self.adam not in ADAM_IMPLS:
             raise ValueError(f"distill.adam must be 'default', 'foreach' or 'fused', got {self.adam!r}")
         if self.precision not in ("fp32", "bf16"):
             raise ValueError(f"distill.precision must be 'fp32' or 'bf16', got {self.precision!r}")

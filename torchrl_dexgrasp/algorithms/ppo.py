@@ -43,6 +43,10 @@ class PPOLossConfig:
             raise ValueError("loss.entropy_coeff and loss.value_coeff must be >= 0")
 
 
+#: torch's Adam implementations :func:`make_adam` builds (``optim.adam``, ``distill.adam``)
+ADAM_IMPLS = ("default", "foreach", "fused")
+
+
 @dataclasses.dataclass
 class PPOOptimConfig:
     """Adam, its KL-adaptive learning rate and the update's precision (recipe group ``optim``)."""
@@ -83,7 +87,7 @@ class PPOOptimConfig:
             raise ValueError("optim.kl_timing=before_step reads the analytic KL: use optim.kl=analytic")
         if self.precision not in ("fp32", "bf16", "auto"):
             raise ValueError(f"optim.precision must be 'fp32', 'bf16' or 'auto', got {self.precision!r}")
-        if self.adam not in ("default", "foreach", "fused"):
+        if self.adam not in ADAM_IMPLS:
             raise ValueError(f"optim.adam must be 'default', 'foreach' or 'fused', got {self.adam!r}")
 
 
