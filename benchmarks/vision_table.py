@@ -1,10 +1,17 @@
-"""The vision students beside their state teachers (issue 18): held and reached success per split
-with 95 % intervals, each student's ratio to a reference teacher, and the goal (vision >= 90 % of
-the teacher's success on every split); one bar plot.
+"""The vision students beside their state teachers (issue 18), or any evaluated policies beside a
+reference: held and reached success per split with 95 % intervals, each policy's ratio to the
+reference, the goal (vision >= 90 % of the teacher's success on every split; ``--goal 0`` for
+none), and, where both are ``recipes/evaluate.py`` runs on the same tasks, the paired difference
+from the reference (mean over tasks of the per-task held rate's difference, same tasks and seeds,
+with a 95 % t-interval over tasks: the tasks as the sample, so it asks whether the gap would hold on
+other tasks like them, and it can be wider than the rates' own intervals over episodes); one bar
+plot.
 
     python benchmarks/vision_table.py SG_1=outputs/curr_geo4 VG_1=outputs/vision_pn_sg1 \\
         leak=outputs/vision_leak_sg1 --reference SG_1 --name vision_compare
         -> benchmarks/results/vision_compare.json, docs/figures/vision_compare.png
+    python benchmarks/vision_table.py SG_1=outputs/eval_curr_geo4 SG_2=outputs/eval_igsl_kl4_sg2 \\
+        --reference SG_1 --goal 0 --name state_compare
 
 Each ``LABEL=RUN`` is a run directory with a ``result.json``: a ``recipes/vision.py`` run (its
 student, and its routed teachers on the same evaluation as ``LABEL (teachers)``), a
@@ -23,6 +30,7 @@ from pathlib import Path
 
 import matplotlib
 from _meta import repo_path, run_metadata
+from scipy import stats
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -30,6 +38,29 @@ import matplotlib.pyplot as plt  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 SPLITS = ("train", "unseen_object", "unseen_category")
 GOAL = 0.9  # the issue's bar: vision >= 90 % of the teacher's success on every split
+
+
+def per_task_held(run: Path) -> dict[str, dict[str, float]] | None:
+    """``{split: {task name: held rate}}`` of a ``recipes/evaluate.py`` run, or None for another run."""
+    result = json.loads((run / "result.json").read_text())
+    if result.get("recipe") != "evaluate" or not result.get("per_task"):
+        return None
+    out: dict[str, dict[str, float]] = {}
+    for t in result["per_task"]:
+        out.setdefault(t["split"], {})[t["name"]] = t["success_held"] / t["episodes"]
+    return out
+
+
+def paired_difference(a: dict[str, float], ref: dict[str, float]) -> dict | None:
+    """Mean over the tasks both hold of ``a - ref``, with a 95 % t-interval over tasks."""
+    names = sorted(set(a) & set(ref))
+    if len(names) < 2:
+        return None
+    d = [a[n] - ref[n] for n in names]
+    mean = sum(d) / len(d)
+    sd = math.sqrt(sum((x - mean) ** 2 for x in d) / (len(d) - 1))
+    half = float(stats.t.ppf(0.975, len(d) - 1)) * sd / math.sqrt(len(d))
+    return {"mean": mean, "ci95": half, "tasks": len(d)}
 
 
 def _split(v: dict, episodes_per_task: int | None) -> dict:
@@ -62,24 +93,35 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("runs", nargs="+", metavar="LABEL=RUN")
     parser.add_argument("--reference", help="the label of the teacher the goal compares with (default: none)")
+    parser.add_argument("--goal", type=float, default=GOAL,
+                        help="the bar as a fraction of the reference's held success (0: no goal)")
     parser.add_argument("--name", default="vision_compare")
     args = parser.parse_args()
+    if not 0 <= args.goal <= 1:
+        parser.error(f"--goal must be in [0, 1], got {args.goal}")
     rows: dict[str, dict] = {}
     sources: dict[str, str] = {}
+    tasks: dict[str, dict | None] = {}
     for item in args.runs:
         label, sep, path = item.partition("=")
         if not sep:
             parser.error(f"{item!r}: expected LABEL=RUN")
         for name, splits in policies(label, Path(path)).items():
             rows[name], sources[name] = splits, repo_path(Path(path))
+            tasks[name] = per_task_held(Path(path)) if name == label else None
     if args.reference is not None and args.reference not in rows:
         parser.error(f"--reference {args.reference!r} is none of the labels {sorted(rows)}")
     ref = rows.get(args.reference)
+    ref_tasks = tasks.get(args.reference)
     for name, splits in rows.items():
         if ref is not None and name != args.reference:
             ratios = {s: splits[s]["held"] / ref[s]["held"] if s in ref and ref[s]["held"] else None for s in splits}
             splits["ratio_to_reference"] = ratios
-            splits["goal_met"] = all(r is not None and r >= GOAL for r in ratios.values()) and len(ratios) == 3
+            if args.goal:
+                splits["goal_met"] = all(r is not None and r >= args.goal for r in ratios.values()) and len(ratios) == 3
+            if ref_tasks and tasks[name]:
+                splits["paired_difference"] = {s: paired_difference(tasks[name][s], ref_tasks[s])
+                                               for s in SPLITS if s in tasks[name] and s in ref_tasks}  # fmt: skip
     head = " ".join(f"{s.replace('_', ' ') + ' held / reached':>34}" for s in SPLITS)
     print(f"{'policy':>22} {head}")
     for name, splits in rows.items():
@@ -91,6 +133,11 @@ def main() -> None:
         goal = splits.get("goal_met")
         print(f"{name:>22} " + " ".join(f"{c:>34}" for c in cells)
               + ("" if goal is None else f"  goal {'met' if goal else 'not met'}"))
+        paired = splits.get("paired_difference")
+        if paired:
+            cells = [f"{p['mean'] * 100:+.1f} +-{p['ci95'] * 100:.1f} ({p['tasks']} tasks)"
+                     if (p := paired.get(s)) else "-" for s in SPLITS]  # fmt: skip
+            print(f"{'- ' + str(args.reference) + ', paired':>22} " + " ".join(f"{c:>34}" for c in cells))
     fig, ax = plt.subplots(figsize=(10, 4))
     width = 0.8 / len(rows)
     for k, (name, splits) in enumerate(rows.items()):
@@ -98,11 +145,11 @@ def main() -> None:
         vals = [splits[s]["held"] for s in SPLITS if s in splits]
         errs = [splits[s]["held_ci95"] or 0.0 for s in SPLITS if s in splits]
         ax.bar(xs, vals, width, yerr=errs, capsize=3, label=name)
-    if ref is not None:
+    if ref is not None and args.goal:
         for i, s in enumerate(SPLITS):
             if s in ref:
-                ax.hlines(GOAL * ref[s]["held"], i - 0.45, i + 0.45, colors="k", linestyles="dashed")
-        ax.plot([], [], "k--", label=f"{GOAL:.0%} of {args.reference}")
+                ax.hlines(args.goal * ref[s]["held"], i - 0.45, i + 0.45, colors="k", linestyles="dashed")
+        ax.plot([], [], "k--", label=f"{args.goal:.0%} of {args.reference}")
     ax.set_xticks(range(len(SPLITS)), [s.replace("_", " ") for s in SPLITS])
     ax.set_ylabel("held success (deterministic), 95 % CI")
     ax.set_ylim(0, 1.05)
@@ -110,7 +157,7 @@ def main() -> None:
     ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
     fig.savefig(ROOT / "docs" / "figures" / f"{args.name}.png", dpi=100)
-    record = {"benchmark": args.name, **run_metadata(0, "cpu"), "reference": args.reference, "goal": GOAL,
+    record = {"benchmark": args.name, **run_metadata(0, "cpu"), "reference": args.reference, "goal": args.goal or None,
               "sources": sources, "policies": rows}  # fmt: skip
     (ROOT / "benchmarks" / "results" / f"{args.name}.json").write_text(json.dumps(record, indent=1))
 
