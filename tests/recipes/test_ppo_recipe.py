@@ -306,12 +306,14 @@ def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path)
     loop = [f"hydra.run.dir={run}", f"start={tmp_path / 'sg1'}", *tasks, "igsl.clusters=2", "igsl.mode=stacked",
             "igsl.specialist_frames=64", "igsl.distill_frames=32", "igsl.rollout_steps=2", "igsl.max_iterations=1",
             "igsl.eval_entries=2", "igsl.bank_samples=24", "distill.buffer_steps=4", "distill.epochs=1",
-            "eval.episodes_per_task=1", "eval.max_tasks=1"]  # fmt: skip
+            "eval.episodes_per_task=1", "eval.max_tasks=1", "env.scene.root_force=300"]  # fmt: skip
     proc = _recipe("igsl", *loop, extra_env=cache)
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads((run / "result.json").read_text())
     its = result["igsl"]["iterations"]
     assert len(its) == 1 and result["frames"] == 2 * 64 + 32
+    # the loop's last generalist knows its physics and frames, as every run's policy does
+    assert policy_scene(run / "policy.pt").root_force == 300 and load_policy(run).meta["frames"] == 2 * 64 + 32
     assert len(its[0]["specialists"]["own_cluster_held"]) == 2 and "unseen_category" in its[0]["generalist"]["splits"]
     names = [[e["name"] for e in load_policy(p).spec.observation] for p in (run / "policy.pt", tmp_path / "sg1")]
     assert names[0] == names[1] and names[0][-1] == "state_observation"
@@ -356,6 +358,7 @@ def test_vision_recipe_distils_a_state_teacher_and_reports_both(tmp_path):
 
     assert result["loop"]["config"]["specialist_lr"] == last_ppo_lr(tmp_path / "sg1") is not None
     assert (run / "loop" / "policy.pt").exists() and "final_over_teachers" in result["eval"]
+    assert policy_scene(run / "loop" / "policy.pt") == policy_scene(run / "policy.pt")  # the loop's own physics
     assert set(result["eval"]["student"]) == set(result["eval"]["teachers"]) >= {"train", "unseen_category"}
     student = load_policy(run / "policy.pt")
     assert set(student.actor.in_keys) == {("pointcloud", "points"), ("pointcloud", "mask"), "robot_state"}

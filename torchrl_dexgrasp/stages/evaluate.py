@@ -289,8 +289,9 @@ def policy_scene(source) -> SceneConfig:
 
     meta = source.meta if isinstance(source, LoadedPolicy) else read_policy_record(source).get("meta", {})
     if meta.get("scene") is None:
+        name = "the policy" if isinstance(source, LoadedPolicy) else str(source)  # its repr holds every weight
         logger.warning("%s records no scene: evaluating in the default scene, which may not be the one it was "
-                       "trained in", source)  # fmt: skip
+                       "trained in", name)  # fmt: skip
     scene = dict(meta.get("scene") or {})
     scene.pop("max_parts", None)
     return SceneConfig.from_overrides(scene)

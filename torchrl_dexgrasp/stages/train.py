@@ -226,8 +226,9 @@ def run_igsl_recipe(cfg, raw: DictConfig, out: Path, prog: str = "igsl") -> dict
     except (CheckpointError, IGSLInputError) as err:
         raise SystemExit(f"{prog}: {err}") from None
     final = record.pop("final")
-    save_policy(out / "policy.pt", start.spec, {k: v.cpu() for k, v in final.items()}, meta)
     frames = sum(it["specialist_frames"] + it["distill_frames"] for it in record["iterations"])
+    save_policy(out / "policy.pt", start.spec, {k: v.cpu() for k, v in final.items()},
+                loop_policy_meta(meta, setup.scene, frames, config))  # fmt: skip
     result = {"recipe": prog, **meta, "start": cfg.start, "start_meta": start.meta, "frames": frames,
               "igsl": record, "objects": setup.objects_meta, "tasks": task_names(setup.eval_sets),
               "scene": dataclasses.asdict(setup.scene), "config": config}  # fmt: skip
@@ -412,7 +413,7 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
               "tasks": task_names(setup.eval_sets), "scene": dataclasses.asdict(setup.scene),
               "config": config}  # fmt: skip
     if cfg.loop:
-        record["loop"] = _vision_loop(cfg, setup, student, spec, result, meta, out / "loop")
+        record["loop"] = _vision_loop(cfg, setup, student, spec, result, meta, config, out / "loop")
         last = record["loop"]["iterations"][-1]["generalist"].get("splits") if record["loop"]["iterations"] else None
         if last and "teachers" in evaluation:
             evaluation["final_over_teachers"] = {
@@ -423,7 +424,7 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
     return record
 
 
-def _vision_loop(cfg, setup: RecipeSetup, student: RecipeSetup, spec, vg1: RunResult, meta: dict,
+def _vision_loop(cfg, setup: RecipeSetup, student: RecipeSetup, spec, vg1: RunResult, meta: dict, config: dict,
                  loop_dir: Path) -> dict:  # fmt: skip
     """The vision loop from VG_1 (``out/loop``): a bank of pose-level entries (no latent: the stage
     clusters on the backbone's feature), their first frames, and ``igsl_loop`` with the vision
@@ -461,5 +462,14 @@ def _vision_loop(cfg, setup: RecipeSetup, student: RecipeSetup, spec, vg1: RunRe
                        config=ic, loss=cfg.loss, optim=cfg.optim, distill=cfg.distill, checkpoint=cfg.checkpoint,
                        device=cfg.device, resume=cfg.resume, stage=VisionStage(bank, first))  # fmt: skip
     final = record.pop("final")
-    save_policy(loop_dir / "policy.pt", spec, {k: v.cpu() for k, v in final.items()}, meta)
+    frames = sum(it["specialist_frames"] + it["distill_frames"] for it in record["iterations"])
+    save_policy(loop_dir / "policy.pt", spec, {k: v.cpu() for k, v in final.items()},
+                loop_policy_meta(meta, student.scene, frames, config))  # fmt: skip
     return record
+
+
+def loop_policy_meta(meta: dict, scene, frames: int, config: dict) -> dict:
+    """The meta of a loop's last generalist (``policy.pt``): the run's metadata, the frames of the loop,
+    its config and the scene it trained in, as the runner writes for every run's policy, so that
+    ``recipes/evaluate.py`` evaluates it in its own physics rather than the default scene."""
+    return {**meta, "frames": frames, "config": config, "scene": dataclasses.asdict(scene)}
