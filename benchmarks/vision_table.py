@@ -95,6 +95,7 @@ def main() -> None:
     parser.add_argument("--reference", help="the label of the teacher the goal compares with (default: none)")
     parser.add_argument("--goal", type=float, default=GOAL,
                         help="the bar as a fraction of the reference's held success (0: no goal)")
+    parser.add_argument("--ymin", type=float, default=0.0, help="the plot's lowest success (bars start there)")
     parser.add_argument("--name", default="vision_compare")
     args = parser.parse_args()
     if not 0 <= args.goal <= 1:
@@ -144,7 +145,7 @@ def main() -> None:
         xs = [i + (k - (len(rows) - 1) / 2) * width for i, s in enumerate(SPLITS) if s in splits]
         vals = [splits[s]["held"] for s in SPLITS if s in splits]
         errs = [splits[s]["held_ci95"] or 0.0 for s in SPLITS if s in splits]
-        ax.bar(xs, vals, width, yerr=errs, capsize=3, label=name)
+        ax.bar(xs, [v - args.ymin for v in vals], width, bottom=args.ymin, yerr=errs, capsize=3, label=name)
     if ref is not None and args.goal:
         for i, s in enumerate(SPLITS):
             if s in ref:
@@ -152,7 +153,7 @@ def main() -> None:
         ax.plot([], [], "k--", label=f"{args.goal:.0%} of {args.reference}")
     ax.set_xticks(range(len(SPLITS)), [s.replace("_", " ") for s in SPLITS])
     ax.set_ylabel("held success (deterministic), 95 % CI")
-    ax.set_ylim(0, 1.05)
+    ax.set_ylim(args.ymin, 1.02 if args.ymin else 1.05)
     ax.legend(fontsize=8, loc="lower left")
     ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
