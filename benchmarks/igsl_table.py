@@ -57,10 +57,11 @@ def loop(run: Path) -> dict:
              "splits": _splits(record["initial"])}]  # fmt: skip
     for it in record["iterations"]:
         frames += it["specialist_frames"] + it["distill_frames"]
+        g = it["generalist"]  # None: the stop rule ended the loop on these specialists, before distilling
         rows.append({"iteration": it["iteration"], "frames": frames, "specialists": it["specialists"]["mean_held"],
-                     "own_cluster": it["specialists"]["own_cluster_held"], "generalist": it["generalist"]["mean_held"],
+                     "own_cluster": it["specialists"]["own_cluster_held"], "generalist": g and g["mean_held"],
                      "generalist_over_specialists": it.get("generalist_over_specialists"), "gain": it["gain"],
-                     "splits": _splits(it["generalist"]), "seconds": it.get("seconds")})  # fmt: skip
+                     "splits": _splits(g or {}), "seconds": it.get("seconds")})  # fmt: skip
     return {"run": repo_path(run), "stage": record.get("stage", "StateStage"), "clusters": record["clusters"],
             "distiller": record["config"].get("distiller", "dagger"), "rows": rows}  # fmt: skip
 
@@ -91,7 +92,8 @@ def main() -> None:
             cells = [f"{r['splits'][s]['held']:.3f}/{r['splits'][s]['reached']:.3f}" if s in r["splits"] else "-"
                      for s in SPLITS]  # fmt: skip
             ss = f"{r['specialists']:.3f}" if "specialists" in r else "-"
-            print(f"{label:>10} {r['iteration']:>5} {r['frames']:>11,} {ss:>8} {r['generalist']:>8.3f} "
+            g = "-" if r["generalist"] is None else f"{r['generalist']:.3f}"
+            print(f"{label:>10} {r['iteration']:>5} {r['frames']:>11,} {ss:>8} {g:>8} "
                   + " ".join(f"{c:>16}" for c in cells))  # fmt: skip
     for label, p in ppos.items():
         cells = [f"{p['splits'][s]['held']:.3f}/{p['splits'][s]['reached']:.3f}" if s in p["splits"] else "-"

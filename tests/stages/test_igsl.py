@@ -66,25 +66,32 @@ def _loop(tmp_path, env, bank, spec, mode, evaluate, resume=False, criterion="sp
 @pytest.mark.parametrize("mode", ["sequential", "stacked"])
 def test_the_loop_stops_when_the_gain_is_small_and_records_every_iteration(tmp_path, monkeypatch, mode):
     env, bank, spec = _setup(tmp_path, monkeypatch)
-    # initial G; iteration 0: SS_1 [0.5, 0.7], G_2; iteration 1: SS_2 [0.6, 0.602] (+0.001 < 0.005: stop)
-    scripted = _Scripted([0.1, 0.2, 0.5, 0.7, 0.4, 0.6, 0.6, 0.602, 0.5, 0.6])
+    # initial G; iteration 0: SS_1 [0.5, 0.7], G_2; iteration 1: SS_2 [0.6, 0.602] (+0.001 < 0.005: stop
+    # there, before distilling SS_2: the paper's state stage hands SS_n to the vision stage)
+    scripted = _Scripted([0.1, 0.2, 0.5, 0.7, 0.4, 0.6, 0.6, 0.602])
     record = _loop(tmp_path, env, bank, spec, mode, scripted)
     its = record["iterations"]
     assert [it["iteration"] for it in its] == [0, 1] and its[0]["gain"] is None
     assert np.isclose(its[1]["gain"], 0.001) and sum(record["cluster_sizes"]) == len(bank)
     assert its[0]["specialists"]["own_cluster_held"] == [0.5, 0.7] and its[0]["generalist"]["mean_held"] == 0.5
     assert np.isclose(its[0]["generalist_over_specialists"], 0.5 / 0.6)
-    assert record["initial"]["per_cluster_held"] == [0.1, 0.2] and its[1]["generalist"]["splits"]["train"]
-    assert set(scripted.calls) <= {3} and len(scripted.calls) == 10  # eval_entries per cluster
+    assert record["initial"]["per_cluster_held"] == [0.1, 0.2] and its[0]["generalist"]["splits"]["train"]
+    assert its[1]["generalist"] is None and its[1]["distill_frames"] == 0
+    assert its[1]["specialists"]["mean_held"] == 0.601
+    assert set(scripted.calls) <= {3} and len(scripted.calls) == 8  # eval_entries per cluster
     runs = ["specialist_0", "specialist_1"] if mode == "sequential" else ["stacked"]
     for i in (0, 1):
         for run in runs:
             assert (tmp_path / "loop" / f"iter_{i}" / "specialists" / run / "policy.pt").exists()
-        assert (tmp_path / "loop" / f"iter_{i}" / "distill" / "policy.pt").exists()
+    assert (tmp_path / "loop" / "iter_0" / "distill" / "policy.pt").exists()
+    assert not (tmp_path / "loop" / "iter_1" / "distill").exists()  # SS_2 is not distilled
+    distilled = load_policy(tmp_path / "loop" / "iter_0" / "distill" / "policy.pt").actor.state_dict()
+    for k, v in record["final"]["actor"].state_dict().items():  # the last generalist is G_2
+        assert torch.equal(v, distilled[k]), k
     saved = json.loads((tmp_path / "loop" / "igsl.json").read_text())
     assert [it["score"] for it in saved["iterations"]] == [0.6, 0.601]
-    # generalists 0.15 (the start), 0.5, 0.55: the last is the best here
-    assert saved["best"] == {"iteration": 1, "mean_held": 0.55, "policy": "iter_1/distill/policy.pt"}
+    # generalists 0.15 (the start) and 0.5; the stopped iteration has none
+    assert saved["best"] == {"iteration": 0, "mean_held": 0.5, "policy": "iter_0/distill/policy.pt"}
     assert best_generalist({"initial": {"mean_held": 0.6}, "iterations": saved["iterations"]})["iteration"] == "initial"
 
     def never(policy, entries):

@@ -10,8 +10,11 @@ online, by the latent in each sample's observation
 (``env.latent``).
 
 The stop rule (``criterion``): ``"specialists"`` (the paper's state stage) compares the mean success
-of the specialists SS_n, each on its own cluster, with SS_{n-1}'s; ``"generalist"`` (the paper's
-vision stage) compares the generalist G_{n+1} with G_n on all clusters.
+of the specialists SS_n, each on its own cluster, with SS_{n-1}'s, as soon as they are trained: where
+the gain is under ``min_gain`` the loop ends there, without distilling SS_n (the paper goes on from
+SS_n to the vision stage, supplementary A), so the last generalist is the one distilled from SS_{n-1}
+and the iteration's record has ``"generalist": None``; ``"generalist"`` (the paper's vision stage)
+compares the generalist G_{n+1} with G_n on all clusters.
 """
 
 from __future__ import annotations
@@ -209,7 +212,8 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
     Returns:
         The record written to ``igsl.json`` (clusters, the first generalist's rates, and per
         iteration the specialists' and the next generalist's rates, the score, the gain, frames and
-        seconds), with ``"final"``: the last generalist's ``{"actor", "critic"}`` (not written).
+        seconds; ``"generalist": None`` for an iteration the specialists' stop rule ended before
+        distilling), with ``"final"``: the last generalist's ``{"actor", "critic"}`` (not written).
     """
     cfg = config or IGSLConfig()
     stage = stage or StateStage(bank, cfg.clustering)
@@ -255,6 +259,29 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
                                         seed=cfg.seed + 100 * i,
                                         device=device, resume=resume or shared, progress=progress,
                                         prepare=stage.prepare)  # fmt: skip
+        done = saved["iterations"][i] if saved is not None and i < len(saved["iterations"]) else None
+        if done is None:  # the specialists' own clusters, before distilling: the state stage may end here
+            own = [float(evaluate(a, p)["success_held"]) for a, p in zip(specialists.actors, probe, strict=True)]
+        else:
+            own = done["specialists"]["own_cluster_held"]
+        logger.info("igsl iteration %d: specialists on their own clusters %s, mean %.4f", i,
+                    " ".join(f"{v:.3f}" for v in own), float(np.mean(own)))  # fmt: skip
+        if (cfg.criterion == "specialists" and previous is not None and float(np.mean(own)) - previous < cfg.min_gain
+                and (done is None or done.get("generalist") is None)):  # fmt: skip
+            # the paper's state stage ends at SS_n (supp. A): they go on to the vision stage, and the
+            # generalist stays the last one distilled (a record written before this rule keeps its SG_{n+1})
+            entry = done or {"iteration": i, "specialists": {"own_cluster_held": own, "mean_held": float(np.mean(own))},
+                             "generalist": None, "cluster_sizes": [len(m) for m in members],
+                             "specialist_frames": cfg.specialist_frames * cfg.clusters, "distill_frames": 0,
+                             "specialist_seconds": specialists.seconds, "seconds": time.perf_counter() - start,
+                             "score": float(np.mean(own)), "gain": float(np.mean(own)) - previous}  # fmt: skip
+            record["iterations"].append(entry)
+            record["best"] = best_generalist(record)
+            logger.info("igsl iteration %d: specialists' gain %+.4f under %g: the loop ends before distilling them",
+                        i, entry["gain"], cfg.min_gain)  # fmt: skip
+            out_dir.mkdir(parents=True, exist_ok=True)
+            (out_dir / "igsl.json").write_text(json.dumps(record, indent=2))
+            break
         teachers = StackedModules([a.module[0].module.eval() for a in specialists.actors])
         student, student_critic = clone_actor_critic(actor, critic)
         # DAPG and GAIL fine-tune the student with PPO: the specialists' lr for the same reason
@@ -266,9 +293,7 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
                         desc=f"distil {i} ({cfg.distiller})")  # fmt: skip
         result = runner.run(resume=resume and (distill_dir / CHECKPOINT_FILE).exists())
         actor, critic = result.algorithm.actor, result.algorithm.critic
-        done = saved["iterations"][i] if saved is not None and i < len(saved["iterations"]) else None
         if done is None:
-            own = [float(evaluate(a, p)["success_held"]) for a, p in zip(specialists.actors, probe, strict=True)]
             entry = {"iteration": i, "specialists": {"own_cluster_held": own, "mean_held": float(np.mean(own))},
                      "generalist": _generalist_record(actor, rates, splits),
                      "cluster_sizes": [len(m) for m in members],
@@ -302,7 +327,8 @@ def best_generalist(record: dict) -> dict:
     loop's final generalist is its last; an iteration whose specialists got worse can leave it below
     an earlier one."""
     candidates = [("initial", record["initial"]["mean_held"])]
-    candidates += [(it["iteration"], it["generalist"]["mean_held"]) for it in record["iterations"]]
+    candidates += [(it["iteration"], it["generalist"]["mean_held"]) for it in record["iterations"]
+                   if it["generalist"] is not None]  # fmt: skip
     which, held = max(candidates, key=lambda c: c[1])
     return {"iteration": which, "mean_held": held,
             "policy": None if which == "initial" else f"iter_{which}/distill/policy.pt"}  # fmt: skip

@@ -234,7 +234,7 @@ def run_igsl_recipe(cfg, raw: DictConfig, out: Path, prog: str = "igsl") -> dict
               "scene": dataclasses.asdict(setup.scene), "config": config}  # fmt: skip
     (out / "result.json").write_text(json.dumps(result, indent=2))
     print(json.dumps({f"iteration {it['iteration']}": {"specialists": it["specialists"]["mean_held"],
-                                                       "generalist": it["generalist"]["mean_held"],
+                                                       "generalist": (it["generalist"] or {}).get("mean_held"),
                                                        "gain": it["gain"]} for it in record["iterations"]},
                      indent=2))  # fmt: skip
     print(f"run directory: {out}")
@@ -414,7 +414,8 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
               "config": config}  # fmt: skip
     if cfg.loop:
         record["loop"] = _vision_loop(cfg, setup, student, spec, result, meta, config, out / "loop")
-        last = record["loop"]["iterations"][-1]["generalist"].get("splits") if record["loop"]["iterations"] else None
+        distilled = [it["generalist"] for it in record["loop"]["iterations"] if it["generalist"] is not None]
+        last = distilled[-1].get("splits") if distilled else None
         if last and "teachers" in evaluation:
             evaluation["final_over_teachers"] = {
                 k: (last[k]["success_held"] / v["success_held"] if k in last and v["success_held"] > 0 else None)

@@ -1,0 +1,24 @@
+"""benchmarks/igsl_table.py reads a loop's record, an iteration ended before distilling included."""
+
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import igsl_table  # noqa: E402
+
+
+def test_a_loop_that_stopped_on_its_specialists_has_no_generalist_row(tmp_path):
+    split = {"train": {"success_held": 0.8, "success": 0.9}}
+    gen = {"mean_held": 0.7, "splits": split}
+    its = [{"iteration": 0, "specialists": {"mean_held": 0.75, "own_cluster_held": [0.7, 0.8]}, "generalist": gen,
+            "specialist_frames": 8, "distill_frames": 4, "gain": None},
+           {"iteration": 1, "specialists": {"mean_held": 0.74, "own_cluster_held": [0.7, 0.78]}, "generalist": None,
+            "specialist_frames": 8, "distill_frames": 0, "gain": -0.01}]  # fmt: skip
+    (tmp_path / "igsl.json").write_text(json.dumps({"clusters": 2, "config": {}, "iterations": its,
+                                                    "initial": {"mean_held": 0.6, "splits": split}}))  # fmt: skip
+    rows = igsl_table.loop(tmp_path)["rows"]
+    assert [r["frames"] for r in rows] == [0, 12, 20]  # no start result.json: frames from the loop's start
+    assert rows[1]["generalist"] == 0.7 and rows[1]["splits"]["train"]["held"] == 0.8
+    assert rows[2]["generalist"] is None and rows[2]["splits"] == {} and rows[2]["specialists"] == 0.74
