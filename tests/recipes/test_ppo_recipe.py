@@ -300,7 +300,8 @@ def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path)
              f"env.latent={tmp_path}/encoder.pt"]  # fmt: skip
     cache = {"TORCHRL_DEXGRASP_CACHE": str(tmp_path / "cache")}
     proc = _recipe("ppo", f"hydra.run.dir={tmp_path / 'sg1'}", *tasks, "collector.total_frames=128",
-                   "model.hidden=[32]", "logger.backend=csv", "eval.episodes_per_task=0", extra_env=cache)
+                   "model.hidden=[32]", "logger.backend=csv", "eval.episodes_per_task=0", "env.scene.root_force=300",
+                   extra_env=cache)  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
     run = tmp_path / "igsl"
     loop = [f"hydra.run.dir={run}", f"start={tmp_path / 'sg1'}", *tasks, "igsl.clusters=2", "igsl.mode=stacked",
@@ -330,6 +331,10 @@ def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path)
             load_teachers(where, iteration=iteration)
     proc = _recipe("igsl", f"hydra.run.dir={tmp_path / 'bad'}", *tasks)
     assert proc.returncode != 0 and "start=" in proc.stderr.strip().splitlines()[-1]
+    proc = _recipe("igsl", *[a for a in loop if not a.startswith(("hydra.run.dir", "env.scene"))],
+                   f"hydra.run.dir={tmp_path / 'other_scene'}", extra_env=cache)  # the default root force
+    last = proc.stderr.strip().splitlines()[-1]
+    assert proc.returncode != 0 and "another scene (root_force=300" in last and "env.scene" in last
 
 
 def test_vision_recipe_distils_a_state_teacher_and_reports_both(tmp_path):

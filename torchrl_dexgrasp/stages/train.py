@@ -185,6 +185,11 @@ def igsl_inputs(cfg, prog: str = "igsl") -> IGSLInputs:
     if not _same(start.spec.observation, setup.observation) or "critic" not in start.modules:
         raise SystemExit(f"{prog}: start={cfg.start!r} is not an actor-critic on this recipe's observation "
                          f"(env.latent and env.latent_size must be the ones it was trained with)")  # fmt: skip
+    differ = scene_difference(start.meta.get("scene"), setup.scene)
+    if differ:
+        raise SystemExit(f"{prog}: start={cfg.start!r} was trained in another scene ("
+                         + ", ".join(f"{k}={v[0]!r} there, {v[1]!r} here" for k, v in differ.items())
+                         + "): set env.scene.<field> to match, or train it here")  # fmt: skip
     encoder = load_encoder(cfg.env.latent)
     ic = cfg.igsl
     if ic.specialist_lr is None:  # the start run's last lr, recorded in the result's igsl config
@@ -277,6 +282,21 @@ def _teachers_specialist_lr(teachers: str | Path) -> float | None:
     except (OSError, ValueError, KeyError, TypeError):
         return None
     return float(lr) if lr else None
+
+
+def scene_difference(recorded: dict | None, scene) -> dict:
+    """``{field: (recorded, ours)}`` where a policy's recorded scene differs from ``scene`` (a
+    SceneConfig); empty where they agree or nothing is recorded. ``max_parts`` (a capacity the env
+    sizes to its tasks) is not compared."""
+    if recorded is None:
+        return {}
+
+    def plain(v):
+        return list(v) if isinstance(v, (list, tuple)) else v
+
+    ours = dataclasses.asdict(scene)
+    return {k: (v, ours.get(k)) for k, v in recorded.items()
+            if k != "max_parts" and plain(v) != plain(ours.get(k))}  # fmt: skip
 
 
 def _same(a, b) -> bool:
