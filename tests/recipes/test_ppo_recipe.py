@@ -370,6 +370,9 @@ def test_vision_recipe_distils_a_state_teacher_and_reports_both(tmp_path):
     assert [e["name"] for e in student.spec.observation][-2:] == ["scene_point_cloud", "robot_observation"]
     proc = _recipe("vision", f"hydra.run.dir={tmp_path / 'none'}", *tasks)
     assert proc.returncode != 0 and "teachers=" in proc.stderr.strip().splitlines()[-1]
+    proc = _recipe("vision", f"hydra.run.dir={tmp_path / 'other'}", f"teachers={tmp_path / 'sg1'}", *tasks,
+                   "env.scene.root_force=300", extra_env=cache)  # fmt: skip
+    assert proc.returncode != 0 and "another scene (root_force=" in proc.stderr.strip().splitlines()[-1]
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the message of a machine without CUDA")

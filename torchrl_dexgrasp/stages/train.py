@@ -312,6 +312,18 @@ def _same(a, b) -> bool:
     return a == b
 
 
+def teachers_scene(path: str | Path, iteration: int = -1) -> dict | None:
+    """The scene recorded by the teachers :func:`load_teachers` reads at ``path`` (None if none is)."""
+    from torchrl_dexgrasp.modules.specs import read_policy_record
+
+    path = Path(path)
+    if (path / "igsl.json").exists():
+        runs = path / f"iter_{iteration % len(json.loads((path / 'igsl.json').read_text())['iterations'])}"
+        runs = runs / "specialists"
+        path = runs / "stacked" if (runs / "stacked").exists() else runs / "specialist_0"
+    return read_policy_record(path).get("meta", {}).get("scene")
+
+
 def load_teachers(path: str | Path, prog: str = "vision", iteration: int = -1):
     """The state teachers at ``path``: a policy (run directory or ``policy.pt``: one teacher, every
     sample routed to it) or an iGSL run directory (``igsl.json``: the specialists of its finished
@@ -395,6 +407,11 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
         raise SystemExit(f"{prog}: resume=true needs hydra.run.dir=<the run to continue> (no checkpoint.pt in {out})")
     setup = recipe_setup(cfg, prog)
     teachers, route, teacher_spec, described = load_teachers(cfg.teachers, prog, cfg.teachers_iteration)
+    differ = scene_difference(teachers_scene(cfg.teachers, cfg.teachers_iteration), setup.scene)
+    if differ:
+        raise SystemExit(f"{prog}: teachers={str(cfg.teachers)!r} were trained in another scene ("
+                         + ", ".join(f"{k}={v[0]!r} there, {v[1]!r} here" for k, v in differ.items())
+                         + "): set env.scene.<field> to match")  # fmt: skip
     teachers.eval()
     student, spec = vision_student(cfg, setup, teacher_spec)
 
