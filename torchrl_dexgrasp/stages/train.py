@@ -185,11 +185,7 @@ def igsl_inputs(cfg, prog: str = "igsl") -> IGSLInputs:
     if not _same(start.spec.observation, setup.observation) or "critic" not in start.modules:
         raise SystemExit(f"{prog}: start={cfg.start!r} is not an actor-critic on this recipe's observation "
                          f"(env.latent and env.latent_size must be the ones it was trained with)")  # fmt: skip
-    differ = scene_difference(start.meta.get("scene"), setup.scene)
-    if differ:
-        raise SystemExit(f"{prog}: start={cfg.start!r} was trained in another scene ("
-                         + ", ".join(f"{k}={v[0]!r} there, {v[1]!r} here" for k, v in differ.items())
-                         + "): set env.scene.<field> to match, or train it here")  # fmt: skip
+    refuse_other_scene(start.meta.get("scene"), setup.scene, f"{prog}: start={cfg.start!r} was")
     encoder = load_encoder(cfg.env.latent)
     ic = cfg.igsl
     if ic.specialist_lr is None:  # the start run's last lr, recorded in the result's igsl config
@@ -297,6 +293,15 @@ def scene_difference(recorded: dict | None, scene) -> dict:
     ours = dataclasses.asdict(scene)
     return {k: (v, ours.get(k)) for k, v in recorded.items()
             if k != "max_parts" and plain(v) != plain(ours.get(k))}  # fmt: skip
+
+
+def refuse_other_scene(recorded: dict | None, scene, who: str) -> None:
+    """One line (SystemExit) where a policy that this run builds on recorded another scene than the
+    run's: ``"<who> trained in another scene (<field>=<there> there, <here> here): ..."``."""
+    differ = scene_difference(recorded, scene)
+    if differ:
+        fields = ", ".join(f"{k}={v[0]!r} there, {v[1]!r} here" for k, v in differ.items())
+        raise SystemExit(f"{who} trained in another scene ({fields}): set env.scene.<field> to match")
 
 
 def _same(a, b) -> bool:
@@ -407,11 +412,8 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
         raise SystemExit(f"{prog}: resume=true needs hydra.run.dir=<the run to continue> (no checkpoint.pt in {out})")
     setup = recipe_setup(cfg, prog)
     teachers, route, teacher_spec, described = load_teachers(cfg.teachers, prog, cfg.teachers_iteration)
-    differ = scene_difference(teachers_scene(cfg.teachers, cfg.teachers_iteration), setup.scene)
-    if differ:
-        raise SystemExit(f"{prog}: teachers={str(cfg.teachers)!r} were trained in another scene ("
-                         + ", ".join(f"{k}={v[0]!r} there, {v[1]!r} here" for k, v in differ.items())
-                         + "): set env.scene.<field> to match")  # fmt: skip
+    refuse_other_scene(teachers_scene(cfg.teachers, cfg.teachers_iteration), setup.scene,
+                       f"{prog}: teachers={str(cfg.teachers)!r} were")  # fmt: skip
     teachers.eval()
     student, spec = vision_student(cfg, setup, teacher_spec)
 
