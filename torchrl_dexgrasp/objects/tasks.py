@@ -322,7 +322,9 @@ def procedural_benchmark(preset: str = "default", seed: int = 0, *, cache: bool 
     if workers > 1 and len(plan) > 16:
         # a worker that dies (it should not) costs speed, not the build: the rest is built here
         try:
-            with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+            # spawn, not fork: a child forked from a process whose thread pools already run (manifold3d's
+            # booleans of an earlier build, torch) can deadlock on a lock copied held (seen in CI)
+            with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
                 for rec in pool.map(_build_object, plan, chunksize=16):
                     objects.append(rec)
                     bar.update()
