@@ -55,8 +55,7 @@ def vision_config(overrides: list[str]):
 def bench_env(cfg, steps: int) -> float:
     """Env-steps/s of the student's env under uniform random actions."""
     setup = recipe_setup(cfg, "vision")
-    _, _, teacher_spec, _ = load_teachers(cfg.teachers)
-    student, _ = vision_student(cfg, setup, teacher_spec)
+    student, _ = vision_student(cfg, setup, load_teachers(cfg.teachers).spec)
     env = student.make_env()
     gen = torch.Generator().manual_seed(0)
     n = env.batch_size[0]

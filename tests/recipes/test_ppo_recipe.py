@@ -324,8 +324,9 @@ def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path)
     assert again["igsl"]["iterations"] == its
     from torchrl_dexgrasp.stages.train import load_teachers  # the vision recipe's teachers from this loop
 
-    teachers, _, _, described = load_teachers(run, iteration=0)
-    assert described == "2 specialists of iteration 0" and teachers.num == 2
+    teachers = load_teachers(run, iteration=0)
+    assert teachers.described == "2 specialists of iteration 0" and teachers.stacked.num == 2
+    assert teachers.scene["root_force"] == 300  # the specialists' own scene, which the vision recipe checks
     for where, iteration, message in ((run, 1, "has 1 finished iteration"), (tmp_path / "sg1", 0, "no iGSL run")):
         with pytest.raises(SystemExit, match=message):
             load_teachers(where, iteration=iteration)

@@ -264,49 +264,42 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
             own = [float(evaluate(a, p)["success_held"]) for a, p in zip(specialists.actors, probe, strict=True)]
         else:
             own = done["specialists"]["own_cluster_held"]
+        mean_own = float(np.mean(own))
         logger.info("igsl iteration %d: specialists on their own clusters %s, mean %.4f", i,
-                    " ".join(f"{v:.3f}" for v in own), float(np.mean(own)))  # fmt: skip
-        if (cfg.criterion == "specialists" and previous is not None and float(np.mean(own)) - previous < cfg.min_gain
-                and (done is None or done.get("generalist") is None)):  # fmt: skip
+                    " ".join(f"{v:.3f}" for v in own), mean_own)  # fmt: skip
+        entry = done or {"iteration": i, "specialists": {"own_cluster_held": own, "mean_held": mean_own},
+                         "generalist": None, "cluster_sizes": [len(m) for m in members],
+                         **({"centres": clustering.centres.tolist()} if isinstance(stage, VisionStage) else {}),
+                         "specialist_frames": cfg.specialist_frames * cfg.clusters, "distill_frames": 0,
+                         "specialist_seconds": specialists.seconds}  # fmt: skip
+        if (cfg.criterion == "specialists" and previous is not None and mean_own - previous < cfg.min_gain
+                and entry["generalist"] is None):  # fmt: skip
             # the paper's state stage ends at SS_n (supp. A): they go on to the vision stage, and the
             # generalist stays the last one distilled (a record written before this rule keeps its SG_{n+1})
-            entry = done or {"iteration": i, "specialists": {"own_cluster_held": own, "mean_held": float(np.mean(own))},
-                             "generalist": None, "cluster_sizes": [len(m) for m in members],
-                             "specialist_frames": cfg.specialist_frames * cfg.clusters, "distill_frames": 0,
-                             "specialist_seconds": specialists.seconds, "seconds": time.perf_counter() - start,
-                             "score": float(np.mean(own)), "gain": float(np.mean(own)) - previous}  # fmt: skip
-            record["iterations"].append(entry)
-            record["best"] = best_generalist(record)
+            if done is None:
+                entry.update(seconds=time.perf_counter() - start, score=mean_own, gain=mean_own - previous)
             logger.info("igsl iteration %d: specialists' gain %+.4f under %g: the loop ends before distilling them",
                         i, entry["gain"], cfg.min_gain)  # fmt: skip
-            out_dir.mkdir(parents=True, exist_ok=True)
-            (out_dir / "igsl.json").write_text(json.dumps(record, indent=2))
-            break
-        teachers = StackedModules([a.module[0].module.eval() for a in specialists.actors])
-        student, student_critic = clone_actor_critic(actor, critic)
-        # DAPG and GAIL fine-tune the student with PPO: the specialists' lr for the same reason
-        make, frames = _distiller(cfg, student, student_critic, teachers, route, spec, loss, specialist_optim, distill,
-                                  dapg, gail, stage.teacher_keys)  # fmt: skip
-        distill_dir = it_dir / "distill"
-        runner = Runner(stage.distill_env(env_factory, actor), make, distill_dir, collector=frames,
-                        checkpoint=checkpoint, seed=cfg.seed + 100 * i + 99, device=device, progress=progress,
-                        desc=f"distil {i} ({cfg.distiller})")  # fmt: skip
-        result = runner.run(resume=resume and (distill_dir / CHECKPOINT_FILE).exists())
-        actor, critic = result.algorithm.actor, result.algorithm.critic
-        if done is None:
-            entry = {"iteration": i, "specialists": {"own_cluster_held": own, "mean_held": float(np.mean(own))},
-                     "generalist": _generalist_record(actor, rates, splits),
-                     "cluster_sizes": [len(m) for m in members],
-                     **({"centres": clustering.centres.tolist()} if isinstance(stage, VisionStage) else {}),
-                     "specialist_frames": cfg.specialist_frames * cfg.clusters, "distill_frames": cfg.distill_frames,
-                     "specialist_seconds": specialists.seconds, "seconds": time.perf_counter() - start,
-                     "distill_loss_actor": result.metrics.get("train/loss_actor")}  # fmt: skip
-            spec_mean, gen_mean = entry["specialists"]["mean_held"], entry["generalist"]["mean_held"]
-            entry["generalist_over_specialists"] = gen_mean / spec_mean if spec_mean > 0 else None
-            entry["score"] = spec_mean if cfg.criterion == "specialists" else gen_mean
-            entry["gain"] = None if previous is None else entry["score"] - previous
         else:
-            entry = done
+            teachers = StackedModules([a.module[0].module.eval() for a in specialists.actors])
+            student, student_critic = clone_actor_critic(actor, critic)
+            # DAPG and GAIL fine-tune the student with PPO: the specialists' lr for the same reason
+            make, frames = _distiller(cfg, student, student_critic, teachers, route, spec, loss, specialist_optim,
+                                      distill, dapg, gail, stage.teacher_keys)  # fmt: skip
+            distill_dir = it_dir / "distill"
+            runner = Runner(stage.distill_env(env_factory, actor), make, distill_dir, collector=frames,
+                            checkpoint=checkpoint, seed=cfg.seed + 100 * i + 99, device=device, progress=progress,
+                            desc=f"distil {i} ({cfg.distiller})")  # fmt: skip
+            result = runner.run(resume=resume and (distill_dir / CHECKPOINT_FILE).exists())
+            actor, critic = result.algorithm.actor, result.algorithm.critic
+            if done is None:
+                entry.update(generalist=_generalist_record(actor, rates, splits), distill_frames=cfg.distill_frames,
+                             seconds=time.perf_counter() - start,
+                             distill_loss_actor=result.metrics.get("train/loss_actor"))  # fmt: skip
+                spec_mean, gen_mean = mean_own, entry["generalist"]["mean_held"]
+                entry["generalist_over_specialists"] = gen_mean / spec_mean if spec_mean > 0 else None
+                entry["score"] = spec_mean if cfg.criterion == "specialists" else gen_mean
+                entry["gain"] = None if previous is None else entry["score"] - previous
         record["iterations"].append(entry)
         record["best"] = best_generalist(record)
         gain = entry["gain"]

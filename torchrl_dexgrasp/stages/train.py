@@ -9,6 +9,7 @@ import json
 import logging
 from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import TransformedEnv
@@ -19,6 +20,7 @@ from torchrl_dexgrasp.modules.specs import (
     PolicySpec,
     build_observation,
     latent_state_observation,
+    save_policy,
     state_observation_stack,
 )
 from torchrl_dexgrasp.runners import Runner, RunResult, learner_device
@@ -209,7 +211,6 @@ def run_igsl_recipe(cfg, raw: DictConfig, out: Path, prog: str = "igsl") -> dict
     """``recipes/igsl.py``: the iGSL loop from ``cfg.start`` on the recipe's tasks; writes
     ``out/igsl.json`` (every iteration, as it ends), ``out/policy.pt`` (the last generalist) and
     ``out/result.json``, and returns the result."""
-    from torchrl_dexgrasp.modules.specs import save_policy
     from torchrl_dexgrasp.stages.igsl import IGSLInputError, igsl_loop
 
     inputs = igsl_inputs(cfg, prog)
@@ -226,10 +227,7 @@ def run_igsl_recipe(cfg, raw: DictConfig, out: Path, prog: str = "igsl") -> dict
                            device=cfg.device, resume=cfg.resume)  # fmt: skip
     except (CheckpointError, IGSLInputError) as err:
         raise SystemExit(f"{prog}: {err}") from None
-    final = record.pop("final")
-    frames = sum(it["specialist_frames"] + it["distill_frames"] for it in record["iterations"])
-    save_policy(out / "policy.pt", start.spec, {k: v.cpu() for k, v in final.items()},
-                loop_policy_meta(meta, setup.scene, frames, config))  # fmt: skip
+    frames = save_loop_policy(out / "policy.pt", record, start.spec, meta, setup.scene, config)
     result = {"recipe": prog, **meta, "start": cfg.start, "start_meta": start.meta, "frames": frames,
               "igsl": record, "objects": setup.objects_meta, "tasks": task_names(setup.eval_sets),
               "scene": dataclasses.asdict(setup.scene), "config": config}  # fmt: skip
@@ -317,23 +315,20 @@ def _same(a, b) -> bool:
     return a == b
 
 
-def teachers_scene(path: str | Path, iteration: int = -1) -> dict | None:
-    """The scene recorded by the teachers :func:`load_teachers` reads at ``path`` (None if none is)."""
-    from torchrl_dexgrasp.modules.specs import read_policy_record
+class Teachers(NamedTuple):
+    """The state teachers of a distillation, as :func:`load_teachers` reads them."""
 
-    path = Path(path)
-    if (path / "igsl.json").exists():
-        runs = path / f"iter_{iteration % len(json.loads((path / 'igsl.json').read_text())['iterations'])}"
-        runs = runs / "specialists"
-        path = runs / "stacked" if (runs / "stacked").exists() else runs / "specialist_0"
-    return read_policy_record(path).get("meta", {}).get("scene")
+    stacked: object  # a StackedModules of the teachers' actor networks
+    route: Callable  # flat latent/observation batch -> teacher index per sample
+    spec: PolicySpec  # one teacher's policy spec (its observation stack)
+    described: str  # "one generalist" or "<k> specialists of iteration <i>"
+    scene: dict | None  # the scene they were trained in, as their policy records it (None if none)
 
 
 def load_teachers(path: str | Path, prog: str = "vision", iteration: int = -1):
     """The state teachers at ``path``: a policy (run directory or ``policy.pt``: one teacher, every
     sample routed to it) or an iGSL run directory (``igsl.json``: the specialists of its finished
-    ``iteration``, -1 the last, routed online by its GeoClusters' centres). Returns ``(stacked
-    teachers, route, teacher spec, description)``."""
+    ``iteration``, -1 the last, routed online by its GeoClusters' centres)."""
     import numpy as np
     import torch
 
@@ -365,10 +360,11 @@ def load_teachers(path: str | Path, prog: str = "vision", iteration: int = -1):
             else:
                 members = [load_policy(runs / f"specialist_{i}") for i in range(k)]
                 teachers = StackedModules([m.actor.module[0].module for m in members])
-                spec = members[0].spec
+                spec, loaded = members[0].spec, members[0]
             clustering = Clustering("geo", n=k, seed=record["config"]["seed"])
             clustering.centres = np.asarray(record["centres"], np.float64)
-            return teachers, latent_router(clustering), spec, f"{k} specialists of iteration {chosen}"
+            return Teachers(teachers, latent_router(clustering), spec, f"{k} specialists of iteration {chosen}",
+                            loaded.meta.get("scene"))  # fmt: skip
         if iteration != -1:
             raise ValueError(f"teachers_iteration={iteration} picks the specialists of an iGSL run, and this is "
                              f"no iGSL run directory (no igsl.json)")  # fmt: skip
@@ -381,7 +377,8 @@ def load_teachers(path: str | Path, prog: str = "vision", iteration: int = -1):
     def one(flat):
         return torch.zeros(flat.numel(), dtype=torch.long, device=flat.device)
 
-    return StackedModules([loaded.actor.module[0].module]), one, loaded.spec, "one generalist"
+    return Teachers(StackedModules([loaded.actor.module[0].module]), one, loaded.spec, "one generalist",
+                    loaded.meta.get("scene"))  # fmt: skip
 
 
 def vision_student(cfg, setup: RecipeSetup, teacher_spec) -> tuple[RecipeSetup, object]:
@@ -411,9 +408,8 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
     if cfg.resume and not (out / "checkpoint.pt").exists():
         raise SystemExit(f"{prog}: resume=true needs hydra.run.dir=<the run to continue> (no checkpoint.pt in {out})")
     setup = recipe_setup(cfg, prog)
-    teachers, route, teacher_spec, described = load_teachers(cfg.teachers, prog, cfg.teachers_iteration)
-    refuse_other_scene(teachers_scene(cfg.teachers, cfg.teachers_iteration), setup.scene,
-                       f"{prog}: teachers={str(cfg.teachers)!r} were")  # fmt: skip
+    teachers, route, teacher_spec, described, scene = load_teachers(cfg.teachers, prog, cfg.teachers_iteration)
+    refuse_other_scene(scene, setup.scene, f"{prog}: teachers={str(cfg.teachers)!r} were")
     teachers.eval()
     student, spec = vision_student(cfg, setup, teacher_spec)
 
@@ -472,7 +468,6 @@ def _vision_loop(cfg, setup: RecipeSetup, student: RecipeSetup, spec, vg1: RunRe
     import numpy as np
 
     from torchrl_dexgrasp.curriculum import TaskBank, draw_entries
-    from torchrl_dexgrasp.modules.specs import save_policy
     from torchrl_dexgrasp.stages.evaluate import entry_observations, evaluate_entries
     from torchrl_dexgrasp.stages.igsl import VisionStage, igsl_loop
 
@@ -501,15 +496,16 @@ def _vision_loop(cfg, setup: RecipeSetup, student: RecipeSetup, spec, vg1: RunRe
                        bank=bank, evaluate=on_entries, splits=on_splits if cfg.eval.episodes_per_task > 0 else None,
                        config=ic, loss=cfg.loss, optim=cfg.optim, distill=cfg.distill, checkpoint=cfg.checkpoint,
                        device=cfg.device, resume=cfg.resume, stage=VisionStage(bank, first))  # fmt: skip
-    final = record.pop("final")
-    frames = sum(it["specialist_frames"] + it["distill_frames"] for it in record["iterations"])
-    save_policy(loop_dir / "policy.pt", spec, {k: v.cpu() for k, v in final.items()},
-                loop_policy_meta(meta, student.scene, frames, config))  # fmt: skip
+    save_loop_policy(loop_dir / "policy.pt", record, spec, meta, student.scene, config)
     return record
 
 
-def loop_policy_meta(meta: dict, scene, frames: int, config: dict) -> dict:
-    """The meta of a loop's last generalist (``policy.pt``): the run's metadata, the frames of the loop,
-    its config and the scene it trained in, as the runner writes for every run's policy, so that
-    ``recipes/evaluate.py`` evaluates it in its own physics rather than the default scene."""
-    return {**meta, "frames": frames, "config": config, "scene": dataclasses.asdict(scene)}
+def save_loop_policy(path: Path, record: dict, spec, meta: dict, scene, config: dict) -> int:
+    """Save a loop's last generalist (``record.pop("final")``) to ``path`` with the meta the runner
+    writes for every run's policy (the run's metadata, the loop's frames, its config and its scene,
+    so that ``recipes/evaluate.py`` evaluates it in its own physics); returns the loop's frames."""
+    final = record.pop("final")
+    frames = sum(it["specialist_frames"] + it["distill_frames"] for it in record["iterations"])
+    meta = {**meta, "frames": frames, "config": config, "scene": dataclasses.asdict(scene)}
+    save_policy(path, spec, {k: v.cpu() for k, v in final.items()}, meta)
+    return frames
