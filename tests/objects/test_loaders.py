@@ -146,6 +146,12 @@ def _boom():
     raise BadMeshError("bad on purpose")
 
 
+def _parent_pid():
+    import os
+
+    return os.getppid()
+
+
 def test_map_capped_keeps_order_caps_time_and_reports_failures():
     t0 = time.perf_counter()
     out = map_capped(_slow, [(0.05,), (30.0,), (0.1,)], workers=2, timeout_s=1.0, progress=False)
@@ -153,6 +159,15 @@ def test_map_capped_keeps_order_caps_time_and_reports_failures():
     assert out[0][:2] == ("ok", 0.05) and out[2][:2] == ("ok", 0.1) and out[0][2] >= 0.05
     assert out[1][:2] == ("bad", "took longer than the 1 s cap (MeshBuildConfig.timeout_s)") and out[1][2] > 1
     assert map_capped(_boom, [()], workers=1, timeout_s=5, progress=False)[0][:2] == ("bad", "bad on purpose")
+
+
+def test_map_capped_never_forks_the_caller():
+    import os
+
+    # a child forked from a caller with live native thread pools (manifold3d's) can deadlock: the
+    # jobs fork from a forkserver instead, so their parent is that server, never this process
+    parents = {v for _, v, _ in map_capped(_parent_pid, [(), ()], workers=2, timeout_s=30, progress=False)}
+    assert len(parents) == 1 and os.getpid() not in parents
 
 
 def test_a_mesh_past_its_cap_is_not_tried_again_under_the_same_cap(tmp_path):

@@ -214,10 +214,15 @@ def _child(fn: Callable, args: tuple, conn) -> None:
 
 def map_capped(fn: Callable, jobs: Sequence[tuple], workers: int, timeout_s: float, desc: str = "",
                progress: bool = True) -> list[tuple[str, object]]:  # fmt: skip
-    """``fn(*job)`` for every job in up to ``workers`` forked processes, each killed after
-    ``timeout_s`` seconds; returns ``("ok", value, seconds)`` or ``("bad", reason, seconds)`` per
-    job, in order."""
-    ctx = multiprocessing.get_context("fork")
+    """``fn(*job)`` for every job in up to ``workers`` processes, each killed after ``timeout_s``
+    seconds; returns ``("ok", value, seconds)`` or ``("bad", reason, seconds)`` per job, in order.
+
+    The processes fork from a forkserver that has imported this module (so a job pays no imports),
+    never from the caller: a child forked from a process whose native thread pools are live (manifold3d's
+    after a mesh boolean) can deadlock on a lock held by a thread that fork did not copy. ``fn`` must be
+    picklable (a module-level function); the server keeps the environment it started with."""
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload([__name__])
     results: list = [None] * len(jobs)
     pending, running = list(range(len(jobs))), {}
     with tqdm(total=len(jobs), desc=desc, unit="mesh", disable=not progress, leave=False) as bar:
