@@ -31,20 +31,28 @@ SPLITS = ("train", "unseen_object", "unseen_category")
 
 
 def _start_frames(run: Path) -> int:
-    """The frames of the loop's start policy, where its run's result file (or, for a loop still
-    running, its hydra config) names the start run (else 0)."""
+    """The frames of the loop's start policy: as its result file records them (``start_meta``), else
+    from the start run's ``result.json`` where its result file (or, for a loop still running, its hydra
+    config) names the start run (else 0)."""
     result, config = run / "result.json", run / ".hydra" / "config.yaml"
     if result.is_file():
-        start = json.loads(result.read_text()).get("start")
+        record = json.loads(result.read_text())
+        if "frames" in record.get("start_meta", {}):
+            return int(record["start_meta"]["frames"])
+        start = record.get("start")
     elif config.is_file():
         import yaml
 
         start = (yaml.safe_load(config.read_text()) or {}).get("start")
     else:
         return 0
-    start_result = (Path(start) if Path(start).is_absolute() else ROOT / start) / "result.json" if start else None
-    if start_result is not None and start_result.is_file():
-        return int(json.loads(start_result.read_text())["final"]["frames"])
+    start = (Path(start) if Path(start).is_absolute() else ROOT / start) if start else None
+    if start is not None and (start / "result.json").is_file():
+        return int(json.loads((start / "result.json").read_text())["final"]["frames"])
+    if start is not None and start.is_file():  # a policy file (a committed one): its meta has its frames
+        import torch
+
+        return int(torch.load(start, map_location="cpu", weights_only=True).get("meta", {}).get("frames", 0))
     return 0
 
 

@@ -22,3 +22,20 @@ def test_a_loop_that_stopped_on_its_specialists_has_no_generalist_row(tmp_path):
     assert [r["frames"] for r in rows] == [0, 12, 20]  # no start result.json: frames from the loop's start
     assert rows[1]["generalist"] == 0.7 and rows[1]["splits"]["train"]["held"] == 0.8
     assert rows[2]["generalist"] is None and rows[2]["splits"] == {} and rows[2]["specialists"] == 0.74
+
+
+def test_a_loop_from_a_policy_file_counts_that_policys_frames(tmp_path):
+    from torchrl_dexgrasp.modules.specs import mlp_policy_spec, save_policy
+
+    spec = mlp_policy_spec(obs_dim=4, action_dim=2, hidden=(8,))
+    save_policy(tmp_path / "sg1.pt", spec, spec.build(), {"frames": 100})
+    its = [{"iteration": 0, "specialists": {"mean_held": 0.75, "own_cluster_held": [0.75]}, "generalist": None,
+            "specialist_frames": 8, "distill_frames": 0, "gain": None}]  # fmt: skip
+    run = tmp_path / "loop"
+    run.mkdir()
+    (run / "igsl.json").write_text(json.dumps({"clusters": 1, "config": {}, "iterations": its,
+                                               "initial": {"mean_held": 0.6, "splits": {}}}))  # fmt: skip
+    (run / "result.json").write_text(json.dumps({"start": str(tmp_path / "sg1.pt")}))  # an older result: no start_meta
+    assert [r["frames"] for r in igsl_table.loop(run)["rows"]] == [100, 108]
+    (run / "result.json").write_text(json.dumps({"start": "gone.pt", "start_meta": {"frames": 50}}))
+    assert [r["frames"] for r in igsl_table.loop(run)["rows"]] == [50, 58]
