@@ -327,6 +327,15 @@ def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path)
     teachers = load_teachers(run, iteration=0)
     assert teachers.described == "2 specialists of iteration 0" and teachers.stacked.num == 2
     assert teachers.scene["root_force"] == 300  # the specialists' own scene, which the vision recipe checks
+    from torchrl_dexgrasp.stages.igsl import export_specialists
+
+    export_specialists(run, tmp_path / "specialists.pt")  # one file for the repository: the same teachers
+    exported = load_teachers(tmp_path / "specialists.pt")
+    assert exported.described == "2 specialists of iteration 0 (exported)" and exported.scene == teachers.scene
+    obs = torch.randn(6, exported.spec.kwargs["obs_dim"])
+    assert torch.equal(exported.route({"observation": obs}), teachers.route({"observation": obs}))
+    assert torch.allclose(exported.stacked(obs)[0], teachers.stacked(obs)[0])
+    assert exported.spec.observation[-1]["name"] == teachers.spec.observation[-1]["name"]
     for where, iteration, message in ((run, 1, "has 1 finished iteration"), (tmp_path / "sg1", 0, "no iGSL run")):
         with pytest.raises(SystemExit, match=message):
             load_teachers(where, iteration=iteration)

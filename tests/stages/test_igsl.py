@@ -172,6 +172,43 @@ def test_another_arm_shares_the_first_runs_specialists(tmp_path, monkeypatch, mo
         assert all(torch.equal(ours[key], theirs[key]) for key in theirs)
 
 
+@pytest.mark.parametrize("mode", ["sequential", "stacked"])
+def test_exported_specialists_stand_in_for_their_run(tmp_path, monkeypatch, mode):
+    from torchrl_dexgrasp.stages.igsl import export_specialists, read_specialists
+
+    env, bank, spec = _setup(tmp_path, monkeypatch)
+    _loop(tmp_path, env, bank, spec, mode, _Scripted([0.5] * 6), max_iterations=1)
+    source = tmp_path / "loop"
+    export_specialists(source, tmp_path / "specialists.pt")
+    exported = read_specialists(tmp_path / "specialists.pt")
+    assert exported.info["clusters"] == 2 and exported.info["specialist_frames"] == 16
+    assert exported.info["centres"] == json.loads((source / "igsl.json").read_text())["centres"]
+    runs = source / "iter_0" / "specialists"
+    obs = torch.randn(5, 218 + 65)
+    for k, actor in enumerate(exported.specialists.actors):  # each member its own weights, statistics included
+        if mode == "stacked":
+            theirs = load_policy(runs / "stacked").actor.module[0].stacked(obs)[0][k]
+        else:
+            theirs = load_policy(runs / f"specialist_{k}").actor.module[0].module(obs)[0]
+        assert torch.allclose(actor.module[0].module(obs)[0], theirs)
+    with pytest.raises(ValueError, match="specialist_frames=16 there, 32 here"):
+        _loop(tmp_path, env, bank, spec, mode, _Scripted([0.5] * 6), max_iterations=1, out="other",
+              specialist_frames=32, teachers_from=str(tmp_path / "specialists.pt"))  # fmt: skip
+    import torchrl_dexgrasp.stages.igsl as igsl_stage
+
+    trained = []
+    monkeypatch.setattr(igsl_stage, "train_specialists", lambda *a, **k: trained.append(1))
+    from_file = _loop(tmp_path, env, bank, spec, mode, _Scripted([0.5] * 6), max_iterations=1, out="bc_file",
+                      distiller="bc", teachers_from=str(tmp_path / "specialists.pt"))  # fmt: skip
+    monkeypatch.undo()
+    monkeypatch.setenv("TORCHRL_DEXGRASP_CACHE", str(tmp_path / "cache"))
+    from_run = _loop(tmp_path, env, bank, spec, mode, _Scripted([0.5] * 6), max_iterations=1, out="bc_run",
+                     distiller="bc", teachers_from=str(source))  # fmt: skip
+    assert not trained  # no specialist trained: the file's members taught
+    ours, theirs = from_file["final"]["actor"].state_dict(), from_run["final"]["actor"].state_dict()
+    assert all(torch.equal(ours[key], theirs[key]) for key in theirs)  # the same generalist as from the run
+
+
 def test_the_vision_stage_clusters_on_the_backbone_trains_frozen_specialists_and_routes_by_episode(tmp_path):
     from torchrl_dexgrasp.curriculum import TaskBank
     from torchrl_dexgrasp.modules.specs import state_observation_stack, vision_observation_stack, vision_policy_spec

@@ -43,7 +43,7 @@ from torchrl_dexgrasp.modules.ensemble import StackedModules
 from torchrl_dexgrasp.modules.mlp import clone_actor_critic
 from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, PolicySpec
 from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig, Runner
-from torchrl_dexgrasp.stages.specialists import MODES, train_specialists
+from torchrl_dexgrasp.stages.specialists import MODES, Specialists, train_specialists
 
 logger = logging.getLogger(__name__)
 
@@ -77,8 +77,9 @@ class IGSLConfig:
     criterion: str = "specialists"  # what the gain compares: "specialists" (the paper's state stage) or "generalist"
     distiller: str = "dagger"  # specialists -> generalist: "dagger" (the paper's), "bc", "dapg", "gail" (Table D)
     # iteration 0's specialists from another loop's run directory (same start, bank, clusters, seed
-    # and specialist settings; finished there): copied and read back, so that the arms of Table D
-    # and the other distillers' runs share their teachers without training them again
+    # and specialist settings; finished there), or from the one file export_specialists wrote of them:
+    # copied and read back, so that the arms of Table D and the other distillers' runs share their
+    # teachers without training them again
     teachers_from: str | None = None
     eval_entries: int = 128  # bank entries per cluster each evaluation runs (one episode each)
     bank_samples: int = 4096  # the task bank the clusters are fitted on (as the curriculum's: the same cache)
@@ -252,13 +253,15 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
             clustering, labels, members, probe = clusters_of(actor)
         route = stage.route(clustering)
         shared = i == 0 and cfg.teachers_from is not None
-        specialists = train_specialists(env_factory, it_dir / "specialists", actor=actor, critic=critic, spec=spec,
-                                        bank=bank, labels=labels, mode=cfg.mode,
-                                        collector=CollectorConfig(cfg.specialist_frames, cfg.rollout_steps),
-                                        loss=loss, optim=specialist_optim, checkpoint=checkpoint,
-                                        seed=cfg.seed + 100 * i,
-                                        device=device, resume=resume or shared, progress=progress,
-                                        prepare=stage.prepare)  # fmt: skip
+        if shared and Path(cfg.teachers_from).is_file():
+            specialists = read_specialists(cfg.teachers_from).specialists
+        else:
+            specialists = train_specialists(env_factory, it_dir / "specialists", actor=actor, critic=critic,
+                                            spec=spec, bank=bank, labels=labels, mode=cfg.mode,
+                                            collector=CollectorConfig(cfg.specialist_frames, cfg.rollout_steps),
+                                            loss=loss, optim=specialist_optim, checkpoint=checkpoint,
+                                            seed=cfg.seed + 100 * i, device=device, resume=resume or shared,
+                                            progress=progress, prepare=stage.prepare)  # fmt: skip
         done = saved["iterations"][i] if saved is not None and i < len(saved["iterations"]) else None
         if done is None:  # the specialists' own clusters, before distilling: the state stage may end here
             own = [float(evaluate(a, p)["success_held"]) for a, p in zip(specialists.actors, probe, strict=True)]
@@ -366,10 +369,13 @@ def share_specialists(source: Path, dest: Path, cfg: IGSLConfig, clustering: Clu
     """Copy the finished iteration-0 specialists of the loop run ``source`` to ``dest`` (once; a
     resumed run keeps its copy). Refuses, in one line, a source without them, with unfinished ones,
     another specialist budget, or (where its ``igsl.json`` is written) other clusters."""
+    what = f"igsl.teachers_from={source}"
+    if source.is_file():  # one file of export_specialists: checked here, read by the loop
+        _check_exported(source, cfg, clustering, what)
+        return
     if dest.exists():
         return
     src = source / "iter_0" / "specialists"
-    what = f"igsl.teachers_from={source}"
     if not src.is_dir():
         raise SharedTeachersError(f"{what}: no iter_0/specialists there (a loop run directory of recipes/igsl.py)")
     runs = ["stacked"] if cfg.mode == "stacked" else [f"specialist_{k}" for k in range(cfg.clusters)]
@@ -397,6 +403,94 @@ def share_specialists(source: Path, dest: Path, cfg: IGSLConfig, clustering: Clu
                                       "igsl.clustering or igsl.seed)")  # fmt: skip
     shutil.copytree(src, dest)
     logger.info("iteration 0's specialists copied from %s", src)
+
+
+def _check_exported(path: Path, cfg: IGSLConfig, clustering: Clustering, what: str) -> None:
+    """Refuse, in one line, an exported specialists file that is not this run's iteration 0."""
+    try:
+        info = read_specialists(path).info
+    except (OSError, ValueError, KeyError) as err:
+        raise SharedTeachersError(f"{what}: {err}") from None
+    theirs = {"clusters": info["clusters"], "clustering": "geo", "specialist_frames": info["specialist_frames"],
+              "seed": info["seed"], "iteration": info["iteration"]}  # fmt: skip
+    ours = {"clusters": cfg.clusters, "clustering": cfg.clustering, "specialist_frames": cfg.specialist_frames,
+            "seed": cfg.seed, "iteration": 0}  # fmt: skip
+    differ = {k: (theirs[k], ours[k]) for k in ours if theirs[k] != ours[k]}
+    if differ:
+        fields = ", ".join(f"{k}={a} there, {b} here" for k, (a, b) in differ.items())
+        raise SharedTeachersError(f"{what}: other specialists than this run's iteration 0 ({fields})")
+    a, b = np.asarray(info["centres"], np.float64), np.asarray(clustering.centres, np.float64)
+    if a.shape != b.shape or not np.allclose(a, b, atol=1e-6):
+        raise SharedTeachersError(f"{what}: its clusters differ from this run's (another start, bank or igsl.seed)")
+
+
+@dataclasses.dataclass
+class ExportedSpecialists:
+    """An exported iteration's specialists (:func:`read_specialists`): the members as the loop trains
+    them, one member's policy spec, and what ``meta["specialists"]`` records (clusters' centres,
+    seed, frames, their own-cluster success)."""
+
+    specialists: Specialists
+    member: PolicySpec
+    info: dict
+    meta: dict
+
+
+def export_specialists(run: str | Path, dest: str | Path, iteration: int = 0) -> None:
+    """Write the specialists of a finished iteration of the iGSL run ``run`` (a ``recipes/igsl.py``
+    run directory with GeoClusters) to one file ``dest``: their actors and critics stacked
+    (``stacked_actor_critic``, the observation stack once), the scene they trained in, and what a later
+    run needs to route to them and to check them (``meta["specialists"]``). Safe to load, a few MB:
+    what ships beside a result, so that ``recipes/vision.py teachers=<dest>`` and ``recipes/igsl.py
+    igsl.teachers_from=<dest>`` need no training run on the machine."""
+    from torchrl_dexgrasp.modules.ensemble import stacked_actor_critic
+    from torchrl_dexgrasp.modules.specs import load_policy, save_policy, stacked_spec
+
+    run = Path(run)
+    record = json.loads((run / "igsl.json").read_text())
+    if not -len(record["iterations"]) <= iteration < len(record["iterations"]):
+        raise ValueError(f"{run}: iteration {iteration}: the run has {len(record['iterations'])} finished iteration(s)")
+    if record.get("centres") is None:
+        raise ValueError(f"{run}: its specialists are split by igsl.clustering={record['config']['clustering']}, "
+                         "not GeoClusters: no centres to route by")  # fmt: skip
+    iteration %= len(record["iterations"])
+    runs = run / f"iter_{iteration}" / "specialists"
+    if (runs / "stacked").exists():
+        loaded = load_policy(runs / "stacked")
+        member, meta = PolicySpec.from_dict(loaded.spec.kwargs["member"]), loaded.meta
+        actor, critic = loaded.modules["actor"], loaded.modules["critic"]
+    else:
+        members = [load_policy(runs / f"specialist_{k}") for k in range(record["clusters"])]
+        member, meta = members[0].spec, members[0].meta
+        actor, critic = stacked_actor_critic([m.actor for m in members], [m.modules["critic"] for m in members])
+    spec = stacked_spec(dataclasses.replace(member, observation=[]), record["clusters"])
+    spec = dataclasses.replace(spec, observation=list(member.observation))  # the encoder once, not twice
+    it = record["iterations"][iteration]
+    info = {"iteration": iteration, "clusters": record["clusters"], "seed": record["config"]["seed"],
+            "centres": record["centres"], "specialist_frames": record["config"]["specialist_frames"],
+            "own_cluster_held": it["specialists"]["own_cluster_held"]}  # fmt: skip
+    save_policy(dest, spec, {"actor": actor, "critic": critic},
+                {"scene": meta.get("scene"), "config": meta.get("config"), "specialists": info})  # fmt: skip
+
+
+def read_specialists(path: str | Path) -> ExportedSpecialists:
+    """The specialists :func:`export_specialists` wrote to ``path``, each rebuilt from the member spec
+    with its own weights."""
+    from torchrl_dexgrasp.modules.specs import load_policy
+
+    loaded = load_policy(path)
+    if loaded.spec.builder != "stacked_actor_critic" or "specialists" not in loaded.meta:
+        raise ValueError(f"{path} is no exported specialists file (stages.igsl.export_specialists)")
+    member = PolicySpec.from_dict({**loaded.spec.kwargs["member"], "observation": list(loaded.spec.observation)})
+    actors, critics = [], []
+    for k in range(int(loaded.spec.kwargs["num"])):
+        built = member.build()
+        loaded.actor.module[0].stacked.write_member(k, built["actor"].module[0].module)
+        loaded.modules["critic"].stacked.write_member(k, built["critic"].module)
+        actors.append(built["actor"])
+        critics.append(built["critic"])
+    specialists = Specialists(list(range(len(actors))), actors, critics, {}, "exported", 0.0)
+    return ExportedSpecialists(specialists, member, dict(loaded.meta["specialists"]), loaded.meta)
 
 
 def _distiller(cfg: IGSLConfig, student, student_critic, teachers, route, spec, loss, optim,

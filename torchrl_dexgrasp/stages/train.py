@@ -327,14 +327,16 @@ class Teachers(NamedTuple):
 
 def load_teachers(path: str | Path, prog: str = "vision", iteration: int = -1):
     """The state teachers at ``path``: a policy (run directory or ``policy.pt``: one teacher, every
-    sample routed to it) or an iGSL run directory (``igsl.json``: the specialists of its finished
-    ``iteration``, -1 the last, routed online by its GeoClusters' centres)."""
+    sample routed to it), an iGSL run directory (``igsl.json``: the specialists of its finished
+    ``iteration``, -1 the last, routed online by its GeoClusters' centres) or the one file
+    :func:`~torchrl_dexgrasp.stages.igsl.export_specialists` wrote of such specialists."""
     import numpy as np
     import torch
 
     from torchrl_dexgrasp.curriculum import Clustering, latent_router
     from torchrl_dexgrasp.modules.ensemble import StackedModules
     from torchrl_dexgrasp.modules.specs import load_policy
+    from torchrl_dexgrasp.stages.igsl import read_specialists
 
     path = Path(path)
     try:
@@ -369,6 +371,15 @@ def load_teachers(path: str | Path, prog: str = "vision", iteration: int = -1):
             raise ValueError(f"teachers_iteration={iteration} picks the specialists of an iGSL run, and this is "
                              f"no iGSL run directory (no igsl.json)")  # fmt: skip
         loaded = load_policy(path)
+        if loaded.spec.builder == "stacked_actor_critic":  # one file of exported specialists
+            exported = read_specialists(path)
+            info = exported.info
+            clustering = Clustering("geo", n=info["clusters"], seed=info["seed"])
+            clustering.centres = np.asarray(info["centres"], np.float64)
+            teachers = StackedModules([a.module[0].module for a in exported.specialists.actors])
+            return Teachers(teachers, latent_router(clustering), exported.member,
+                            f"{info['clusters']} specialists of iteration {info['iteration']} (exported)",
+                            exported.meta.get("scene"))  # fmt: skip
     except (OSError, ValueError, KeyError, CheckpointError) as err:
         raise SystemExit(f"{prog}: teachers={str(path)!r}: {err}") from None
     if loaded.spec.builder != "mlp_actor_critic":
