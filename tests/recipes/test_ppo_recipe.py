@@ -477,6 +477,8 @@ def test_committed_policies_load_safely_with_their_scene():
 
         env = TransformedEnv(DexGraspEnv(num_envs=1, seed=0, nthread=1), policy.make_transform())
         td = env.reset()
-        if "obs_dim" in policy.spec.kwargs:  # a state MLP (a vision student reads the cloud and R_t)
+        if policy.spec.builder == "stacked_actor_critic":  # exported specialists: each sample names its member
+            td["member"] = torch.zeros(1, dtype=torch.long)
+        elif "obs_dim" in policy.spec.kwargs:  # a state MLP (a vision student reads the cloud and R_t)
             assert td["observation"].shape[-1] == policy.spec.kwargs["obs_dim"]
         assert policy.actor(td)["action"].shape == (1, 24), path.name

@@ -181,7 +181,7 @@ def test_exported_specialists_stand_in_for_their_run(tmp_path, monkeypatch, mode
     source = tmp_path / "loop"
     export_specialists(source, tmp_path / "specialists.pt")
     exported = read_specialists(tmp_path / "specialists.pt")
-    assert exported.info["clusters"] == 2 and exported.info["specialist_frames"] == 16
+    assert exported.info["clusters"] == 2 and exported.info["specialist_frames"] == 16 and exported.meta["frames"] > 0
     assert exported.info["centres"] == json.loads((source / "igsl.json").read_text())["centres"]
     runs = source / "iter_0" / "specialists"
     obs = torch.randn(5, 218 + 65)

@@ -470,7 +470,8 @@ def export_specialists(run: str | Path, dest: str | Path, iteration: int = 0) ->
             "centres": record["centres"], "specialist_frames": record["config"]["specialist_frames"],
             "own_cluster_held": it["specialists"]["own_cluster_held"]}  # fmt: skip
     save_policy(dest, spec, {"actor": actor, "critic": critic},
-                {"scene": meta.get("scene"), "config": meta.get("config"), "specialists": info})  # fmt: skip
+                {"scene": meta.get("scene"), "frames": meta.get("frames"), "config": meta.get("config"),
+                 "specialists": info})  # fmt: skip
 
 
 def read_specialists(path: str | Path) -> ExportedSpecialists:
