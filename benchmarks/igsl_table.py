@@ -7,6 +7,8 @@ generalists' held success per split against total frames.
     python benchmarks/igsl_table.py dagger=outputs/igsl_dagger bc=outputs/igsl_bc dapg=outputs/igsl_dapg \\
         gail=outputs/igsl_gail --name table_d           # the distillers (Table D)
     python benchmarks/igsl_table.py k1=... k2=... k4=... k8=... --name table_e   # the clusters (Table E)
+    python benchmarks/igsl_table.py k4=benchmarks/results/igsl_compare.json#kl4 k2=outputs/igsl_k2 ...
+        # an arm from a committed table (its run directory gone)
         -> benchmarks/results/<name>.json, docs/figures/<name>.png
 
 A loop's frames count its start policy's (from ``start_meta`` or the start run's ``result.json``
@@ -74,6 +76,18 @@ def loop(run: Path) -> dict:
             "distiller": record["config"].get("distiller", "dagger"), "rows": rows}  # fmt: skip
 
 
+def loop_or_committed(source: str) -> dict:
+    """A loop from its run directory, or ``<table>.json#<label>``: the loop ``label`` of a table this
+    script wrote before (a committed one), for an arm whose run directory is gone."""
+    path, _, label = source.partition("#")
+    if not label:
+        return loop(Path(path))
+    loops = json.loads(Path(path).read_text())["loops"]
+    if label not in loops:
+        raise SystemExit(f"igsl_table: {path} has no loop {label!r} (it has {sorted(loops)})")
+    return loops[label]
+
+
 def _splits(generalist: dict) -> dict:
     return {s: {"held": v["success_held"], "reached": v["success"], "per_scale": v.get("per_scale")}
             for s, v in (generalist.get("splits") or {}).items() if s in SPLITS}  # fmt: skip
@@ -92,7 +106,7 @@ def main() -> None:
     parser.add_argument("--ppo", nargs="*", default=[], metavar="LABEL=RUN", help="PPO runs to compare with")
     parser.add_argument("--name", default="igsl_compare")
     args = parser.parse_args()
-    loops = {label: loop(Path(path)) for label, _, path in (a.partition("=") for a in args.loops)}
+    loops = {label: loop_or_committed(path) for label, _, path in (a.partition("=") for a in args.loops)}
     ppos = {label: ppo(Path(path)) for label, _, path in (a.partition("=") for a in args.ppo)}
     print(f"{'arm':>10} {'iter':>5} {'frames':>11} {'SS own':>8} {'G':>8} " + " ".join(f"{s:>16}" for s in SPLITS))
     for label, lp in loops.items():

@@ -39,3 +39,13 @@ def test_a_loop_from_a_policy_file_counts_that_policys_frames(tmp_path):
     assert [r["frames"] for r in igsl_table.loop(run)["rows"]] == [100, 108]
     (run / "result.json").write_text(json.dumps({"start": "gone.pt", "start_meta": {"frames": 50}}))
     assert [r["frames"] for r in igsl_table.loop(run)["rows"]] == [50, 58]
+
+
+def test_an_arm_comes_from_a_committed_table(tmp_path):
+    table = tmp_path / "table.json"
+    table.write_text(json.dumps({"loops": {"kl4": {"run": "outputs/igsl_kl4", "rows": [{"iteration": -1}]}}}))
+    assert igsl_table.loop_or_committed(f"{table}#kl4")["run"] == "outputs/igsl_kl4"
+    import pytest
+
+    with pytest.raises(SystemExit, match="has no loop 'k2'"):
+        igsl_table.loop_or_committed(f"{table}#k2")
