@@ -313,3 +313,7 @@ def test_last_ppo_lr_reads_the_run_checkpoint(tmp_path):
     lr = res.algorithm.optim.param_groups[0]["lr"]
     assert lr != 3e-4 and last_ppo_lr(tmp_path / "run") == lr == last_ppo_lr(tmp_path / "run" / "policy.pt")
     assert last_ppo_lr(tmp_path) is None
+    from torchrl_dexgrasp.modules.specs import export_policy
+
+    export_policy(tmp_path / "run", tmp_path / "shipped.pt")  # a policy without its run: its meta says
+    assert last_ppo_lr(tmp_path / "shipped.pt") == pytest.approx(lr)

@@ -357,6 +357,8 @@ class Runner:
     def _save(self, algo: Algorithm, env: EnvBase, collector: Collector, frames: int, updates: int, metrics: dict,
               evals: list, collect_s: float, update_s: float, scene: dict | None) -> None:  # fmt: skip
         meta = {"frames": frames, "updates": updates, "config": self.config, "scene": scene}
+        if "train/lr" in metrics:  # the lr it ended with: what a fine-tuning of this policy starts from
+            meta["lr"] = float(metrics["train/lr"])
         workers_env = self.collector_cfg.workers > 1  # the env state lives in the workers
         if algo.spec is not None:
             record = policy_record(algo.spec, algo.modules, meta)

@@ -253,11 +253,18 @@ def _with_specialist_lr(ic, lr: float | None, source, default: float):
 
 def last_ppo_lr(start: str | Path) -> float | None:
     """The learning rate a PPO run ended with: from ``checkpoint.pt`` in the run directory ``start``
-    (or beside the ``policy.pt`` it names); None where there is none or it holds no Adam state."""
+    (or beside the ``policy.pt`` it names), else as the policy file records it (``meta["lr"]``: an
+    exported policy without its run); None where neither says."""
     path = Path(start)
     ckpt = (path if path.is_dir() else path.parent) / "checkpoint.pt"
     if not ckpt.exists():
-        return None
+        from torchrl_dexgrasp.modules.specs import read_policy_record
+
+        try:
+            lr = read_policy_record(path).get("meta", {}).get("lr")
+        except (OSError, ValueError, KeyError, CheckpointError):
+            return None
+        return None if lr is None else float(lr)
     try:
         from torchrl_dexgrasp.runners.runner import read_checkpoint
 
