@@ -209,6 +209,31 @@ def test_exported_specialists_stand_in_for_their_run(tmp_path, monkeypatch, mode
     assert all(torch.equal(ours[key], theirs[key]) for key in theirs)  # the same generalist as from the run
 
 
+def test_a_loop_stopped_in_its_distillation_still_ships_its_specialists(tmp_path, monkeypatch):
+    import torchrl_dexgrasp.stages.igsl as igsl_stage
+    from torchrl_dexgrasp.stages.igsl import export_specialists, read_specialists
+
+    env, bank, spec = _setup(tmp_path, monkeypatch)
+
+    def killed(*args, **kwargs):
+        raise RuntimeError("the session ended")
+
+    monkeypatch.setattr(igsl_stage, "_distiller", killed)  # as the distillation starts
+    with pytest.raises(RuntimeError, match="session ended"):
+        _loop(tmp_path, env, bank, spec, "sequential", _Scripted([0.5, 0.5, 0.7, 0.8]), max_iterations=1)
+    record = json.loads((tmp_path / "loop" / "igsl.json").read_text())
+    assert record["iterations"] == [] and record["pending"]["specialists"]["own_cluster_held"] == [0.7, 0.8]
+    export_specialists(tmp_path / "loop", tmp_path / "specialists.pt")
+    assert read_specialists(tmp_path / "specialists.pt").info["own_cluster_held"] == [0.7, 0.8]
+    monkeypatch.undo()
+    monkeypatch.setenv("TORCHRL_DEXGRASP_CACHE", str(tmp_path / "cache"))
+    scripted = _Scripted([0.5, 0.5, 0.9, 0.9])  # resumed: the start's rates read back, the specialists' too
+    record = _loop(tmp_path, env, bank, spec, "sequential", scripted, max_iterations=1, resume=True)
+    assert record["iterations"][0]["specialists"]["own_cluster_held"] == [0.7, 0.8] and "pending" not in record
+    assert record["iterations"][0]["generalist"]["mean_held"] == 0.5  # only the new generalist was evaluated
+    assert "pending" not in json.loads((tmp_path / "loop" / "igsl.json").read_text())
+
+
 def test_the_vision_stage_clusters_on_the_backbone_trains_frozen_specialists_and_routes_by_episode(tmp_path):
     from torchrl_dexgrasp.curriculum import TaskBank
     from torchrl_dexgrasp.modules.specs import state_observation_stack, vision_observation_stack, vision_policy_spec

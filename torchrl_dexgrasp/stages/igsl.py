@@ -263,10 +263,13 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
                                             seed=cfg.seed + 100 * i, device=device, resume=resume or shared,
                                             progress=progress, prepare=stage.prepare)  # fmt: skip
         done = saved["iterations"][i] if saved is not None and i < len(saved["iterations"]) else None
-        if done is None:  # the specialists' own clusters, before distilling: the state stage may end here
-            own = [float(evaluate(a, p)["success_held"]) for a, p in zip(specialists.actors, probe, strict=True)]
-        else:
+        pending = (saved or {}).get("pending") or {}
+        if done is not None:
             own = done["specialists"]["own_cluster_held"]
+        elif pending.get("iteration") == i:  # evaluated before the run stopped in their distillation
+            own = pending["specialists"]["own_cluster_held"]
+        else:  # the specialists' own clusters, before distilling: the state stage may end here
+            own = [float(evaluate(a, p)["success_held"]) for a, p in zip(specialists.actors, probe, strict=True)]
         mean_own = float(np.mean(own))
         logger.info("igsl iteration %d: specialists on their own clusters %s, mean %.4f", i,
                     " ".join(f"{v:.3f}" for v in own), mean_own)  # fmt: skip
@@ -275,6 +278,9 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
                          **({"centres": clustering.centres.tolist()} if isinstance(stage, VisionStage) else {}),
                          "specialist_frames": cfg.specialist_frames * cfg.clusters, "distill_frames": 0,
                          "specialist_seconds": specialists.seconds}  # fmt: skip
+        if done is None:  # recorded before distilling (``"pending"``), so that a run stopped there still ships them
+            out_dir.mkdir(parents=True, exist_ok=True)
+            (out_dir / "igsl.json").write_text(json.dumps({**record, "pending": entry}, indent=2))
         if (cfg.criterion == "specialists" and previous is not None and mean_own - previous < cfg.min_gain
                 and entry["generalist"] is None):  # fmt: skip
             # the paper's state stage ends at SS_n (supp. A): they go on to the vision stage, and the
@@ -448,12 +454,15 @@ def export_specialists(run: str | Path, dest: str | Path, iteration: int = 0) ->
 
     run = Path(run)
     record = json.loads((run / "igsl.json").read_text())
-    if not -len(record["iterations"]) <= iteration < len(record["iterations"]):
-        raise ValueError(f"{run}: iteration {iteration}: the run has {len(record['iterations'])} finished iteration(s)")
+    trained = record["iterations"] + ([record["pending"]] if record.get("pending") else [])  # pending: not distilled
+    if not -len(trained) <= iteration < len(trained):
+        raise ValueError(f"{run}: iteration {iteration}: the run has trained the specialists of {len(trained)} "
+                         f"iteration(s)")  # fmt: skip
     if record.get("centres") is None:
         raise ValueError(f"{run}: its specialists are split by igsl.clustering={record['config']['clustering']}, "
                          "not GeoClusters: no centres to route by")  # fmt: skip
-    iteration %= len(record["iterations"])
+    it = trained[iteration]
+    iteration = it["iteration"]
     runs = run / f"iter_{iteration}" / "specialists"
     if (runs / "stacked").exists():
         loaded = load_policy(runs / "stacked")
@@ -465,7 +474,6 @@ def export_specialists(run: str | Path, dest: str | Path, iteration: int = 0) ->
         actor, critic = stacked_actor_critic([m.actor for m in members], [m.modules["critic"] for m in members])
     spec = stacked_spec(dataclasses.replace(member, observation=[]), record["clusters"])
     spec = dataclasses.replace(spec, observation=list(member.observation))  # the encoder once, not twice
-    it = record["iterations"][iteration]
     info = {"iteration": iteration, "clusters": record["clusters"], "seed": record["config"]["seed"],
             "centres": record["centres"], "specialist_frames": record["config"]["specialist_frames"],
             "own_cluster_held": it["specialists"]["own_cluster_held"]}  # fmt: skip
