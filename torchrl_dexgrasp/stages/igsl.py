@@ -443,8 +443,9 @@ class ExportedSpecialists:
 
 
 def export_specialists(run: str | Path, dest: str | Path, iteration: int = 0) -> None:
-    """Write the specialists of a finished iteration of the iGSL run ``run`` (a ``recipes/igsl.py``
-    run directory with GeoClusters) to one file ``dest``: their actors and critics stacked
+    """Write the specialists of an iteration of the iGSL run ``run`` (a ``recipes/igsl.py`` run
+    directory with GeoClusters; ``iteration`` counts those whose specialists are trained and
+    evaluated, distilled or not) to one file ``dest``: their actors and critics stacked
     (``stacked_actor_critic``, the observation stack once), the scene they trained in, and what a later
     run needs to route to them and to check them (``meta["specialists"]``). Safe to load, a few MB:
     what ships beside a result, so that ``recipes/vision.py teachers=<dest>`` and ``recipes/igsl.py

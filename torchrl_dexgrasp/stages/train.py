@@ -328,11 +328,11 @@ class Teachers(NamedTuple):
     stacked: object  # a StackedModules of the teachers' actor networks
     route: Callable  # flat latent/observation batch -> teacher index per sample
     spec: PolicySpec  # one teacher's policy spec (its observation stack)
-    described: str  # "one generalist" or "<k> specialists of iteration <i>"
+    described: str  # "one generalist" or "<k> specialists of iteration <i>" (+ " (exported)" from a file)
     scene: dict | None  # the scene they were trained in, as their policy records it (None if none)
 
 
-def load_teachers(path: str | Path, prog: str = "vision", iteration: int = -1):
+def load_teachers(path: str | Path, prog: str = "vision", iteration: int = -1) -> Teachers:
     """The state teachers at ``path``: a policy (run directory or ``policy.pt``: one teacher, every
     sample routed to it), an iGSL run directory (``igsl.json``: the specialists of its finished
     ``iteration``, -1 the last, routed online by its GeoClusters' centres) or the one file
