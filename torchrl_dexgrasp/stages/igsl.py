@@ -41,7 +41,7 @@ from torchrl_dexgrasp.curriculum import Clustering, TaskBank, latent_router, tas
 from torchrl_dexgrasp.curriculum.clustering import KINDS
 from torchrl_dexgrasp.modules.ensemble import StackedModules
 from torchrl_dexgrasp.modules.mlp import clone_actor_critic
-from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, PolicySpec
+from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, LoadedPolicy, PolicySpec
 from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig, Runner
 from torchrl_dexgrasp.stages.specialists import MODES, Specialists, train_specialists
 
@@ -414,7 +414,7 @@ def share_specialists(source: Path, dest: Path, cfg: IGSLConfig, clustering: Clu
 def _check_exported(path: Path, cfg: IGSLConfig, clustering: Clustering, what: str) -> None:
     """Refuse, in one line, an exported specialists file that is not this run's iteration 0."""
     try:
-        info = read_specialists(path).info
+        info = specialists_info(path)
     except (OSError, ValueError, KeyError) as err:
         raise SharedTeachersError(f"{what}: {err}") from None
     theirs = {"clusters": info["clusters"], "clustering": "geo", "specialist_frames": info["specialist_frames"],
@@ -483,15 +483,36 @@ def export_specialists(run: str | Path, dest: str | Path, iteration: int = 0) ->
                  "specialists": info})  # fmt: skip
 
 
+def _refuse_unexported(path: str | Path, builder: str | None, meta: dict) -> None:
+    if builder != "stacked_actor_critic" or "specialists" not in meta:
+        raise ValueError(f"{path} is no exported specialists file (stages.igsl.export_specialists)")
+
+
+def specialists_info(path: str | Path) -> dict:
+    """What an exported specialists file records of them (``meta["specialists"]``: centres, seed, K,
+    frames, own-cluster success), read without building a module."""
+    from torchrl_dexgrasp.modules.specs import read_policy_record
+
+    record = read_policy_record(path)
+    _refuse_unexported(path, (record.get("spec") or {}).get("builder"), record.get("meta", {}))
+    return dict(record["meta"]["specialists"])
+
+
+def exported_member(loaded: LoadedPolicy, path: str | Path) -> PolicySpec:
+    """One member's policy spec of the exported specialists ``loaded`` (read from ``path``), with the
+    file's observation stack."""
+    _refuse_unexported(path, loaded.spec.builder, loaded.meta)
+    return PolicySpec.from_dict({**loaded.spec.kwargs["member"], "observation": list(loaded.spec.observation)})
+
+
 def read_specialists(path: str | Path) -> ExportedSpecialists:
     """The specialists :func:`export_specialists` wrote to ``path``, each rebuilt from the member spec
-    with its own weights."""
+    with its own weights (the loop trains and distils them one module each; a router that only
+    reads them uses the loaded stack, as :func:`~torchrl_dexgrasp.stages.train.load_teachers` does)."""
     from torchrl_dexgrasp.modules.specs import load_policy
 
     loaded = load_policy(path)
-    if loaded.spec.builder != "stacked_actor_critic" or "specialists" not in loaded.meta:
-        raise ValueError(f"{path} is no exported specialists file (stages.igsl.export_specialists)")
-    member = PolicySpec.from_dict({**loaded.spec.kwargs["member"], "observation": list(loaded.spec.observation)})
+    member = exported_member(loaded, path)
     actors, critics = [], []
     for k in range(int(loaded.spec.kwargs["num"])):
         built = member.build()

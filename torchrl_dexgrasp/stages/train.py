@@ -343,7 +343,12 @@ def load_teachers(path: str | Path, prog: str = "vision", iteration: int = -1) -
     from torchrl_dexgrasp.curriculum import Clustering, latent_router
     from torchrl_dexgrasp.modules.ensemble import StackedModules
     from torchrl_dexgrasp.modules.specs import load_policy
-    from torchrl_dexgrasp.stages.igsl import read_specialists
+    from torchrl_dexgrasp.stages.igsl import exported_member
+
+    def geo_route(k: int, seed: int, centres):  # each sample to the specialist of its nearest GeoCluster
+        clustering = Clustering("geo", n=k, seed=seed)
+        clustering.centres = np.asarray(centres, np.float64)
+        return latent_router(clustering)
 
     path = Path(path)
     try:
@@ -370,23 +375,17 @@ def load_teachers(path: str | Path, prog: str = "vision", iteration: int = -1) -
                 members = [load_policy(runs / f"specialist_{i}") for i in range(k)]
                 teachers = StackedModules([m.actor.module[0].module for m in members])
                 spec, loaded = members[0].spec, members[0]
-            clustering = Clustering("geo", n=k, seed=record["config"]["seed"])
-            clustering.centres = np.asarray(record["centres"], np.float64)
-            return Teachers(teachers, latent_router(clustering), spec, f"{k} specialists of iteration {chosen}",
-                            loaded.meta.get("scene"))  # fmt: skip
+            return Teachers(teachers, geo_route(k, record["config"]["seed"], record["centres"]), spec,
+                            f"{k} specialists of iteration {chosen}", loaded.meta.get("scene"))  # fmt: skip
         if iteration != -1:
             raise ValueError(f"teachers_iteration={iteration} picks the specialists of an iGSL run, and this is "
                              f"no iGSL run directory (no igsl.json)")  # fmt: skip
         loaded = load_policy(path)
         if loaded.spec.builder == "stacked_actor_critic":  # one file of exported specialists
-            exported = read_specialists(path)
-            info = exported.info
-            clustering = Clustering("geo", n=info["clusters"], seed=info["seed"])
-            clustering.centres = np.asarray(info["centres"], np.float64)
-            teachers = StackedModules([a.module[0].module for a in exported.specialists.actors])
-            return Teachers(teachers, latent_router(clustering), exported.member,
-                            f"{info['clusters']} specialists of iteration {info['iteration']} (exported)",
-                            exported.meta.get("scene"))  # fmt: skip
+            member, info = exported_member(loaded, path), loaded.meta["specialists"]
+            return Teachers(loaded.actor.module[0].stacked, geo_route(info["clusters"], info["seed"], info["centres"]),
+                            member, f"{info['clusters']} specialists of iteration {info['iteration']} (exported)",
+                            loaded.meta.get("scene"))  # fmt: skip
     except (OSError, ValueError, KeyError, CheckpointError) as err:
         raise SystemExit(f"{prog}: teachers={str(path)!r}: {err}") from None
     if loaded.spec.builder != "mlp_actor_critic":
