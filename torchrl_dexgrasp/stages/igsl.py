@@ -279,8 +279,7 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
                          "specialist_frames": cfg.specialist_frames * cfg.clusters, "distill_frames": 0,
                          "specialist_seconds": specialists.seconds}  # fmt: skip
         if done is None:  # recorded before distilling (``"pending"``), so that a run stopped there still ships them
-            out_dir.mkdir(parents=True, exist_ok=True)
-            (out_dir / "igsl.json").write_text(json.dumps({**record, "pending": entry}, indent=2))
+            _write_record(out_dir, {**record, "pending": entry})
         if (cfg.criterion == "specialists" and previous is not None and mean_own - previous < cfg.min_gain
                 and entry["generalist"] is None):  # fmt: skip
             # the paper's state stage ends at SS_n (supp. A): they go on to the vision stage, and the
@@ -314,8 +313,7 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
         gain = entry["gain"]
         logger.info("igsl iteration %d: score %.4f (gain %s)", i, entry["score"],
                     "n/a" if gain is None else f"{gain:+.4f}")  # fmt: skip
-        out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / "igsl.json").write_text(json.dumps(record, indent=2))
+        _write_record(out_dir, record)
         if gain is not None and gain < cfg.min_gain:
             break
         previous = entry["score"]
@@ -562,3 +560,8 @@ def _generalist_record(actor: nn.Module, rates: Callable[[nn.Module], list[float
 def _read_record(out_dir: Path) -> dict | None:
     path = out_dir / "igsl.json"
     return json.loads(path.read_text()) if path.exists() else None
+
+
+def _write_record(out_dir: Path, record: dict) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "igsl.json").write_text(json.dumps(record, indent=2))
