@@ -167,17 +167,13 @@ def test_presets_share_one_group_name():
 
 
 @pytest.mark.parametrize("arg, message", [
-    ("kl=approx", "ppo: unknown setting 'kl'; did you mean 'optim.kl'?"),
-    ("+optim.lrr=0.1", "ppo: unknown setting 'optim.lrr'; did you mean 'optim.lr'"),
-    ("env.scene.root_forc=300", "ppo: unknown setting 'env.scene.root_forc'; did you mean 'env.scene.root_force'"),
-    ("loss.epochs=0", "ppo: loss.epochs must be an integer >= 1, got 0"),
-    ("env.num_envs=2.5", "ppo: env.num_envs=2.5: Value '2.5' of type 'float' could not be converted to Integer"),
-    ("env.scene.root_force=-1", "ppo: SceneConfig.root_force must be > 0, got -1"),
-    ("env.benchmark_preset=compare", "ppo: env.benchmark_preset='compare' is not read with env.objects=builtin"),
-    ("env.objects=no/such/folder", "ppo: env.objects='no/such/folder' is not 'builtin', 'procedural', or an existing "
-                                   "folder (of mesh files, or a UniDexGrasp root)"),
+    ("kl=approx", "ppo: unknown setting 'kl'; did you mean 'optim.kl'?"),  # refused before hydra starts
+    ("loss.epochs=0", "ppo: loss.epochs must be an integer >= 1, got 0"),  # by the config, inside the hydra main
+    ("env.scene.root_force=-1", "ppo: SceneConfig.root_force must be > 0, got -1"),  # when the scene is built
 ])  # fmt: skip
 def test_a_bad_override_fails_in_one_line_naming_the_field(tmp_path, arg, message):
+    """The command line as a user meets it, one refusal from each place a recipe refuses (a recipe's
+    start-up costs ~10 s here: the other config refusals are checked in-process below)."""
     proc = _recipe("ppo", f"hydra.run.dir={tmp_path}", *TINY, arg)
     assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-2000:]
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
@@ -185,6 +181,14 @@ def test_a_bad_override_fails_in_one_line_naming_the_field(tmp_path, arg, messag
 
 
 @pytest.mark.parametrize("schema, prog, args, message", [
+    (configs.PPORecipeConfig, "ppo", ["+optim.lrr=0.1"], "ppo: unknown setting 'optim.lrr'; did you mean 'optim.lr'"),
+    (configs.PPORecipeConfig, "ppo", ["env.scene.root_forc=300"],
+     "ppo: unknown setting 'env.scene.root_forc'; did you mean 'env.scene.root_force'"),
+    (configs.PPORecipeConfig, "ppo", ["env.num_envs=2.5"],
+     "ppo: env.num_envs=2.5: Value '2.5' of type 'float' could not be converted to Integer"),
+    (configs.PPORecipeConfig, "ppo", ["env.objects=no/such/folder"],
+     "ppo: env.objects='no/such/folder' is not 'builtin', 'procedural', or an existing folder (of mesh files, or a "
+     "UniDexGrasp root)"),
     (configs.PPORecipeConfig, "ppo", ["env.num_envs=10", "loss.minibatches=3"],
      "ppo: a batch of 80 frames does not split into loss.minibatches=3 equal minibatches; use a divisor of 80"),
     (configs.PPORecipeConfig, "ppo", ["env.num_envs=7", "collector.rollout_steps=1", "loss.minibatches=4"],
@@ -221,13 +225,23 @@ def test_a_bad_override_fails_in_one_line_naming_the_field(tmp_path, arg, messag
 ])  # fmt: skip
 def test_a_bad_setting_is_refused_before_any_work_in_one_line(schema, prog, args, message):
     """What a recipe does before any work: check the keys, then build the config (its checks)."""
-    check_overrides(schema, args, prog)
     recipe = {"ppo": "ppo", "sac": "sac", "evaluate": "evaluate", "ae": "autoencoder", "curriculum": "curriculum"}[prog]
+    message_got = _refusal(recipe, schema, prog, args)
+    assert message_got.startswith(message) and "\n" not in message_got, message_got
+
+
+def _refusal(recipe, schema, prog, args, then=None) -> str:
+    """The one-line SystemExit of ``recipes/<recipe>.py <args>``, in-process: the recipe's key check, its
+    config, then ``then(cfg, raw)`` (the recipe's first step, where its refusal needs the inputs read)."""
     configs.register()
-    with initialize_config_dir(str(ROOT / "recipes" / "config" / recipe), version_base=None):
-        with pytest.raises(SystemExit) as err:
-            configs.to_object(compose(config_name=recipe, overrides=args), prog, overrides=args)
-    assert str(err.value).startswith(message) and "\n" not in str(err.value), str(err.value)
+    with pytest.raises(SystemExit) as err:
+        check_overrides(schema, args, prog)
+        with initialize_config_dir(str(ROOT / "recipes" / "config" / recipe), version_base=None):
+            raw = compose(config_name=recipe, overrides=args)
+        cfg = configs.to_object(raw, prog, overrides=args)
+        if then is not None:
+            then(cfg, raw)
+    return str(err.value)
 
 
 def test_a_presets_object_settings_are_not_refused_with_other_objects(tmp_path):
@@ -291,7 +305,7 @@ def test_curriculum_recipe_walks_its_stages_and_records_them(tmp_path):
     assert len(result["tasks"]["train"]) == 6
 
 
-def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path):
+def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path, monkeypatch):
     from torchrl_dexgrasp.modules.pointnet import PointNetEncoder, save_encoder
 
     torch.manual_seed(0)
@@ -339,15 +353,16 @@ def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path)
     for where, iteration, message in ((run, 1, "has 1 finished iteration"), (tmp_path / "sg1", 0, "no iGSL run")):
         with pytest.raises(SystemExit, match=message):
             load_teachers(where, iteration=iteration)
-    proc = _recipe("igsl", f"hydra.run.dir={tmp_path / 'bad'}", *tasks)
-    assert proc.returncode != 0 and "start=" in proc.stderr.strip().splitlines()[-1]
-    proc = _recipe("igsl", *[a for a in loop if not a.startswith(("hydra.run.dir", "env.scene"))],
-                   f"hydra.run.dir={tmp_path / 'other_scene'}", extra_env=cache)  # the default root force
-    last = proc.stderr.strip().splitlines()[-1]
-    assert proc.returncode != 0 and "another scene (root_force=300" in last and "env.scene" in last
+    from torchrl_dexgrasp.stages.train import igsl_inputs  # the recipe's first step: its refusals, in-process
+
+    assert "start=" in _refusal("igsl", configs.IGSLRecipeConfig, "igsl", tasks, then=lambda cfg, raw: igsl_inputs(cfg))
+    monkeypatch.setenv("TORCHRL_DEXGRASP_CACHE", cache["TORCHRL_DEXGRASP_CACHE"])
+    other = [a for a in loop if not a.startswith(("hydra.run.dir", "env.scene"))]  # the default root force
+    last = _refusal("igsl", configs.IGSLRecipeConfig, "igsl", other, then=lambda cfg, raw: igsl_inputs(cfg))
+    assert "another scene (root_force=300" in last and "env.scene" in last
 
 
-def test_vision_recipe_distils_a_state_teacher_and_reports_both(tmp_path):
+def test_vision_recipe_distils_a_state_teacher_and_reports_both(tmp_path, monkeypatch):
     from torchrl_dexgrasp.modules.pointnet import PointNetEncoder, save_encoder
 
     torch.manual_seed(0)
@@ -378,11 +393,15 @@ def test_vision_recipe_distils_a_state_teacher_and_reports_both(tmp_path):
     student = load_policy(run / "policy.pt")
     assert set(student.actor.in_keys) == {("pointcloud", "points"), ("pointcloud", "mask"), "robot_state"}
     assert [e["name"] for e in student.spec.observation][-2:] == ["scene_point_cloud", "robot_observation"]
-    proc = _recipe("vision", f"hydra.run.dir={tmp_path / 'none'}", *tasks)
-    assert proc.returncode != 0 and "teachers=" in proc.stderr.strip().splitlines()[-1]
-    proc = _recipe("vision", f"hydra.run.dir={tmp_path / 'other'}", f"teachers={tmp_path / 'sg1'}", *tasks,
-                   "env.scene.root_force=300", extra_env=cache)  # fmt: skip
-    assert proc.returncode != 0 and "another scene (root_force=" in proc.stderr.strip().splitlines()[-1]
+    from torchrl_dexgrasp.stages.train import run_vision_recipe  # its refusals before any work, in-process
+
+    monkeypatch.setenv("TORCHRL_DEXGRASP_CACHE", cache["TORCHRL_DEXGRASP_CACHE"])
+    other = [f"teachers={tmp_path / 'sg1'}", *tasks, "env.scene.root_force=300"]
+    for args, message in ((tasks, "teachers="), (other, "another scene (root_force=")):
+        got = _refusal("vision", configs.VisionRecipeConfig, "vision", args,
+                       then=lambda cfg, raw: run_vision_recipe(cfg, raw, tmp_path / "refused"))
+        assert message in got and "\n" not in got, got
+    assert not (tmp_path / "refused").exists()
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the message of a machine without CUDA")

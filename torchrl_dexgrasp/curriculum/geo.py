@@ -10,7 +10,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from sklearn.cluster import KMeans
 
 
 def nearest(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
@@ -23,6 +22,8 @@ def kmeans(z: np.ndarray, k: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """``(centres [k, D], labels [M])``; ``k >= M`` gives every point its own cluster."""
     if k >= len(z):
         return z.copy(), np.arange(len(z))
+    from sklearn.cluster import KMeans  # here: scikit-learn costs ~1 s of every recipe's start-up
+
     km = KMeans(n_clusters=k, n_init=3, random_state=seed).fit(z)
     return km.cluster_centers_, km.labels_
 
