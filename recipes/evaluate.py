@@ -18,7 +18,6 @@ with an offscreen GL context (MUJOCO_GL=egl, set here by default), rollout.gif.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import sys
 from pathlib import Path
@@ -36,6 +35,7 @@ from torchrl_dexgrasp.objects.builtin import builtin_task  # noqa: E402
 from torchrl_dexgrasp.stages import configs  # noqa: E402
 from torchrl_dexgrasp.stages.evaluate import evaluate, policy_scene, split_tasks  # noqa: E402
 from torchrl_dexgrasp.utils.config import check_overrides  # noqa: E402
+from torchrl_dexgrasp.utils.files import atomic_write_json  # noqa: E402
 from torchrl_dexgrasp.utils.logging import run_metadata  # noqa: E402
 
 configs.register()
@@ -95,7 +95,7 @@ def main(raw: DictConfig) -> None:
               "per_task": result.per_task(), "objects": objects_meta, "tasks": [t.name for t in tasks],
               "scene": dataclasses.asdict(scene),
               "config": OmegaConf.to_container(raw, resolve=True)}  # fmt: skip
-    (out / "result.json").write_text(json.dumps(record, indent=2))
+    atomic_write_json(record, out / "result.json")
     for split, s in summary.items():
         print(f"{split:>16}: {s['tasks']} tasks, success {s['success']:.3f}, held {s['success_held']:.3f} "
               f"(category mean {s['category_mean_success_held']:.3f})")

@@ -29,6 +29,8 @@ import sys
 import time
 from pathlib import Path
 
+from torchrl_dexgrasp.utils.files import atomic_write_json
+
 ROOT = Path(__file__).resolve().parent.parent
 STAGES = ("autoencoder", "curriculum", "igsl", "vision")
 SCRIPTS = {"autoencoder": "train_autoencoder.py", "curriculum": "curriculum.py", "igsl": "igsl.py",
@@ -133,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
         entry = record["stages"].setdefault(stage, {"runs": []})
         entry["runs"].append({"command": cmd[1:], "seconds": seconds, "returncode": proc.returncode,
                               "resumed": state == "started"})  # fmt: skip
-        record_path.write_text(json.dumps(record, indent=2))
+        atomic_write_json(record, record_path)
         if proc.returncode != 0:
             tail = (out / f"{stage}.log").read_text().strip().splitlines()[-1:] or ["(no output)"]
             print(f"[pipeline] {stage} failed (exit {proc.returncode}): {tail[0]}; log: {out / f'{stage}.log'}",

@@ -30,6 +30,7 @@ from torchrl_dexgrasp.stages.autoencoder import (
     train_autoencoder,
 )
 from torchrl_dexgrasp.utils.config import check_overrides
+from torchrl_dexgrasp.utils.files import atomic_write_json
 from torchrl_dexgrasp.utils.logging import make_logger, run_metadata
 
 configs.register()
@@ -103,7 +104,7 @@ def main(raw: DictConfig) -> None:
               "tasks": {name: [t.name for t in ts] for name, ts in {"train": train, **evals}.items()},
               "final": final, "baselines": baselines,
               "embedding_plot": plotted, "config": config}  # fmt: skip
-    (out / "result.json").write_text(json.dumps(result, indent=2))
+    atomic_write_json(result, out / "result.json")
     print(json.dumps({"final": final, "baselines": baselines}, indent=2))
     print(f"run directory: {out}")
     if log is not None and hasattr(log, "experiment") and hasattr(log.experiment, "finish"):

@@ -1,10 +1,12 @@
 """Safe checkpoints: weights-only reads, one-line errors for bad files, no litter from killed saves."""
 
+import json
 import os
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,7 +14,8 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_dexgrasp.runners import read_checkpoint
-from torchrl_dexgrasp.utils.checkpoint import CheckpointError, atomic_save, remove_stale_temps, safe_load
+from torchrl_dexgrasp.utils.checkpoint import CheckpointError, atomic_save, safe_load
+from torchrl_dexgrasp.utils.files import atomic_write_json, remove_stale_temps, write_atomically
 
 
 def test_round_trip_of_numpy_tensordicts_and_state_dicts(tmp_path):
@@ -115,3 +118,19 @@ def test_sigkill_mid_save_never_corrupts_and_leaves_no_litter_after_the_next_sav
         assert torch.equal(ckpt["w"], torch.full((4_000_000,), float(ckpt["step"])))
     atomic_save({"step": -1}, path)
     assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]
+
+
+def test_a_json_record_is_replaced_whole_or_not_at_all(tmp_path):
+    """``igsl.json``, ``metrics.json``, ``result.json``: what a resume or a later stage reads back."""
+    path = tmp_path / "igsl.json"
+    atomic_write_json({"iterations": [1]}, path)
+    with pytest.raises(TypeError):
+        atomic_write_json({"iterations": [1, torch.ones(1)]}, path)  # fails before the file is touched
+    assert json.loads(path.read_text()) == {"iterations": [1]} and sorted(tmp_path.iterdir()) == [path]
+    with pytest.raises(OSError):  # a write that dies midway (here: no room) leaves the last record and no litter
+        write_atomically(path, lambda tmp: (Path(tmp).write_text("{\"iterations\": [1, "), _no_room()))
+    assert json.loads(path.read_text()) == {"iterations": [1]} and sorted(tmp_path.iterdir()) == [path]
+
+
+def _no_room():
+    raise OSError(28, "No space left on device")

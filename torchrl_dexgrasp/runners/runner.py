@@ -8,7 +8,6 @@ with a batch dimension: PPO now, distillation and the rest later, without copyin
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -25,7 +24,8 @@ from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, POLICY_FILE, policy_
 from torchrl_dexgrasp.runners import _torchrl
 from torchrl_dexgrasp.runners.collectors import BACKENDS, flatten_workers, make_workers_collector
 from torchrl_dexgrasp.runners.envstate import base_env, get_env_state, restore_env_state, transforms_of
-from torchrl_dexgrasp.utils.checkpoint import CheckpointError, atomic_save, remove_stale_temps, safe_load
+from torchrl_dexgrasp.utils.checkpoint import CheckpointError, atomic_save, safe_load
+from torchrl_dexgrasp.utils.files import atomic_write_json, remove_stale_temps
 from torchrl_dexgrasp.utils.stats import batch_stats
 
 logger = logging.getLogger(__name__)
@@ -331,7 +331,7 @@ class Runner:
         bar.close()
         if collector is not None:
             collector.shutdown()
-        (self.out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+        atomic_write_json(metrics, self.out_dir / "metrics.json")
         return RunResult(algo, metrics, evals)
 
     def _workers_collector(self, env: EnvBase, algo: Algorithm, frames: int, remaining: int, ckpt: dict | None):

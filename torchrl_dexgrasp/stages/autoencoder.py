@@ -7,7 +7,6 @@ as the env would spawn it: the autoencoder sees the distribution of initial obje
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import math
 import time
@@ -20,6 +19,7 @@ from tqdm import tqdm
 from torchrl_dexgrasp.modules.pointnet import AutoencoderConfig, PointCloudAutoencoder, chamfer_distance, save_encoder
 from torchrl_dexgrasp.objects.tasks import TaskSet
 from torchrl_dexgrasp.utils.checkpoint import atomic_save, safe_load
+from torchrl_dexgrasp.utils.files import atomic_write_json
 
 logger = logging.getLogger(__name__)
 
@@ -260,5 +260,5 @@ def train_autoencoder(train: TaskSet, evals: dict[str, TaskSet], cfg: Autoencode
     bar.close()
     final = history[-1] if history else evaluate()
     save_encoder(model.encoder, out_dir / "encoder.pt", metrics=final)
-    (out_dir / "metrics.json").write_text(json.dumps({"final": final, "history": history}, indent=2))
+    atomic_write_json({"final": final, "history": history}, out_dir / "metrics.json")
     return model, final

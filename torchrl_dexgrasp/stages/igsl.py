@@ -44,6 +44,7 @@ from torchrl_dexgrasp.modules.mlp import clone_actor_critic
 from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, LoadedPolicy, PolicySpec
 from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig, Runner
 from torchrl_dexgrasp.stages.specialists import MODES, Specialists, train_specialists
+from torchrl_dexgrasp.utils.files import atomic_write_json
 
 logger = logging.getLogger(__name__)
 
@@ -563,5 +564,4 @@ def _read_record(out_dir: Path) -> dict | None:
 
 
 def _write_record(out_dir: Path, record: dict) -> None:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "igsl.json").write_text(json.dumps(record, indent=2))
+    atomic_write_json(record, out_dir / "igsl.json")  # a kill mid-write leaves the last record, which resumes

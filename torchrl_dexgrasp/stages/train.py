@@ -27,6 +27,7 @@ from torchrl_dexgrasp.runners import Runner, RunResult, learner_device
 from torchrl_dexgrasp.stages import configs
 from torchrl_dexgrasp.stages.evaluate import EvalResult, evaluate, task_names, training_eval_sets
 from torchrl_dexgrasp.utils.checkpoint import CheckpointError
+from torchrl_dexgrasp.utils.files import atomic_write_json
 from torchrl_dexgrasp.utils.logging import make_logger, run_metadata
 
 logger = logging.getLogger(__name__)
@@ -146,7 +147,7 @@ def run_training_recipe(cfg, raw: DictConfig, out: Path, prog: str, train: Calla
         record["hooks"] = [h.summary() for h in extra["hooks"] if hasattr(h, "summary")]
     if hasattr(result.algorithm, "target_entropy"):
         record["target_entropy"] = result.algorithm.target_entropy
-    (out / "result.json").write_text(json.dumps(record, indent=2))
+    atomic_write_json(record, out / "result.json")
     print(f"run directory: {out}")
     if log is not None and hasattr(log, "experiment") and hasattr(log.experiment, "finish"):
         log.experiment.finish()
@@ -231,7 +232,7 @@ def run_igsl_recipe(cfg, raw: DictConfig, out: Path, prog: str = "igsl") -> dict
     result = {"recipe": prog, **meta, "start": cfg.start, "start_meta": start.meta, "frames": frames,
               "igsl": record, "objects": setup.objects_meta, "tasks": task_names(setup.eval_sets),
               "scene": dataclasses.asdict(setup.scene), "config": config}  # fmt: skip
-    (out / "result.json").write_text(json.dumps(result, indent=2))
+    atomic_write_json(result, out / "result.json")
     print(json.dumps({f"iteration {it['iteration']}": {"specialists": it["specialists"]["mean_held"],
                                                        "generalist": (it["generalist"] or {}).get("mean_held"),
                                                        "gain": it["gain"]} for it in record["iterations"]},
@@ -472,7 +473,7 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
             evaluation["final_over_teachers"] = {
                 k: (last[k]["success_held"] / v["success_held"] if k in last and v["success_held"] > 0 else None)
                 for k, v in evaluation["teachers"].items()}  # fmt: skip
-    (out / "result.json").write_text(json.dumps(record, indent=2))
+    atomic_write_json(record, out / "result.json")
     print(f"run directory: {out}")
     return record
 

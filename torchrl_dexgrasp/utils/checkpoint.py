@@ -9,7 +9,6 @@ torch file, truncated, empty, or that holds pickled objects is refused in one li
 
 from __future__ import annotations
 
-import os
 import zipfile
 from collections import OrderedDict
 from pathlib import Path
@@ -17,6 +16,8 @@ from pathlib import Path
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
+
+from torchrl_dexgrasp.utils.files import write_atomically
 
 _NUMPY, _TENSORDICT = "__numpy__", "__tensordict__"
 
@@ -72,42 +73,10 @@ def from_plain(obj):
     return obj
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def remove_stale_temps(path: str | Path) -> list[Path]:
-    """Delete the ``<path>.<pid>.tmp`` files that saves killed mid-write left (those of live
-    processes are kept); returns what was removed."""
-    path = Path(path)
-    removed = []
-    for tmp in path.parent.glob(f"{path.name}.*.tmp"):
-        pid = tmp.name[len(path.name) + 1:-len(".tmp")]
-        if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
-            tmp.unlink(missing_ok=True)
-            removed.append(tmp)
-    return removed
-
-
 def atomic_save(obj, path: str | Path) -> None:
     """Save ``obj`` (tensors, numpy arrays, tensordicts and plain types) to a temporary file beside
     ``path``, then rename it over ``path``; temporary files of earlier killed saves are removed."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    remove_stale_temps(path)
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    try:
-        torch.save(to_plain(obj), tmp)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    os.replace(tmp, path)
+    write_atomically(path, lambda tmp: torch.save(to_plain(obj), tmp))
 
 
 def safe_load(path: str | Path, *, allow_pickle: bool = False, map_location="cpu"):
