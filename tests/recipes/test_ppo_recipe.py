@@ -305,20 +305,34 @@ def test_curriculum_recipe_walks_its_stages_and_records_them(tmp_path):
     assert len(result["tasks"]["train"]) == 6
 
 
-def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path, monkeypatch):
+_TINY_TASKS = ["env.objects=procedural", "env.benchmark_preset=tiny", "env.num_tasks=6"]
+
+
+@pytest.fixture(scope="module")
+def latent_generalist(tmp_path_factory):
+    """``(folder, cache)``: one tiny PPO generalist (``folder / "sg1"``) with the geometry latent of
+    ``folder / "encoder.pt"`` in its state, trained at root force 300 on the tiny procedural benchmark:
+    the iGSL recipe test's start and the vision recipe test's teacher (one recipe start-up for both)."""
     from torchrl_dexgrasp.modules.pointnet import PointNetEncoder, save_encoder
 
+    root = tmp_path_factory.mktemp("generalist")
     torch.manual_seed(0)
-    save_encoder(PointNetEncoder(), tmp_path / "encoder.pt")
-    tasks = ["env.objects=procedural", "env.benchmark_preset=tiny", "env.num_tasks=6", "env.num_envs=8",
-             f"env.latent={tmp_path}/encoder.pt"]  # fmt: skip
-    cache = {"TORCHRL_DEXGRASP_CACHE": str(tmp_path / "cache")}
-    proc = _recipe("ppo", f"hydra.run.dir={tmp_path / 'sg1'}", *tasks, "collector.total_frames=128",
-                   "model.hidden=[32]", "logger.backend=csv", "eval.episodes_per_task=0", "env.scene.root_force=300",
+    save_encoder(PointNetEncoder(), root / "encoder.pt")
+    cache = {"TORCHRL_DEXGRASP_CACHE": str(root / "cache")}
+    proc = _recipe("ppo", f"hydra.run.dir={root / 'sg1'}", *_TINY_TASKS, "env.num_envs=8",
+                   f"env.latent={root}/encoder.pt", "collector.total_frames=128", "model.hidden=[32]",
+                   "logger.backend=csv", "eval.episodes_per_task=0", "env.scene.root_force=300",
                    extra_env=cache)  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
+    return root, cache
+
+
+def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path, monkeypatch, latent_generalist):
+    root, cache = latent_generalist
+    sg1 = root / "sg1"
+    tasks = [*_TINY_TASKS, "env.num_envs=8", f"env.latent={root}/encoder.pt"]
     run = tmp_path / "igsl"
-    loop = [f"hydra.run.dir={run}", f"start={tmp_path / 'sg1'}", *tasks, "igsl.clusters=2", "igsl.mode=stacked",
+    loop = [f"hydra.run.dir={run}", f"start={sg1}", *tasks, "igsl.clusters=2", "igsl.mode=stacked",
             "igsl.specialist_frames=64", "igsl.distill_frames=32", "igsl.rollout_steps=2", "igsl.max_iterations=1",
             "igsl.eval_entries=2", "igsl.bank_samples=24", "distill.buffer_steps=4", "distill.epochs=1",
             "eval.episodes_per_task=1", "eval.max_tasks=1", "env.scene.root_force=300"]  # fmt: skip
@@ -330,7 +344,7 @@ def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path,
     # the loop's last generalist knows its physics and frames, as every run's policy does
     assert policy_scene(run / "policy.pt").root_force == 300 and load_policy(run).meta["frames"] == 2 * 64 + 32
     assert len(its[0]["specialists"]["own_cluster_held"]) == 2 and "unseen_category" in its[0]["generalist"]["splits"]
-    names = [[e["name"] for e in load_policy(p).spec.observation] for p in (run / "policy.pt", tmp_path / "sg1")]
+    names = [[e["name"] for e in load_policy(p).spec.observation] for p in (run / "policy.pt", sg1)]
     assert names[0] == names[1] and names[0][-1] == "state_observation"
     proc = _recipe("igsl", *loop, "resume=true", extra_env=cache)  # finished: every run and evaluation read back
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -350,7 +364,7 @@ def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path,
     assert torch.equal(exported.route({"observation": obs}), teachers.route({"observation": obs}))
     assert torch.allclose(exported.stacked(obs)[0], teachers.stacked(obs)[0])
     assert exported.spec.observation[-1]["name"] == teachers.spec.observation[-1]["name"]
-    for where, iteration, message in ((run, 1, "has 1 finished iteration"), (tmp_path / "sg1", 0, "no iGSL run")):
+    for where, iteration, message in ((run, 1, "has 1 finished iteration"), (sg1, 0, "no iGSL run")):
         with pytest.raises(SystemExit, match=message):
             load_teachers(where, iteration=iteration)
     from torchrl_dexgrasp.stages.train import igsl_inputs  # the recipe's first step: its refusals, in-process
@@ -362,19 +376,13 @@ def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path,
     assert "another scene (root_force=300" in last and "env.scene" in last
 
 
-def test_vision_recipe_distils_a_state_teacher_and_reports_both(tmp_path, monkeypatch):
-    from torchrl_dexgrasp.modules.pointnet import PointNetEncoder, save_encoder
-
-    torch.manual_seed(0)
-    save_encoder(PointNetEncoder(), tmp_path / "encoder.pt")
-    tasks = ["env.objects=procedural", "env.benchmark_preset=tiny", "env.num_tasks=6", "env.num_envs=4",
-             "eval.episodes_per_task=1", "eval.max_tasks=1"]  # fmt: skip
-    cache = {"TORCHRL_DEXGRASP_CACHE": str(tmp_path / "cache")}
-    proc = _recipe("ppo", f"hydra.run.dir={tmp_path / 'sg1'}", *tasks, f"env.latent={tmp_path}/encoder.pt",
-                   "collector.total_frames=64", "model.hidden=[32]", "logger.backend=csv", extra_env=cache)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+def test_vision_recipe_distils_a_state_teacher_and_reports_both(tmp_path, monkeypatch, latent_generalist):
+    root, cache = latent_generalist
+    sg1 = root / "sg1"
+    tasks = [*_TINY_TASKS, "env.num_envs=4", "eval.episodes_per_task=1", "eval.max_tasks=1",
+             "env.scene.root_force=300"]  # the teacher's scene
     run = tmp_path / "vision"
-    proc = _recipe("vision", f"hydra.run.dir={run}", f"teachers={tmp_path / 'sg1'}", *tasks, "cloud.resolution=8",
+    proc = _recipe("vision", f"hydra.run.dir={run}", f"teachers={sg1}", *tasks, "cloud.resolution=8",
                    "cloud.num_points=32", "model.backbone_kwargs={point_widths:[8,16],head_widths:[16],out_dim:8}",
                    "model.hidden=[16]", "model.critic_hidden=[16]", "collector.total_frames=16",
                    "distill.buffer_steps=4", "distill.epochs=1", "logger.backend=csv", "loop=true", "igsl.clusters=2",
@@ -386,7 +394,7 @@ def test_vision_recipe_distils_a_state_teacher_and_reports_both(tmp_path, monkey
     assert len(result["loop"]["iterations"]) == 1 and result["loop"]["stage"] == "VisionStage"
     from torchrl_dexgrasp.stages.train import last_ppo_lr  # the vision specialists start at the teacher's last lr
 
-    assert result["loop"]["config"]["specialist_lr"] == last_ppo_lr(tmp_path / "sg1") is not None
+    assert result["loop"]["config"]["specialist_lr"] == last_ppo_lr(sg1) is not None
     assert (run / "loop" / "policy.pt").exists() and "final_over_teachers" in result["eval"]
     assert policy_scene(run / "loop" / "policy.pt") == policy_scene(run / "policy.pt")  # the loop's own physics
     assert set(result["eval"]["student"]) == set(result["eval"]["teachers"]) >= {"train", "unseen_category"}
@@ -396,8 +404,8 @@ def test_vision_recipe_distils_a_state_teacher_and_reports_both(tmp_path, monkey
     from torchrl_dexgrasp.stages.train import run_vision_recipe  # its refusals before any work, in-process
 
     monkeypatch.setenv("TORCHRL_DEXGRASP_CACHE", cache["TORCHRL_DEXGRASP_CACHE"])
-    other = [f"teachers={tmp_path / 'sg1'}", *tasks, "env.scene.root_force=300"]
-    for args, message in ((tasks, "teachers="), (other, "another scene (root_force=")):
+    other = [f"teachers={sg1}", *tasks[:-1]]  # the default root force
+    for args, message in ((tasks, "teachers="), (other, "another scene (root_force=300")):
         got = _refusal("vision", configs.VisionRecipeConfig, "vision", args,
                        then=lambda cfg, raw: run_vision_recipe(cfg, raw, tmp_path / "refused"))
         assert message in got and "\n" not in got, got
