@@ -350,6 +350,7 @@ def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path,
     assert proc.returncode == 0, proc.stderr[-3000:]
     again = json.loads((run / "result.json").read_text())
     assert again["igsl"]["iterations"] == its
+    assert len(result["starts"]) == 1 and len(again["starts"]) == 2 and again["starts"][1]["commit"] == again["commit"]
     from torchrl_dexgrasp.stages.train import load_teachers  # the vision recipe's teachers from this loop
 
     teachers = load_teachers(run, iteration=0)

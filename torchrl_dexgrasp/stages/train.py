@@ -28,7 +28,7 @@ from torchrl_dexgrasp.stages import configs
 from torchrl_dexgrasp.stages.evaluate import EvalResult, evaluate, task_names, training_eval_sets
 from torchrl_dexgrasp.utils.checkpoint import CheckpointError
 from torchrl_dexgrasp.utils.files import atomic_write_json
-from torchrl_dexgrasp.utils.logging import make_logger, run_metadata
+from torchrl_dexgrasp.utils.logging import make_logger, record_start, run_metadata
 
 logger = logging.getLogger(__name__)
 
@@ -119,6 +119,7 @@ def run_training_recipe(cfg, raw: DictConfig, out: Path, prog: str, train: Calla
     observation, make_env, run_eval, periodic = setup.observation, setup.make_env, setup.evaluate, setup.periodic
 
     meta = run_metadata(cfg.seed, cfg.preset_name)  # at the start: the code that trains
+    meta["starts"] = record_start(out, meta, cfg.resume)
     config = OmegaConf.to_container(raw, resolve=True)
     log = make_logger(cfg.logger.backend, out, cfg.logger.exp_name, cfg.logger.project, config)
     extra = {}
@@ -218,6 +219,7 @@ def run_igsl_recipe(cfg, raw: DictConfig, out: Path, prog: str = "igsl") -> dict
     setup, start, ic, bank = inputs.setup, inputs.start, inputs.igsl, inputs.bank
     on_entries, on_splits = inputs.on_entries, inputs.on_splits
     meta = run_metadata(cfg.seed, cfg.preset_name)
+    meta["starts"] = record_start(out, meta, cfg.resume)
     config = OmegaConf.to_container(raw, resolve=True)
     try:
         record = igsl_loop(setup.make_env, out, actor=start.modules["actor"], critic=start.modules["critic"],
@@ -437,6 +439,7 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
                             cfg.distill, device=dev, spec=spec)  # fmt: skip
 
     meta = run_metadata(cfg.seed, cfg.preset_name)
+    meta["starts"] = record_start(out, meta, cfg.resume)
     config = OmegaConf.to_container(raw, resolve=True)
     log = make_logger(cfg.logger.backend, out, cfg.logger.exp_name, cfg.logger.project, config)
     runner = Runner(student.make_env, make, out, collector=cfg.collector, checkpoint=cfg.checkpoint, seed=cfg.seed,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.metadata
+import json
 import logging
 import os
 import platform
@@ -92,3 +93,21 @@ def run_metadata(seed: int, preset: str) -> dict:
     return {"commit": commit, "dirty": dirty, "versions": versions, "python": platform.python_version(),
             "cpu_count": os.cpu_count(), "cpu": platform.processor() or platform.machine(), "cpu_model": model,
             "cpu_flags": flags, "seed": seed, "preset": preset}  # fmt: skip
+
+
+def record_start(out_dir: str | Path, meta: dict, resume: bool) -> list[dict]:
+    """Every start of the run in ``out_dir`` (the first and each resume): its commit, dirty flag,
+    MuJoCo and torch versions, CPU model and time, kept in ``out_dir/starts.json`` and returned, so
+    that a result file resumed across commits or machines says what code ran each part
+    (``run_metadata``'s commit is the last start's). A run that does not resume starts the list anew."""
+    import time
+
+    from torchrl_dexgrasp.utils.files import atomic_write_json
+
+    path = Path(out_dir) / "starts.json"
+    starts = json.loads(path.read_text()) if resume and path.is_file() else []
+    starts.append({"commit": meta["commit"], "dirty": meta["dirty"], "mujoco": meta["versions"].get("mujoco"),
+                   "torch": meta["versions"].get("torch"), "cpu_model": meta["cpu_model"],
+                   "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})  # fmt: skip
+    atomic_write_json(starts, path)
+    return starts
