@@ -14,7 +14,7 @@ from torchrl_dexgrasp.modules.specs import load_policy, mlp_policy_spec
 from torchrl_dexgrasp.objects.builtin import builtin_task
 from torchrl_dexgrasp.objects.tasks import procedural_benchmark
 from torchrl_dexgrasp.runners import CheckpointConfig, CollectorConfig, Runner
-from torchrl_dexgrasp.runners.runner import batch_stats
+from torchrl_dexgrasp.runners.runner import EpisodeWindow, batch_stats
 from torchrl_dexgrasp.stages.evaluate import evaluate
 from torchrl_dexgrasp.transforms import GeometryFeature, ObjectPointCloud
 
@@ -158,6 +158,23 @@ def test_batch_stats_by_hand():
     by_hand = td["next", "reward"][:, :10].sum(1).mean().item()  # all 8 episodes end at step 10
     assert stats["train/episode_return"] == pytest.approx(by_hand, rel=1e-5)
     assert stats["train/episodes"] == 8 and stats["train/episode_length"] == 10
+
+
+def test_the_progress_window_averages_episodes_across_batches():
+    w = EpisodeWindow(size=10)
+    assert w.postfix() == {}
+    w.add({"train/reward": 0.1})  # a batch in which no episode ended adds nothing
+    assert w.postfix() == {}
+    for held in (1.0, 1.0, 0.0):  # one episode per batch: the batch's own rate would read 0.00 last
+        w.add({"train/episodes": 1, "train/episode_return": 30.0 * held, "train/success_held": held})
+    assert w.postfix() == {"ret": "20.0", "held": "0.67"}
+    w.add({"train/episodes": 9, "train/episode_return": 5.0, "train/success_held": 0.0})
+    # the oldest two batches fall out (the window still holds >= 10 episodes without them)
+    assert w._episodes == 10 and w.postfix() == {"ret": "4.5", "held": "0.00"}
+    w.add({"train/episodes": 2, "train/episode_return": 1.0})  # no success info: no held in the bar
+    assert "held" not in w.postfix()
+    with pytest.raises(ValueError, match="size >= 1"):
+        EpisodeWindow(size=0)
 
 
 def test_learner_on_another_device_than_the_env(tmp_path):

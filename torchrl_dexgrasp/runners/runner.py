@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -29,6 +30,47 @@ from torchrl_dexgrasp.utils.files import atomic_write_json, remove_stale_temps
 from torchrl_dexgrasp.utils.stats import batch_stats
 
 logger = logging.getLogger(__name__)
+
+
+class EpisodeWindow:
+    """The progress bar's episode statistics: means over the last ``size`` episodes that ended,
+    across batches (a batch of 256 envs x 1 step ends one or two episodes, so its own rate reads
+    0.00 or 1.00). Display only: the logged ``train/*`` metrics stay per batch.
+
+    Example:
+        >>> w = EpisodeWindow(size=4)
+        >>> w.add({"train/episodes": 1, "train/episode_return": 10.0, "train/success_held": 0.0})
+        >>> w.add({"train/episodes": 3, "train/episode_return": 30.0, "train/success_held": 1.0})
+        >>> w.postfix()
+        {'ret': '25.0', 'held': '0.75'}
+    """
+
+    def __init__(self, size: int = 256):
+        if size < 1:
+            raise ValueError(f"the episode window needs size >= 1, got {size}")
+        self.size = size
+        self._batches: deque[tuple[int, float, float | None]] = deque()  # (episodes, return sum, held sum)
+        self._episodes = 0
+
+    def add(self, stats: dict) -> None:
+        """Take one batch's ``train/*`` statistics (a batch without ended episodes adds nothing)."""
+        n = int(stats.get("train/episodes", 0))
+        if n == 0:
+            return
+        held = stats.get("train/success_held")
+        self._batches.append((n, n * stats["train/episode_return"], None if held is None else n * held))
+        self._episodes += n
+        while self._episodes - self._batches[0][0] >= self.size:  # the oldest batch is not needed
+            self._episodes -= self._batches.popleft()[0]
+
+    def postfix(self) -> dict[str, str]:
+        """``{"ret": ..., "held": ...}`` over the window (``held`` where every batch in it has one)."""
+        if not self._episodes:
+            return {}
+        out = {"ret": f"{sum(b[1] for b in self._batches) / self._episodes:.1f}"}
+        if all(b[2] is not None for b in self._batches):
+            out["held"] = f"{sum(b[2] for b in self._batches) / self._episodes:.2f}"
+        return out
 
 
 @dataclasses.dataclass
@@ -290,6 +332,7 @@ class Runner:
         wall0 = time.perf_counter() - collect_time - update_time
         last_save = time.perf_counter()
         bar = tqdm(total=total, initial=frames, desc=self.desc, unit="frame", disable=not self.progress)
+        window = EpisodeWindow()  # the bar's ret/held: the last 256 episodes, not one batch's
         t_collect = time.perf_counter()
         for data in collector if collector is not None else ():
             collect_time += time.perf_counter() - t_collect
@@ -317,10 +360,8 @@ class Runner:
                 evals.append({"frames": frames, "time/train_s": collect_time + update_time, **eval_metrics})
                 metrics.update(eval_metrics)
             if "train/episode_return" in metrics:  # only batches in which episodes ended have these
-                post = {"ret": f"{metrics['train/episode_return']:.1f}"}
-                if "train/success_held" in metrics:
-                    post["held"] = f"{metrics['train/success_held']:.2f}"
-                bar.set_postfix(post)
+                window.add(metrics)
+                bar.set_postfix(window.postfix())
             if self.log is not None and (updates % self.log_every == 0 or any(k.startswith("eval/") for k in metrics)):
                 self.log.log_metrics({k: v for k, v in metrics.items() if k not in ("frames", "updates")}, frames)
             due = updates % self.checkpoint_cfg.every == 0
