@@ -15,7 +15,7 @@ from tensordict import TensorDict
 
 from torchrl_dexgrasp.runners import read_checkpoint
 from torchrl_dexgrasp.utils.checkpoint import CheckpointError, atomic_save, safe_load
-from torchrl_dexgrasp.utils.files import atomic_write_json, remove_stale_temps, write_atomically
+from torchrl_dexgrasp.utils.files import atomic_savez, atomic_write_json, remove_stale_temps, write_atomically
 
 
 def test_round_trip_of_numpy_tensordicts_and_state_dicts(tmp_path):
@@ -130,6 +130,18 @@ def test_a_json_record_is_replaced_whole_or_not_at_all(tmp_path):
     with pytest.raises(OSError):  # a write that dies midway (here: no room) leaves the last record and no litter
         write_atomically(path, lambda tmp: (Path(tmp).write_text("{\"iterations\": [1, "), _no_room()))
     assert json.loads(path.read_text()) == {"iterations": [1]} and sorted(tmp_path.iterdir()) == [path]
+
+
+def test_an_npz_cache_is_written_under_its_own_name_and_a_dead_writers_temp_is_removed(tmp_path):
+    """Task sets, task banks, convex decompositions: ``np.savez`` is given a file, so no ``.npz`` is
+    appended to the temporary name and the stale-temp sweep finds what a killed writer left."""
+    path = tmp_path / "tasks.npz"
+    stale = tmp_path / "tasks.npz.999999999.tmp"  # a pid that no process has
+    stale.write_bytes(b"half an npz")
+    atomic_savez(path, a=np.arange(3), meta=np.array("{}"))
+    with np.load(path) as npz:
+        assert npz["a"].tolist() == [0, 1, 2] and str(npz["meta"]) == "{}"
+    assert sorted(tmp_path.iterdir()) == [path]
 
 
 def _no_room():

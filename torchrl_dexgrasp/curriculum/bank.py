@@ -13,7 +13,6 @@ import dataclasses
 import hashlib
 import json
 import logging
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from torchrl_dexgrasp.envs.grasp import PoseTaskSampler, TaskDraw, initial_quat,
 from torchrl_dexgrasp.objects.meshes import cache_dir
 from torchrl_dexgrasp.objects.tasks import Task, quat_to_mat
 from torchrl_dexgrasp.transforms.geometry import size_feature
+from torchrl_dexgrasp.utils.files import atomic_savez
 
 logger = logging.getLogger(__name__)
 
@@ -111,12 +111,8 @@ class TaskBank:
                                   np.cumsum([0] + [len(e) for e in entries]), num_envs)  # fmt: skip
 
     def save(self, path: str | Path) -> None:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + f".{os.getpid()}.tmp.npz")
-        np.savez(tmp, task=self.task, pose=self.pose, yaw=self.yaw, z=self.z, category=self.category.astype(str),
-                 object_id=self.object_id.astype(str), meta=np.array(json.dumps(self.meta)))  # fmt: skip
-        os.replace(tmp, path)
+        atomic_savez(path, task=self.task, pose=self.pose, yaw=self.yaw, z=self.z, category=self.category.astype(str),
+                     object_id=self.object_id.astype(str), meta=np.array(json.dumps(self.meta)))  # fmt: skip
 
     @classmethod
     def load(cls, path: str | Path) -> TaskBank:

@@ -17,6 +17,8 @@ import fpsample
 import numpy as np
 import trimesh
 
+from torchrl_dexgrasp.utils.files import atomic_savez
+
 logger = logging.getLogger(__name__)
 
 #: Points of the per-object surface cloud (P_0 of the paper).
@@ -204,8 +206,5 @@ def convex_parts(mesh: trimesh.Trimesh, threshold: float = 0.08, max_parts: int 
     result = coacd.run_coacd(coacd.Mesh(mesh.vertices, mesh.faces), threshold=threshold, max_convex_hull=max_parts,
                              preprocess_mode=preprocess, seed=0)  # fmt: skip
     parts = [trimesh.convex.convex_hull(v) for v, _ in result]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **pack_parts([(p.vertices, p.faces) for p in parts]))
-    os.replace(tmp, path)
+    atomic_savez(path, **pack_parts([(p.vertices, p.faces) for p in parts]))
     return parts

@@ -33,6 +33,7 @@ from torchrl_dexgrasp.objects.meshes import (
     pack_parts,
     unpack_parts,
 )
+from torchrl_dexgrasp.utils.files import atomic_savez
 
 logger = logging.getLogger(__name__)
 
@@ -234,10 +235,7 @@ class TaskSet:
             "cats": np.array([o.category for o in objs]),
             "meta": np.array(json.dumps(self.meta)),
         }
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + f".{os.getpid()}.tmp.npz")
-        np.savez(tmp, **arrays)
-        os.replace(tmp, path)
+        atomic_savez(path, **arrays)
 
     @classmethod
     def load(cls, path: Path) -> TaskSet:

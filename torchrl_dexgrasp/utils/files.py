@@ -51,3 +51,15 @@ def atomic_write_json(obj, path: str | Path) -> None:
     resumed run or a later stage reads back (``igsl.json``, ``metrics.json``, ``result.json``)."""
     text = json.dumps(obj, indent=2)  # before the file is touched: an unserialisable record changes nothing
     write_atomically(path, lambda tmp: Path(tmp).write_text(text))
+
+
+def atomic_savez(path: str | Path, **arrays) -> None:
+    """``np.savez(path, **arrays)`` written as :func:`write_atomically` does: for the caches (task sets,
+    task banks, convex decompositions) that a later run loads instead of rebuilding."""
+    import numpy as np
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:  # a file handle: np.savez would append ".npz" to a path
+            np.savez(f, **arrays)
+
+    write_atomically(path, write)
