@@ -30,10 +30,12 @@ def _one():
     return _env(one_task=True)
 
 
-def test_demonstrations_are_the_teachers_actions_and_pull_the_policy_toward_them(tmp_path):
+def test_demonstrations_are_the_teachers_actions_and_pull_the_policy_toward_them(tmp_path, capsys):
     teachers, _ = _teachers(constant=True)
     demos = collect_demos(_one(), teachers, _zero, 10)
     assert len(demos) == 12 and torch.allclose(demos["action"], torch.full_like(demos["action"], 0.5))  # 3 steps x 4
+    bar = capsys.readouterr().err.split("\r")[-1]  # the progress bar's last state counts every frame
+    assert bar.startswith("teacher demonstrations: 100%") and "12/12" in bar
     made, seen = [], []
     cfg = DAPGConfig(demo_frames=40, bc_coeff=1.0, bc_decay=0.5, demo_minibatch=16)
     Runner(_one, _make(cfg, made), tmp_path, collector=CollectorConfig(8 * 6, 2), progress=False,

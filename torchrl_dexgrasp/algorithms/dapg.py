@@ -15,6 +15,7 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 from torchrl.envs import EnvBase
+from tqdm import tqdm
 
 from torchrl_dexgrasp.algorithms.distillation import TeacherActor
 from torchrl_dexgrasp.algorithms.ppo import PPO, PPOLossConfig, PPOOptimConfig
@@ -41,12 +42,16 @@ class DAPGConfig:
 
 @torch.no_grad()
 def collect_demos(env: EnvBase, teachers: StackedModules, route: Callable[[TensorDictBase], torch.Tensor],
-                  frames: int, obs_key="observation") -> TensorDictBase:  # fmt: skip
+                  frames: int, obs_key="observation", progress: bool = True) -> TensorDictBase:  # fmt: skip
     """``frames`` (rounded up to whole env steps) transitions of the routed teachers acting with their
-    mean actions on ``env``: a flat tensordict of ``obs_key`` and ``"action"``."""
+    mean actions on ``env``: a flat tensordict of ``obs_key`` and ``"action"`` (a progress bar unless
+    ``progress=False``: 200k frames take minutes on a laptop CPU)."""
     n = env.batch_size.numel()
     steps = -(-int(frames) // n)
-    data = env.rollout(steps, TeacherActor(teachers, route, obs_key), break_when_any_done=False)
+    with tqdm(total=steps * n, desc="teacher demonstrations", unit="frame", disable=not progress) as bar:
+        data = env.rollout(steps, TeacherActor(teachers, route, obs_key), break_when_any_done=False,
+                           callback=lambda *_: bar.update(n))  # fmt: skip
+        bar.update(n)  # the rollout calls back after every step but its last
     return data.reshape(-1).select(obs_key, "action").clone()
 
 
