@@ -335,9 +335,12 @@ def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path,
     loop = [f"hydra.run.dir={run}", f"start={sg1}", *tasks, "igsl.clusters=2", "igsl.mode=stacked",
             "igsl.specialist_frames=64", "igsl.distill_frames=32", "igsl.rollout_steps=2", "igsl.max_iterations=1",
             "igsl.eval_entries=2", "igsl.bank_samples=24", "distill.buffer_steps=4", "distill.epochs=1",
-            "eval.episodes_per_task=1", "eval.max_tasks=1", "env.scene.root_force=300"]  # fmt: skip
+            "eval.episodes_per_task=1", "eval.max_tasks=1", "env.scene.root_force=300",
+            "logger.backend=csv"]  # fmt: skip
     proc = _recipe("igsl", *loop, extra_env=cache)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    for sub in ("specialists/stacked", "distill"):  # every run of the loop logs its curves (logger.*)
+        assert (run / "iter_0" / sub / "run" / "scalars" / "train" / "reward.csv").read_text().strip()
     result = json.loads((run / "result.json").read_text())
     its = result["igsl"]["iterations"]
     assert len(its) == 1 and result["frames"] == 2 * 64 + 32

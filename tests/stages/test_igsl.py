@@ -18,6 +18,7 @@ from torchrl_dexgrasp.modules.specs import build_observation, latent_state_obser
 from torchrl_dexgrasp.objects.builtin import builtin_task
 from torchrl_dexgrasp.runners import CheckpointConfig
 from torchrl_dexgrasp.stages.igsl import IGSLConfig, best_generalist, igsl_loop
+from torchrl_dexgrasp.utils.logging import RunLogs
 
 TASKS = [builtin_task("box", 0.06), builtin_task("sphere", 0.08)]
 
@@ -49,7 +50,8 @@ class _Scripted:
         return {"success": 0.0, "success_held": next(self.values)}
 
 
-def _loop(tmp_path, env, bank, spec, mode, evaluate, resume=False, criterion="specialists", out="loop", **kw):
+def _loop(tmp_path, env, bank, spec, mode, evaluate, resume=False, criterion="specialists", out="loop", logs=None,
+          **kw):  # fmt: skip
     torch.manual_seed(1)
     m = spec.build()
     cfg = IGSLConfig(clusters=2, mode=mode, specialist_frames=kw.pop("specialist_frames", 16),
@@ -60,7 +62,7 @@ def _loop(tmp_path, env, bank, spec, mode, evaluate, resume=False, criterion="sp
                      evaluate=evaluate, splits=lambda policy: {"train": {"success_held": 0.5}}, config=cfg,
                      distill=DistillConfig(buffer_steps=4, epochs=1), dapg=DAPGConfig(demo_frames=8, demo_minibatch=4),
                      gail=GAILConfig(demo_frames=8, hidden=(8,), minibatch=4),
-                     checkpoint=CheckpointConfig(1), resume=resume, progress=False)  # fmt: skip
+                     checkpoint=CheckpointConfig(1), resume=resume, progress=False, logs=logs)  # fmt: skip
 
 
 @pytest.mark.parametrize("mode", ["sequential", "stacked"])
@@ -121,6 +123,20 @@ def test_the_table_d_distillers_run_in_the_loop(tmp_path, monkeypatch, distiller
     assert saved["frames"] == (8 if demos else 16)  # the 8 demonstration frames are in the budget
     assert ("updates" in saved["algorithm"]) == (distiller == "dapg")
     assert ("discriminator" in saved["algorithm"]) == (distiller == "gail")
+
+
+@pytest.mark.parametrize("mode", ["sequential", "stacked"])
+def test_every_run_of_the_loop_logs_its_own_curves(tmp_path, monkeypatch, mode):
+    env, bank, spec = _setup(tmp_path, monkeypatch)
+    _loop(tmp_path, env, bank, spec, mode, _Scripted([0.5] * 6), max_iterations=1, logs=RunLogs("csv", "run"))
+    runs = ["specialist_0", "specialist_1"] if mode == "sequential" else ["stacked"]
+    it = tmp_path / "loop" / "iter_0"
+    for run, frames in [*((it / "specialists" / r, 16 * (2 if r == "stacked" else 1)) for r in runs),
+                        (it / "distill", 8)]:  # fmt: skip
+        rows = (run / "run" / "scalars" / "train" / "reward.csv").read_text().split()
+        steps = [int(r.split(",")[0]) for r in rows]  # each run's own frames, from its first batch to its last
+        assert steps == sorted(steps) and steps[-1] == frames, (run, steps)
+    assert (it / "distill" / "run" / "scalars" / "train" / "loss_actor.csv").exists()  # the distiller's own metrics
 
 
 @pytest.mark.parametrize("kind", ["random", "category"])

@@ -45,6 +45,7 @@ from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, LoadedPolicy, Policy
 from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig, Runner
 from torchrl_dexgrasp.stages.specialists import MODES, Specialists, train_specialists
 from torchrl_dexgrasp.utils.files import atomic_write_json
+from torchrl_dexgrasp.utils.logging import RunLogs, close_logger
 
 logger = logging.getLogger(__name__)
 
@@ -192,7 +193,8 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
               loss: PPOLossConfig | None = None, optim: PPOOptimConfig | None = None,
               distill: DistillConfig | None = None, dapg: DAPGConfig | None = None, gail: GAILConfig | None = None,
               checkpoint: CheckpointConfig | None = None, device: str = "cpu", resume: bool = False,
-              progress: bool = True, stage: StateStage | VisionStage | None = None) -> dict:  # fmt: skip
+              progress: bool = True, stage: StateStage | VisionStage | None = None,
+              logs: RunLogs | None = None) -> dict:  # fmt: skip
     """Run the loop from the generalist ``actor``/``critic`` (e.g. the curriculum's SG_1).
 
     Args:
@@ -210,6 +212,9 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
         stage: :class:`StateStage` (the default: the state policies) or :class:`VisionStage`
             (the vision policies: clusters on the backbone's feature, frozen backbone, DAgger
             only; use ``criterion="generalist"``, the paper's for this stage).
+        logs: a logger for every run of the loop, each specialist's and each distillation's
+            (:class:`~torchrl_dexgrasp.utils.logging.RunLogs`: CSV rows or a W&B run under the
+            run's own directory), or None.
 
     Returns:
         The record written to ``igsl.json`` (clusters, the first generalist's rates, and per
@@ -262,7 +267,7 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
                                             collector=CollectorConfig(cfg.specialist_frames, cfg.rollout_steps),
                                             loss=loss, optim=specialist_optim, checkpoint=checkpoint,
                                             seed=cfg.seed + 100 * i, device=device, resume=resume or shared,
-                                            progress=progress, prepare=stage.prepare)  # fmt: skip
+                                            progress=progress, prepare=stage.prepare, logs=logs)  # fmt: skip
         done = saved["iterations"][i] if saved is not None and i < len(saved["iterations"]) else None
         pending = (saved or {}).get("pending") or {}
         if done is not None:
@@ -296,10 +301,15 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
             make, frames = _distiller(cfg, student, student_critic, teachers, route, spec, loss, specialist_optim,
                                       distill, dapg, gail, stage.teacher_keys)  # fmt: skip
             distill_dir = it_dir / "distill"
+            log = logs(distill_dir) if logs is not None else None
             runner = Runner(stage.distill_env(env_factory, actor), make, distill_dir, collector=frames,
                             checkpoint=checkpoint, seed=cfg.seed + 100 * i + 99, device=device, progress=progress,
-                            desc=f"distil {i} ({cfg.distiller})")  # fmt: skip
-            result = runner.run(resume=resume and (distill_dir / CHECKPOINT_FILE).exists())
+                            desc=f"distil {i} ({cfg.distiller})", log=log,
+                            log_every=logs.every if logs else 1)  # fmt: skip
+            try:
+                result = runner.run(resume=resume and (distill_dir / CHECKPOINT_FILE).exists())
+            finally:
+                close_logger(log)
             actor, critic = result.algorithm.actor, result.algorithm.critic
             if done is None:
                 entry.update(generalist=_generalist_record(actor, rates, splits), distill_frames=cfg.distill_frames,

@@ -39,6 +39,7 @@ from torchrl_dexgrasp.modules.mlp import clone_actor_critic
 from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, PolicySpec
 from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig, Runner, RunResult
 from torchrl_dexgrasp.stages.ppo import train_ppo
+from torchrl_dexgrasp.utils.logging import RunLogs, close_logger
 
 MODES = ("sequential", "stacked", "ray")
 
@@ -62,7 +63,8 @@ def train_specialists(env_factory: Callable[[], EnvBase], out_dir: str | Path, *
                       loss: PPOLossConfig | None = None, optim: PPOOptimConfig | None = None,
                       checkpoint: CheckpointConfig | None = None, seed: int = 0, device: str = "cpu",
                       resume: bool = False, prepare: Callable[[nn.Module, nn.Module], object] | None = None,
-                      cpus_per_specialist: int = 1, **runner_kwargs) -> Specialists:  # fmt: skip
+                      cpus_per_specialist: int = 1, logs: RunLogs | None = None,
+                      **runner_kwargs) -> Specialists:  # fmt: skip
     """Fine-tune one specialist per cluster.
 
     Args:
@@ -80,7 +82,9 @@ def train_specialists(env_factory: Callable[[], EnvBase], out_dir: str | Path, *
             :func:`~torchrl_dexgrasp.modules.vision.freeze_backbone` for the vision specialists;
             ``mode="sequential"`` or ``"ray"``).
         cpus_per_specialist: the CPUs Ray reserves for each specialist's task (``mode="ray"``).
-        runner_kwargs: ``progress``, ``log``, ``hooks``, ... of the runner(s).
+        logs: a logger for each specialist's run (:class:`~torchrl_dexgrasp.utils.logging.RunLogs`;
+            ``mode="stacked"``: one for the stacked run), or None.
+        runner_kwargs: ``progress``, ``hooks``, ... of the runner(s).
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -92,6 +96,8 @@ def train_specialists(env_factory: Callable[[], EnvBase], out_dir: str | Path, *
     empty = [k for k, e in entries.items() if not len(e)]
     if empty:
         raise ValueError(f"cluster {empty[0]} has no task in the bank")
+    if "log" in runner_kwargs:
+        raise ValueError("train_specialists takes logs=RunLogs(...) (one logger per specialist's run), not log=")
     collector = collector or CollectorConfig()
     hooks = list(runner_kwargs.pop("hooks", []))
     start = time.perf_counter()
@@ -99,7 +105,7 @@ def train_specialists(env_factory: Callable[[], EnvBase], out_dir: str | Path, *
         jobs = [dict(env_factory=env_factory, run_dir=Path(out_dir) / f"specialist_{k}", cluster=k,
                      entries=entries[k], bank=bank, actor=actor, critic=critic, spec=spec, prepare=prepare,
                      collector=collector, loss=loss, optim=optim, checkpoint=checkpoint, seed=seed + k, device=device,
-                     resume=resume, hooks=hooks, runner_kwargs=runner_kwargs) for k in clusters]  # fmt: skip
+                     resume=resume, hooks=hooks, logs=logs, runner_kwargs=runner_kwargs) for k in clusters]  # fmt: skip
         if mode == "sequential":
             results = [_one_specialist(**job) for job in jobs]
         else:
@@ -126,25 +132,34 @@ def train_specialists(env_factory: Callable[[], EnvBase], out_dir: str | Path, *
     run_dir = Path(out_dir) / "stacked"
     frames = dataclasses.replace(collector, total_frames=collector.total_frames * len(clusters))
     runner_kwargs.setdefault("desc", f"{len(clusters)} specialists")
+    log = logs(run_dir) if logs is not None else None
     runner = Runner(env_factory, make, run_dir, collector=frames, checkpoint=checkpoint, seed=seed, device=device,
-                    hooks=[hook, *hooks], **runner_kwargs)  # fmt: skip
-    res = runner.run(resume=resume and (run_dir / CHECKPOINT_FILE).exists())
+                    hooks=[hook, *hooks], log=log, log_every=logs.every if logs else 1, **runner_kwargs)  # fmt: skip
+    try:
+        res = runner.run(resume=resume and (run_dir / CHECKPOINT_FILE).exists())
+    finally:
+        close_logger(log)
     actors, critics = [a for a, _ in pairs], [c for _, c in pairs]
     res.algorithm.members(actors, critics)
     return Specialists(clusters, actors, critics, {"stacked": res}, mode, time.perf_counter() - start)
 
 
-def _one_specialist(*, env_factory, run_dir: Path, cluster: int, entries, bank, actor, critic, spec, prepare, collector,
-                    loss, optim, checkpoint, seed, device, resume, hooks, runner_kwargs) -> RunResult:  # fmt: skip
+def _one_specialist(*, env_factory, run_dir: Path, cluster: int, entries, bank, actor, critic, spec, prepare,
+                    collector, loss, optim, checkpoint, seed, device, resume, hooks, logs,
+                    runner_kwargs) -> RunResult:  # fmt: skip
     """One specialist: a copy of the generalist, PPO on its cluster's bank entries (a one-stage curriculum)."""
     hook = Curriculum(bank, [Stage(f"cluster{cluster}", entries, 1 << 62)])
     a, c = clone_actor_critic(actor, critic)
     if prepare is not None:
         prepare(a, c)
-    return train_ppo(env_factory, run_dir, collector=collector, loss=loss, optim=optim, checkpoint=checkpoint,
-                     seed=seed, device=device, actor=a, critic=c, spec=spec, hooks=[hook, *hooks],
-                     resume=resume and (run_dir / CHECKPOINT_FILE).exists(), desc=f"specialist {cluster}",
-                     **runner_kwargs)  # fmt: skip
+    log = logs(run_dir) if logs is not None else None
+    try:
+        return train_ppo(env_factory, run_dir, collector=collector, loss=loss, optim=optim, checkpoint=checkpoint,
+                         seed=seed, device=device, actor=a, critic=c, spec=spec, hooks=[hook, *hooks],
+                         resume=resume and (run_dir / CHECKPOINT_FILE).exists(), desc=f"specialist {cluster}",
+                         log=log, log_every=logs.every if logs else 1, **runner_kwargs)  # fmt: skip
+    finally:
+        close_logger(log)
 
 
 @dataclasses.dataclass

@@ -28,7 +28,7 @@ from torchrl_dexgrasp.stages import configs
 from torchrl_dexgrasp.stages.evaluate import EvalResult, evaluate, task_names, training_eval_sets
 from torchrl_dexgrasp.utils.checkpoint import CheckpointError
 from torchrl_dexgrasp.utils.files import atomic_write_json
-from torchrl_dexgrasp.utils.logging import make_logger, record_start, run_metadata
+from torchrl_dexgrasp.utils.logging import RunLogs, make_logger, record_start, run_metadata
 
 logger = logging.getLogger(__name__)
 
@@ -226,8 +226,8 @@ def run_igsl_recipe(cfg, raw: DictConfig, out: Path, prog: str = "igsl") -> dict
                            spec=start.spec, bank=bank, evaluate=on_entries,
                            splits=on_splits if cfg.eval.episodes_per_task > 0 else None, config=ic, loss=cfg.loss,
                            optim=cfg.optim, distill=cfg.distill, dapg=cfg.dapg, gail=cfg.gail,
-                           checkpoint=cfg.checkpoint,
-                           device=cfg.device, resume=cfg.resume)  # fmt: skip
+                           checkpoint=cfg.checkpoint, device=cfg.device, resume=cfg.resume,
+                           logs=RunLogs.from_config(cfg.logger, config))  # fmt: skip
     except (CheckpointError, IGSLInputError) as err:
         raise SystemExit(f"{prog}: {err}") from None
     frames = save_loop_policy(out / "policy.pt", record, start.spec, meta, setup.scene, config)
@@ -516,7 +516,8 @@ def _vision_loop(cfg, setup: RecipeSetup, student: RecipeSetup, spec, vg1: RunRe
     record = igsl_loop(student.make_env, loop_dir, actor=vg1.algorithm.actor, critic=vg1.algorithm.critic, spec=spec,
                        bank=bank, evaluate=on_entries, splits=on_splits if cfg.eval.episodes_per_task > 0 else None,
                        config=ic, loss=cfg.loss, optim=cfg.optim, distill=cfg.distill, checkpoint=cfg.checkpoint,
-                       device=cfg.device, resume=cfg.resume, stage=VisionStage(bank, first))  # fmt: skip
+                       device=cfg.device, resume=cfg.resume, stage=VisionStage(bank, first),
+                       logs=RunLogs.from_config(cfg.logger, config))  # fmt: skip
     save_loop_policy(loop_dir / "policy.pt", record, spec, meta, student.scene, config)
     return record
 

@@ -62,6 +62,39 @@ def make_logger(backend: str, out_dir: str | Path, exp_name: str, project: str =
     raise ValueError(f"logger backend must be 'wandb', 'csv' or 'none', got {backend!r}")
 
 
+@dataclasses.dataclass(frozen=True)
+class RunLogs:
+    """One logger per run, for a stage that runs many (the iGSL loop's specialists and distillations,
+    each with its own frame count from 0: one W&B run could not hold them, its steps must grow):
+    ``logs(run_dir)`` is a :func:`make_logger` logger writing under that run's directory (CSV:
+    ``<run_dir>/<exp_name>/scalars/``; a W&B run named ``<exp_name>/<run_dir's last two parts>``);
+    close it with :func:`close_logger` when the run ends. Plain data, so a Ray task can take it."""
+
+    backend: str
+    exp_name: str = "run"
+    project: str = "torchrl-dexgrasp"
+    config: dict | None = None
+    every: int = 1  # batches between logged rows
+
+    @classmethod
+    def from_config(cls, cfg: LoggerConfig, config: dict | None = None) -> RunLogs | None:
+        """The recipe's ``logger`` group as a :class:`RunLogs` (None for ``backend=none``)."""
+        if cfg.backend == "none":
+            return None
+        return cls(cfg.backend, cfg.exp_name, cfg.project, config, cfg.every)
+
+    def __call__(self, run_dir: str | Path):
+        run_dir = Path(run_dir)
+        name = self.exp_name if self.backend == "csv" else f"{self.exp_name}/{run_dir.parent.name}/{run_dir.name}"
+        return make_logger(self.backend, run_dir, name, self.project, self.config)
+
+
+def close_logger(log) -> None:
+    """Flush and close a torchrl logger (a W&B run is finished), if there is one."""
+    if log is not None:
+        log.close()
+
+
 def cpu_info() -> tuple[str, list[str]]:
     """The CPU's model name and its vector/matrix flags (avx2, fma, avx512*, amx*), from /proc/cpuinfo."""
     try:
