@@ -5,15 +5,16 @@ generalists' held success per split against total frames.
 
     python benchmarks/igsl_table.py igsl=outputs/igsl --ppo ppo=outputs/compare_latent --name igsl_compare
     python benchmarks/igsl_table.py dagger=outputs/igsl_dagger bc=outputs/igsl_bc dapg=outputs/igsl_dapg \\
-        gail=outputs/igsl_gail --name table_d           # the distillers (Table D)
+        gail=outputs/igsl_gail ppo_sg1=outputs/igsl_ppo_cont --name table_d   # the distillers (Table D)
     python benchmarks/igsl_table.py k1=... k2=... k4=... k8=... --name table_e   # the clusters (Table E)
     python benchmarks/igsl_table.py k4=benchmarks/results/igsl_compare.json#kl4 k2=outputs/igsl_k2 ...
         # an arm from a committed table (its run directory gone)
         -> benchmarks/results/<name>.json, docs/figures/<name>.png
 
 A loop's frames count its start policy's (from ``start_meta`` or the start run's ``result.json``
-where found) plus every iteration's specialists and distillation. A loop still running is read as
-far as its ``igsl.json`` got.
+where found) plus every iteration's specialists and distillation (not the specialists' for a DAPG
+arm with ``dapg.bc_coeff=0``, which learns nothing from them: PPO from the start on the same frames,
+``ppo_sg1=...`` below). A loop still running is read as far as its ``igsl.json`` got.
 """
 
 from __future__ import annotations
@@ -58,22 +59,36 @@ def _start_frames(run: Path) -> int:
     return 0
 
 
+def _teachers_teach(run: Path) -> bool:
+    """False for a DAPG arm whose BC weight is 0 (``dapg.bc_coeff=0``: PPO from the start policy on
+    the same frames, the control of Table D): its specialists teach it nothing, so their frames are
+    not counted in its own."""
+    result = run / "result.json"
+    if not result.is_file():
+        return True
+    config = json.loads(result.read_text()).get("config") or {}
+    dapg = (config.get("igsl") or {}).get("distiller") == "dapg"
+    return not (dapg and (config.get("dapg") or {}).get("bc_coeff") == 0)
+
+
 def loop(run: Path) -> dict:
     """One loop: ``{"iterations": [{frames, specialists, generalist, splits, gain}], ...}``."""
     path = run / "igsl.json" if (run / "igsl.json").is_file() else run / "loop" / "igsl.json"
     record = json.loads(path.read_text())
     frames = _start_frames(run)
+    teach = _teachers_teach(run)
     rows = [{"iteration": -1, "frames": frames, "generalist": record["initial"]["mean_held"],
              "splits": _splits(record["initial"])}]  # fmt: skip
     for it in record["iterations"]:
-        frames += it["specialist_frames"] + it["distill_frames"]
+        frames += (it["specialist_frames"] if teach else 0) + it["distill_frames"]
         g = it["generalist"]  # None: the stop rule ended the loop on these specialists, before distilling
         rows.append({"iteration": it["iteration"], "frames": frames, "specialists": it["specialists"]["mean_held"],
                      "own_cluster": it["specialists"]["own_cluster_held"], "generalist": g and g["mean_held"],
                      "generalist_over_specialists": it.get("generalist_over_specialists"), "gain": it["gain"],
                      "splits": _splits(g or {}), "seconds": it.get("seconds")})  # fmt: skip
     return {"run": repo_path(run), "stage": record.get("stage", "StateStage"), "clusters": record["clusters"],
-            "distiller": record["config"].get("distiller", "dagger"), "rows": rows}  # fmt: skip
+            "distiller": record["config"].get("distiller", "dagger"), "teachers_teach": teach,
+            "rows": rows}  # fmt: skip
 
 
 def loop_or_committed(source: str) -> dict:

@@ -49,3 +49,15 @@ def test_an_arm_comes_from_a_committed_table(tmp_path):
 
     with pytest.raises(SystemExit, match="has no loop 'k2'"):
         igsl_table.loop_or_committed(f"{table}#k2")
+
+
+def test_a_dapg_arm_without_its_bc_term_does_not_count_the_specialists_frames(tmp_path):
+    its = [{"iteration": 0, "specialists": {"mean_held": 0.75, "own_cluster_held": [0.75]},
+            "generalist": {"mean_held": 0.7, "splits": {}}, "specialist_frames": 8, "distill_frames": 4, "gain": 0.1}]
+    (tmp_path / "igsl.json").write_text(json.dumps({"clusters": 1, "config": {"distiller": "dapg"}, "iterations": its,
+                                                    "initial": {"mean_held": 0.6, "splits": {}}}))  # fmt: skip
+    for bc_coeff, frames in [(0.1, 12), (0, 4)]:  # bc_coeff=0: PPO from the start, the teachers unused
+        config = {"igsl": {"distiller": "dapg"}, "dapg": {"bc_coeff": bc_coeff}}
+        (tmp_path / "result.json").write_text(json.dumps({"start_meta": {"frames": 0}, "config": config}))
+        table = igsl_table.loop(tmp_path)
+        assert [r["frames"] for r in table["rows"]] == [0, frames] and table["teachers_teach"] == (bc_coeff > 0)
