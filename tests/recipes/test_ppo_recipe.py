@@ -135,9 +135,14 @@ def _context(path: str, folder, recipe: str) -> list[str]:
                                                    ("igsl", configs.IGSLRecipeConfig, "igsl"),
                                                    ("vision", configs.VisionRecipeConfig, "vision")])
 def test_every_config_field_is_reachable_from_the_command_line(recipe, schema, prog, tmp_path):
+    """Every leaf of the schema set to another value on the command line arrives in the config. Fields
+    that are read with the same objects context are set together in one composition (a hydra compose
+    costs ~0.5 s, and a recipe has ~120 fields); a group the config refuses as a whole is split in
+    halves until each part is accepted, down to single fields, each of which must be."""
     configs.register()
     leaves = _leaves(schema)
     assert len(leaves) > 15
+    groups: dict[tuple, list] = {}
     with initialize_config_dir(str(ROOT / "recipes" / "config" / recipe), version_base=None):
         for path in leaves:
             value = _other_value(path, _default(schema, path), _kind(schema, path))
@@ -145,16 +150,34 @@ def test_every_config_field_is_reachable_from_the_command_line(recipe, schema, p
                 text = "{" + ",".join(f"{k}:{json.dumps(v)}" for k, v in value.items()) + "}"
             else:
                 text = json.dumps(value) if not isinstance(value, str) else value
-            overrides = [f"{path}={text}", *_context(path, tmp_path, recipe)]
+            context = _context(path, tmp_path, recipe)
             if recipe == "vision" and path == "collector.workers":  # reachable, and refused in one line
+                overrides = [f"{path}={text}", *context]
                 with pytest.raises(SystemExit, match="vision distillation collects in one process"):
                     configs.to_object(compose(config_name=recipe, overrides=overrides), prog, overrides=overrides)
                 continue
+            groups.setdefault(tuple(context), []).append((path, text, value))
+
+        def reached(fields, context):
+            overrides = [*(f"{path}={text}" for path, text, _ in fields), *context]
             cfg = configs.to_object(compose(config_name=recipe, overrides=overrides), prog, overrides=overrides)
-            got = cfg
-            for part in path.split("."):
-                got = getattr(got, part)
-            assert (list(got) if isinstance(got, tuple) else got) == value, path
+            for path, _, value in fields:
+                got = cfg
+                for part in path.split("."):
+                    got = getattr(got, part)
+                assert (list(got) if isinstance(got, tuple) else got) == value, path
+
+        def bisect(fields, context):  # settings refused together (e.g. backend=ray with sync=false): halves
+            try:
+                reached(fields, context)
+            except (SystemExit, ValueError, TypeError, KeyError, AssertionError):  # one field alone must pass
+                if len(fields) == 1:
+                    raise
+                bisect(fields[: len(fields) // 2], context)
+                bisect(fields[len(fields) // 2:], context)
+
+        for context, fields in groups.items():
+            bisect(fields, list(context))
 
 
 def test_presets_share_one_group_name():
