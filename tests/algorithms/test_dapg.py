@@ -30,6 +30,22 @@ def _one():
     return _env(one_task=True)
 
 
+def test_sampled_demonstrations_scatter_about_the_teachers_mean_and_repeat_exactly():
+    teachers, nets = _teachers(constant=True)  # teacher 0: mean 0.5 everywhere, its own state-independent scale
+    scale = nets[0](torch.zeros(1, 218))[1][0]
+    state = torch.get_rng_state()
+    demos = collect_demos(_one(), teachers, _zero, 400, actions="sample", seed=3, progress=False)
+    assert torch.equal(torch.get_rng_state(), state)  # the noise comes from its own generator only
+    noise = (demos["action"] - 0.5) / scale
+    assert abs(noise.mean().item()) < 0.05 and abs(noise.std().item() - 1.0) < 0.05  # 400 x 24 draws
+    again = collect_demos(_one(), teachers, _zero, 400, actions="sample", seed=3, progress=False)
+    assert torch.equal(again["action"], demos["action"])
+    other = collect_demos(_one(), teachers, _zero, 400, actions="sample", seed=4, progress=False)
+    assert not torch.equal(other["action"], demos["action"])
+    with pytest.raises(ValueError, match="demo_actions must be one of mean, sample"):
+        DAPGConfig(demo_actions="mode")
+
+
 def test_demonstrations_are_the_teachers_actions_and_pull_the_policy_toward_them(tmp_path, capsys):
     teachers, _ = _teachers(constant=True)
     demos = collect_demos(_one(), teachers, _zero, 10)

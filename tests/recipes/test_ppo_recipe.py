@@ -67,7 +67,8 @@ def _other_value(path: str, default, kind):
                "model.backbone_kwargs": {"point_widths": [7, 5], "head_widths": [7], "out_dim": 32}, "loop": True,
                "teachers": "a/run", "igsl.teachers_from": "a/run",
                "distill.act": "teacher", "distill.precision": "bf16", "distill.adam": "fused",
-               "collector.backend": "ray", "optim.kl_timing": "before_step"}  # fmt: skip
+               "collector.backend": "ray", "optim.kl_timing": "before_step", "dapg.demo_actions": "sample",
+               "gail.demo_actions": "sample"}  # fmt: skip
     if path in choices:
         return choices[path]
     if path.split(".")[-1] in ("substeps", "max_parts"):

@@ -22,6 +22,9 @@ from torchrl_dexgrasp.algorithms.ppo import PPO, PPOLossConfig, PPOOptimConfig
 from torchrl_dexgrasp.modules.ensemble import StackedModules
 from torchrl_dexgrasp.modules.specs import PolicySpec
 
+#: How the teachers act in their demonstrations (``dapg.demo_actions``, ``gail.demo_actions``).
+DEMO_ACTIONS = ("mean", "sample")
+
 
 @dataclasses.dataclass
 class DAPGConfig:
@@ -31,26 +34,38 @@ class DAPGConfig:
     bc_coeff: float = 0.1  # lambda_0
     bc_decay: float = 0.99  # lambda_1, per update
     demo_minibatch: int = 512  # demonstrations per PPO minibatch
+    demo_actions: str = "mean"  # the teachers' mean actions | sample: drawn from their Gaussians
 
     def __post_init__(self):
         if self.demo_frames < 1 or self.demo_minibatch < 1:
             raise ValueError("dapg.demo_frames and dapg.demo_minibatch must be >= 1")
+        check_demo_actions(self.demo_actions, "dapg")
         if self.bc_coeff < 0 or not 0 < self.bc_decay <= 1:
             raise ValueError(f"dapg.bc_coeff must be >= 0 and dapg.bc_decay in (0, 1], got {self.bc_coeff}, "
                              f"{self.bc_decay}")  # fmt: skip
 
 
+def check_demo_actions(value: str, group: str) -> None:
+    if value not in DEMO_ACTIONS:
+        raise ValueError(f"{group}.demo_actions must be one of {', '.join(DEMO_ACTIONS)}, got {value!r}")
+
+
 @torch.no_grad()
 def collect_demos(env: EnvBase, teachers: StackedModules, route: Callable[[TensorDictBase], torch.Tensor],
-                  frames: int, obs_key="observation", progress: bool = True) -> TensorDictBase:  # fmt: skip
-    """``frames`` (rounded up to whole env steps) transitions of the routed teachers acting with their
-    mean actions on ``env``: a flat tensordict of ``obs_key`` and ``"action"`` (a progress bar unless
-    ``progress=False``: 200k frames take minutes on a laptop CPU)."""
+                  frames: int, obs_key="observation", progress: bool = True, actions: str = "mean",
+                  seed: int = 0) -> TensorDictBase:  # fmt: skip
+    """``frames`` (rounded up to whole env steps) transitions of the routed teachers acting on ``env``:
+    a flat tensordict of ``obs_key`` and ``"action"`` (a progress bar unless ``progress=False``: 200k
+    frames take minutes on a laptop CPU). ``actions="mean"``: the teachers' mean actions;
+    ``"sample"``: drawn from their Gaussians with a generator seeded by ``seed`` (the same
+    demonstrations on every call, as a resumed run needs)."""
+    check_demo_actions(actions, "collect_demos")
+    generator = torch.Generator().manual_seed(int(seed)) if actions == "sample" else None
     n = env.batch_size.numel()
     steps = -(-int(frames) // n)
     with tqdm(total=steps * n, desc="teacher demonstrations", unit="frame", disable=not progress) as bar:
-        data = env.rollout(steps, TeacherActor(teachers, route, obs_key), break_when_any_done=False,
-                           callback=lambda *_: bar.update(n))  # fmt: skip
+        data = env.rollout(steps, TeacherActor(teachers, route, obs_key, generator=generator),
+                           break_when_any_done=False, callback=lambda *_: bar.update(n))  # fmt: skip
         bar.update(n)  # the rollout calls back after every step but its last
     return data.reshape(-1).select(obs_key, "action").clone()
 

@@ -90,18 +90,22 @@ def teacher_inputs(flat: TensorDictBase, obs_key):
 
 class TeacherActor(TensorDictModuleBase):
     """Acts with the routed teacher's mean action: behaviour cloning's data collection (the states
-    are the teachers', not the student's)."""
+    are the teachers', not the student's). With ``generator`` it samples from the teacher's Gaussian
+    instead (``loc + scale * noise``, the noise drawn from that generator only, so a rollout repeats
+    exactly and the torch RNG is untouched)."""
 
     def __init__(self, teachers: StackedModules, route: Callable[[TensorDictBase], torch.Tensor], obs_key,
-                 action_key: str = "action"):  # fmt: skip
+                 action_key: str = "action", generator: torch.Generator | None = None):  # fmt: skip
         super().__init__()
-        self.teachers, self.route, self.obs_key = teachers, route, obs_key
+        self.teachers, self.route, self.obs_key, self.generator = teachers, route, obs_key, generator
         self.in_keys, self.out_keys = (list(obs_key) if isinstance(obs_key, list) else [obs_key]), [action_key]
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         flat = tensordict.reshape(-1)
-        loc, _ = self.teachers.routed(teacher_inputs(flat, self.obs_key), self.route(flat))
+        loc, scale = self.teachers.routed(teacher_inputs(flat, self.obs_key), self.route(flat))
+        if self.generator is not None:
+            loc = loc + scale * torch.randn(loc.shape, generator=self.generator).to(loc.device)
         tensordict.set(self.out_keys[0], loc.reshape(*tensordict.batch_size, -1))
         return tensordict
 

@@ -19,6 +19,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.objectives import GAILLoss
 
+from torchrl_dexgrasp.algorithms.dapg import check_demo_actions
 from torchrl_dexgrasp.algorithms.ppo import PPO, PPOLossConfig, PPOOptimConfig
 from torchrl_dexgrasp.modules.mlp import find_norm, mlp
 from torchrl_dexgrasp.modules.specs import PolicySpec
@@ -35,6 +36,9 @@ class GAILConfig:
     minibatch: int = 1024  # demonstrations (and as many student transitions) per discriminator step
     env_reward_coeff: float = 0.0  # the env's reward added to the discriminator's (0: pure imitation)
     grad_penalty: float = 0.0  # GAILLoss's gradient penalty lambda (0: off)
+    # the teachers' mean actions | sample: drawn from their Gaussians (then the discriminator cannot tell
+    # a sampling student from the teachers by the action noise alone)
+    demo_actions: str = "mean"
 
     def __post_init__(self):
         self.hidden = tuple(int(h) for h in self.hidden)
@@ -42,6 +46,7 @@ class GAILConfig:
             raise ValueError("gail.steps, gail.minibatch and gail.demo_frames must be >= 1 and gail.lr > 0")
         if self.env_reward_coeff < 0 or self.grad_penalty < 0:
             raise ValueError("gail.env_reward_coeff and gail.grad_penalty must be >= 0")
+        check_demo_actions(self.demo_actions, "gail")
 
 
 class _Discriminator(nn.Module):

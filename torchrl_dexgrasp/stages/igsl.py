@@ -553,7 +553,7 @@ def _distiller(cfg: IGSLConfig, student, student_critic, teachers, route, spec, 
     kind = DAPG if cfg.distiller == "dapg" else GAIL
 
     def make(env, dev):  # the demonstrations come from the run's env before training (again on resume)
-        demos = collect_demos(env, teachers, route, d.demo_frames)
+        demos = collect_demos(env, teachers, route, d.demo_frames, actions=d.demo_actions, seed=cfg.seed + 7)
         return kind(student.to(dev), student_critic.to(dev), demos, loss, optim, d, device=dev, spec=spec)
 
     return make, CollectorConfig(cfg.distill_frames - d.demo_frames, cfg.rollout_steps)
