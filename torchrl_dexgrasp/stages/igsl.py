@@ -45,7 +45,7 @@ from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, LoadedPolicy, Policy
 from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig, Runner
 from torchrl_dexgrasp.stages.specialists import MODES, Specialists, train_specialists
 from torchrl_dexgrasp.utils.files import atomic_write_json
-from torchrl_dexgrasp.utils.logging import RunLogs, close_logger
+from torchrl_dexgrasp.utils.logging import RunLogs, run_log
 
 logger = logging.getLogger(__name__)
 
@@ -301,15 +301,11 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
             make, frames = _distiller(cfg, student, student_critic, teachers, route, spec, loss, specialist_optim,
                                       distill, dapg, gail, stage.teacher_keys)  # fmt: skip
             distill_dir = it_dir / "distill"
-            log = logs(distill_dir) if logs is not None else None
-            runner = Runner(stage.distill_env(env_factory, actor), make, distill_dir, collector=frames,
-                            checkpoint=checkpoint, seed=cfg.seed + 100 * i + 99, device=device, progress=progress,
-                            desc=f"distil {i} ({cfg.distiller})", log=log,
-                            log_every=logs.every if logs else 1)  # fmt: skip
-            try:
+            with run_log(logs, distill_dir) as log:
+                runner = Runner(stage.distill_env(env_factory, actor), make, distill_dir, collector=frames,
+                                checkpoint=checkpoint, seed=cfg.seed + 100 * i + 99, device=device, progress=progress,
+                                desc=f"distil {i} ({cfg.distiller})", **log)  # fmt: skip
                 result = runner.run(resume=resume and (distill_dir / CHECKPOINT_FILE).exists())
-            finally:
-                close_logger(log)
             actor, critic = result.algorithm.actor, result.algorithm.critic
             if done is None:
                 entry.update(generalist=_generalist_record(actor, rates, splits), distill_frames=cfg.distill_frames,

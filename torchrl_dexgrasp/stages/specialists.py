@@ -39,7 +39,7 @@ from torchrl_dexgrasp.modules.mlp import clone_actor_critic
 from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, PolicySpec
 from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig, Runner, RunResult
 from torchrl_dexgrasp.stages.ppo import train_ppo
-from torchrl_dexgrasp.utils.logging import RunLogs, close_logger
+from torchrl_dexgrasp.utils.logging import RunLogs, run_log
 
 MODES = ("sequential", "stacked", "ray")
 
@@ -132,13 +132,10 @@ def train_specialists(env_factory: Callable[[], EnvBase], out_dir: str | Path, *
     run_dir = Path(out_dir) / "stacked"
     frames = dataclasses.replace(collector, total_frames=collector.total_frames * len(clusters))
     runner_kwargs.setdefault("desc", f"{len(clusters)} specialists")
-    log = logs(run_dir) if logs is not None else None
-    runner = Runner(env_factory, make, run_dir, collector=frames, checkpoint=checkpoint, seed=seed, device=device,
-                    hooks=[hook, *hooks], log=log, log_every=logs.every if logs else 1, **runner_kwargs)  # fmt: skip
-    try:
+    with run_log(logs, run_dir) as log:
+        runner = Runner(env_factory, make, run_dir, collector=frames, checkpoint=checkpoint, seed=seed, device=device,
+                        hooks=[hook, *hooks], **log, **runner_kwargs)  # fmt: skip
         res = runner.run(resume=resume and (run_dir / CHECKPOINT_FILE).exists())
-    finally:
-        close_logger(log)
     actors, critics = [a for a, _ in pairs], [c for _, c in pairs]
     res.algorithm.members(actors, critics)
     return Specialists(clusters, actors, critics, {"stacked": res}, mode, time.perf_counter() - start)
@@ -152,14 +149,11 @@ def _one_specialist(*, env_factory, run_dir: Path, cluster: int, entries, bank, 
     a, c = clone_actor_critic(actor, critic)
     if prepare is not None:
         prepare(a, c)
-    log = logs(run_dir) if logs is not None else None
-    try:
+    with run_log(logs, run_dir) as log:
         return train_ppo(env_factory, run_dir, collector=collector, loss=loss, optim=optim, checkpoint=checkpoint,
                          seed=seed, device=device, actor=a, critic=c, spec=spec, hooks=[hook, *hooks],
                          resume=resume and (run_dir / CHECKPOINT_FILE).exists(), desc=f"specialist {cluster}",
-                         log=log, log_every=logs.every if logs else 1, **runner_kwargs)  # fmt: skip
-    finally:
-        close_logger(log)
+                         **log, **runner_kwargs)  # fmt: skip
 
 
 @dataclasses.dataclass

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib.metadata
 import json
@@ -9,6 +10,7 @@ import logging
 import os
 import platform
 import subprocess
+from collections.abc import Iterator
 from pathlib import Path
 
 logger = logging.getLogger(__name__)
@@ -68,7 +70,7 @@ class RunLogs:
     each with its own frame count from 0: one W&B run could not hold them, its steps must grow):
     ``logs(run_dir)`` is a :func:`make_logger` logger writing under that run's directory (CSV:
     ``<run_dir>/<exp_name>/scalars/``; a W&B run named ``<exp_name>/<run_dir's last two parts>``);
-    close it with :func:`close_logger` when the run ends. Plain data, so a Ray task can take it."""
+    open one with :func:`run_log`, which closes it when the run ends. Plain data, so a Ray task can take it."""
 
     backend: str
     exp_name: str = "run"
@@ -89,10 +91,17 @@ class RunLogs:
         return make_logger(self.backend, run_dir, name, self.project, self.config)
 
 
-def close_logger(log) -> None:
-    """Flush and close a torchrl logger (a W&B run is finished), if there is one."""
-    if log is not None:
-        log.close()
+@contextlib.contextmanager
+def run_log(logs: RunLogs | None, run_dir: str | Path) -> Iterator[dict]:
+    """The :class:`~torchrl_dexgrasp.runners.Runner` arguments ``log`` and ``log_every`` for one run
+    of ``logs`` (no logger where ``logs`` is None); the logger is flushed and closed (a W&B run
+    finished) when the block ends, however it ends."""
+    log = logs(run_dir) if logs is not None else None
+    try:
+        yield {"log": log, "log_every": logs.every if logs is not None else 1}
+    finally:
+        if log is not None:
+            log.close()
 
 
 def cpu_info() -> tuple[str, list[str]]:
