@@ -225,6 +225,31 @@ def test_exported_specialists_stand_in_for_their_run(tmp_path, monkeypatch, mode
     assert all(torch.equal(ours[key], theirs[key]) for key in theirs)  # the same generalist as from the run
 
 
+def test_train_seed_reseeds_the_runs_and_keeps_the_clusters_probe_and_teachers(tmp_path, monkeypatch):
+    """A second seed of one Table D arm: igsl.train_seed reseeds the distillation while the clusters,
+    the evaluation probe and the shared (exported) teachers stay those of igsl.seed."""
+    from torchrl_dexgrasp.stages.igsl import export_specialists
+
+    env, bank, spec = _setup(tmp_path, monkeypatch)
+    source = _loop(tmp_path, env, bank, spec, "sequential", _Scripted([0.5] * 6), max_iterations=1)
+    export_specialists(tmp_path / "loop", tmp_path / "specialists.pt")
+    runs = {}
+    for seed in (None, 0, 1):
+        evaluate = _Scripted([0.5] * 6)
+        runs[seed] = (_loop(tmp_path, env, bank, spec, "sequential", evaluate, max_iterations=1, out=f"bc_{seed}",
+                            distiller="bc", teachers_from=str(tmp_path / "specialists.pt"), train_seed=seed),
+                      evaluate.calls)  # fmt: skip
+    for seed, (record, calls) in runs.items():
+        assert record["centres"] == source["centres"] and calls == runs[None][1], seed
+        assert record["config"]["train_seed"] == seed and record["config"]["seed"] == 0
+    same = [torch.equal(a, b) for a, b in zip(runs[None][0]["final"]["actor"].state_dict().values(),
+                                               runs[0][0]["final"]["actor"].state_dict().values())]  # fmt: skip
+    other = [torch.equal(a, b) for a, b in zip(runs[None][0]["final"]["actor"].state_dict().values(),
+                                                runs[1][0]["final"]["actor"].state_dict().values())]  # fmt: skip
+    assert all(same) and not all(other)
+    assert IGSLConfig(seed=3).run_seed == 3 and IGSLConfig(seed=3, train_seed=5).run_seed == 5
+
+
 def test_a_loop_stopped_in_its_distillation_still_ships_its_specialists(tmp_path, monkeypatch):
     import torchrl_dexgrasp.stages.igsl as igsl_stage
     from torchrl_dexgrasp.stages.igsl import export_specialists, read_specialists

@@ -86,7 +86,15 @@ class IGSLConfig:
     eval_entries: int = 128  # bank entries per cluster each evaluation runs (one episode each)
     bank_samples: int = 4096  # the task bank the clusters are fitted on (as the curriculum's: the same cache)
     bank_seed: int = 0
-    seed: int = 0
+    seed: int = 0  # the clusters' k-means and the evaluation probe; the training runs' too unless train_seed
+    # the loop's training runs (the specialists' PPO, the distillation, DAPG's and GAIL's demonstrations);
+    # None: seed. Another value is another seed of the same arm: the same clusters, probe and shared teachers
+    train_seed: int | None = None
+
+    @property
+    def run_seed(self) -> int:
+        """The training runs' seed: ``train_seed``, or ``seed`` where it is None."""
+        return self.seed if self.train_seed is None else int(self.train_seed)
 
     def __post_init__(self):
         if self.clusters < 1 or self.max_iterations < 1 or self.specialist_frames < 1 or self.distill_frames < 1:
@@ -266,7 +274,7 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
                                             spec=spec, bank=bank, labels=labels, mode=cfg.mode,
                                             collector=CollectorConfig(cfg.specialist_frames, cfg.rollout_steps),
                                             loss=loss, optim=specialist_optim, checkpoint=checkpoint,
-                                            seed=cfg.seed + 100 * i, device=device, resume=resume or shared,
+                                            seed=cfg.run_seed + 100 * i, device=device, resume=resume or shared,
                                             progress=progress, prepare=stage.prepare, logs=logs)  # fmt: skip
         done = saved["iterations"][i] if saved is not None and i < len(saved["iterations"]) else None
         pending = (saved or {}).get("pending") or {}
@@ -303,8 +311,8 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
             distill_dir = it_dir / "distill"
             with run_log(logs, distill_dir) as log:
                 runner = Runner(stage.distill_env(env_factory, actor), make, distill_dir, collector=frames,
-                                checkpoint=checkpoint, seed=cfg.seed + 100 * i + 99, device=device, progress=progress,
-                                desc=f"distil {i} ({cfg.distiller})", **log)  # fmt: skip
+                                checkpoint=checkpoint, seed=cfg.run_seed + 100 * i + 99, device=device,
+                                progress=progress, desc=f"distil {i} ({cfg.distiller})", **log)  # fmt: skip
                 result = runner.run(resume=resume and (distill_dir / CHECKPOINT_FILE).exists())
             actor, critic = result.algorithm.actor, result.algorithm.critic
             if done is None:
@@ -549,7 +557,7 @@ def _distiller(cfg: IGSLConfig, student, student_critic, teachers, route, spec, 
     kind = DAPG if cfg.distiller == "dapg" else GAIL
 
     def make(env, dev):  # the demonstrations come from the run's env before training (again on resume)
-        demos = collect_demos(env, teachers, route, d.demo_frames, actions=d.demo_actions, seed=cfg.seed + 7)
+        demos = collect_demos(env, teachers, route, d.demo_frames, actions=d.demo_actions, seed=cfg.run_seed + 7)
         return kind(student.to(dev), student_critic.to(dev), demos, loss, optim, d, device=dev, spec=spec)
 
     return make, CollectorConfig(cfg.distill_frames - d.demo_frames, cfg.rollout_steps)
