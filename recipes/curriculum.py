@@ -23,14 +23,9 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")  # for the evaluation video, before mujoco is imported
 
 import hydra  # noqa: E402
-import torch  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
 
-from torchrl_dexgrasp.modules.pointnet import load_encoder  # noqa: E402
 from torchrl_dexgrasp.stages import configs  # noqa: E402
-from torchrl_dexgrasp.stages.curriculum import make_curriculum  # noqa: E402
-from torchrl_dexgrasp.stages.ppo import recipe_trainer  # noqa: E402
-from torchrl_dexgrasp.stages.train import run_training_recipe  # noqa: E402
 from torchrl_dexgrasp.utils.config import check_overrides  # noqa: E402
 
 configs.register()
@@ -39,6 +34,14 @@ configs.register()
 @hydra.main(config_path="config/curriculum", config_name="curriculum", version_base=None)
 def main(raw: DictConfig) -> None:
     cfg: configs.CurriculumRecipeConfig = configs.to_object(raw, "curriculum")
+    # the heavy imports after the config is checked: a bad setting is refused in about a second
+    import torch
+
+    from torchrl_dexgrasp.modules.pointnet import load_encoder
+    from torchrl_dexgrasp.stages.curriculum import make_curriculum
+    from torchrl_dexgrasp.stages.ppo import recipe_trainer
+    from torchrl_dexgrasp.stages.train import run_training_recipe
+
     torch.set_num_threads(cfg.threads or os.cpu_count())
     out = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
     train = recipe_trainer(cfg, out)

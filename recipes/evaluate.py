@@ -25,15 +25,10 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported
 
 import hydra  # noqa: E402
-import torch  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
-from torchrl.envs import StepCounter  # noqa: E402
 
-from torchrl_dexgrasp.modules import ScriptedGraspPolicy  # noqa: E402
-from torchrl_dexgrasp.modules.specs import load_policy  # noqa: E402
 from torchrl_dexgrasp.objects.builtin import builtin_task  # noqa: E402
 from torchrl_dexgrasp.stages import configs  # noqa: E402
-from torchrl_dexgrasp.stages.evaluate import evaluate, policy_scene, split_tasks  # noqa: E402
 from torchrl_dexgrasp.utils.config import check_overrides  # noqa: E402
 from torchrl_dexgrasp.utils.files import atomic_write_json  # noqa: E402
 from torchrl_dexgrasp.utils.logging import run_metadata  # noqa: E402
@@ -55,6 +50,8 @@ def eval_tasks(cfg: configs.EvalTasksConfig) -> tuple[list, dict]:
     have) and the objects' description (source, skipped files)."""
     if cfg.objects == "builtin":
         return [builtin_task(cfg.category, cfg.scale)], {"source": "builtin"}
+    from torchrl_dexgrasp.stages.evaluate import split_tasks
+
     bench = cfg.load()
     have = [s for s in cfg.splits if s in bench.split_sizes()]
     if not have:
@@ -67,6 +64,14 @@ def eval_tasks(cfg: configs.EvalTasksConfig) -> tuple[list, dict]:
 @hydra.main(config_path="config/evaluate", config_name="evaluate", version_base=None)
 def main(raw: DictConfig) -> None:
     cfg: configs.EvaluateRecipeConfig = configs.to_object(raw, "evaluate")
+    # the heavy imports after the config is checked: a bad setting is refused in about a second
+    import torch
+    from torchrl.envs import StepCounter
+
+    from torchrl_dexgrasp.modules import ScriptedGraspPolicy
+    from torchrl_dexgrasp.modules.specs import load_policy
+    from torchrl_dexgrasp.stages.evaluate import evaluate, policy_scene
+
     torch.set_num_threads(cfg.threads or os.cpu_count())
     out = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
     try:

@@ -21,11 +21,9 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import hydra  # noqa: E402
-import torch  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
 
 from torchrl_dexgrasp.stages import configs  # noqa: E402
-from torchrl_dexgrasp.stages.train import run_igsl_recipe  # noqa: E402
 from torchrl_dexgrasp.utils.config import check_overrides  # noqa: E402
 
 configs.register()
@@ -34,6 +32,11 @@ configs.register()
 @hydra.main(config_path="config/igsl", config_name="igsl", version_base=None)
 def main(raw: DictConfig) -> None:
     cfg: configs.IGSLRecipeConfig = configs.to_object(raw, "igsl")
+    # the heavy imports after the config is checked: a bad setting is refused in about a second
+    import torch
+
+    from torchrl_dexgrasp.stages.train import run_igsl_recipe
+
     torch.set_num_threads(cfg.threads or os.cpu_count())
     run_igsl_recipe(cfg, raw, Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir))
 

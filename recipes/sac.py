@@ -18,12 +18,9 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import hydra  # noqa: E402
-import torch  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
 
 from torchrl_dexgrasp.stages import configs  # noqa: E402
-from torchrl_dexgrasp.stages.sac import train_sac  # noqa: E402
-from torchrl_dexgrasp.stages.train import run_training_recipe  # noqa: E402
 from torchrl_dexgrasp.utils.config import check_overrides  # noqa: E402
 
 configs.register()
@@ -32,6 +29,12 @@ configs.register()
 @hydra.main(config_path="config/sac", config_name="sac", version_base=None)
 def main(raw: DictConfig) -> None:
     cfg: configs.SACRecipeConfig = configs.to_object(raw, "sac")
+    # the heavy imports after the config is checked: a bad setting is refused in about a second
+    import torch
+
+    from torchrl_dexgrasp.stages.sac import train_sac
+    from torchrl_dexgrasp.stages.train import run_training_recipe
+
     torch.set_num_threads(cfg.threads or os.cpu_count())
     out = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
     train = partial(train_sac, out_dir=out, collector=cfg.collector, sac=cfg.sac, model=cfg.model,

@@ -16,19 +16,9 @@ import sys
 from pathlib import Path
 
 import hydra
-import numpy as np
-import torch
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_dexgrasp.modules.pointnet import PointNetEncoder
 from torchrl_dexgrasp.stages import configs
-from torchrl_dexgrasp.stages.autoencoder import (
-    AutoencoderTrainConfig,
-    encode,
-    initial_clouds,
-    latent_accuracy,
-    train_autoencoder,
-)
 from torchrl_dexgrasp.utils.config import check_overrides
 from torchrl_dexgrasp.utils.files import atomic_write_json
 from torchrl_dexgrasp.utils.logging import make_logger, run_metadata
@@ -37,6 +27,10 @@ configs.register()
 
 
 def embedding_plot(encoder, tasks, path: Path, title: str) -> bool:
+    import torch
+
+    from torchrl_dexgrasp.stages.autoencoder import encode, initial_clouds
+
     try:
         import matplotlib
 
@@ -67,6 +61,19 @@ def embedding_plot(encoder, tasks, path: Path, title: str) -> bool:
 @hydra.main(config_path="config/autoencoder", config_name="autoencoder", version_base=None)
 def main(raw: DictConfig) -> None:
     cfg: configs.AutoencoderRecipeConfig = configs.to_object(raw, "train_autoencoder")
+    # the heavy imports after the config is checked: a bad setting is refused in about a second
+    import numpy as np
+    import torch
+
+    from torchrl_dexgrasp.modules.pointnet import PointNetEncoder
+    from torchrl_dexgrasp.stages.autoencoder import (
+        AutoencoderTrainConfig,
+        encode,
+        initial_clouds,
+        latent_accuracy,
+        train_autoencoder,
+    )
+
     torch.set_num_threads(cfg.threads)
     out = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
     try:

@@ -196,12 +196,42 @@ def test_presets_share_one_group_name():
     ("env.scene.root_force=-1", "ppo: SceneConfig.root_force must be > 0, got -1"),  # when the scene is built
 ])  # fmt: skip
 def test_a_bad_override_fails_in_one_line_naming_the_field(tmp_path, arg, message):
-    """The command line as a user meets it, one refusal from each place a recipe refuses (a recipe's
-    start-up costs ~10 s here: the other config refusals are checked in-process below)."""
+    """The command line as a user meets it, one refusal from each place a recipe refuses (one that
+    gets as far as its env costs ~10 s of imports here: the other config refusals are checked in-process below)."""
     proc = _recipe("ppo", f"hydra.run.dir={tmp_path}", *TINY, arg)
     assert proc.returncode != 0 and message in proc.stderr, proc.stderr[-2000:]
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "checkpoint.pt").exists()
+
+
+_NO_TORCH = """
+import runpy, sys
+sys.argv = [sys.argv[1], *sys.argv[2:]]
+try:
+    runpy.run_path(sys.argv[0], run_name="__main__")
+except SystemExit as err:
+    print(err)
+print("torch imported" if "torch" in sys.modules else "torch not imported")
+"""
+
+
+@pytest.mark.parametrize("recipe, arg, message", [
+    ("ppo", "kl=approx", "ppo: unknown setting 'kl'; did you mean 'optim.kl'?"),
+    ("ppo", "loss.epochs=0", "ppo: loss.epochs must be an integer >= 1, got 0"),
+    ("curriculum", "curriculum.kind=foo", "curriculum: curriculum.kind must be 'geo', 'ocl' or 'none', got 'foo'"),
+    ("igsl", "igsl.distiler=bc", "igsl: unknown setting 'igsl.distiler'; did you mean 'igsl.distiller'"),
+    ("vision", "cloud.num_point=64", "vision: unknown setting 'cloud.num_point'; did you mean 'cloud.num_points'"),
+    ("sac", "sac.tau=2", "sac: gamma must lie in [0, 1], tau in (0, 1], lr and alpha_init > 0"),
+    ("evaluate", "polcy=x", "evaluate: unknown setting 'polcy'; did you mean 'policy'?"),
+    ("train_autoencoder", "optim.step=3", "train_autoencoder: unknown setting 'optim.step'"),
+])  # fmt: skip
+def test_every_recipe_refuses_a_bad_setting_before_it_imports_torch(tmp_path, recipe, arg, message):
+    """The settings are torch-free dataclasses (torchrl_dexgrasp.configs): a typo or a bad value is refused
+    in about a second, not after the ~10 s of torch, tensordict and torchrl imports."""
+    proc = subprocess.run([sys.executable, "-c", _NO_TORCH, str(ROOT / "recipes" / f"{recipe}.py"),
+                           f"hydra.run.dir={tmp_path}", arg], capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "WANDB_MODE": "offline"})  # fmt: skip
+    assert message in proc.stdout and proc.stdout.strip().endswith("torch not imported"), proc.stdout + proc.stderr
 
 
 @pytest.mark.parametrize("schema, prog, args, message", [

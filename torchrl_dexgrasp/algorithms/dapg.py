@@ -8,7 +8,6 @@ its teacher, :func:`collect_demos`), gathered before training from the run's env
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 
 import torch
@@ -19,35 +18,9 @@ from tqdm import tqdm
 
 from torchrl_dexgrasp.algorithms.distillation import TeacherActor
 from torchrl_dexgrasp.algorithms.ppo import PPO, PPOLossConfig, PPOOptimConfig
+from torchrl_dexgrasp.configs.algorithms import DAPGConfig, check_demo_actions
 from torchrl_dexgrasp.modules.ensemble import StackedModules
 from torchrl_dexgrasp.modules.specs import PolicySpec
-
-#: How the teachers act in their demonstrations (``dapg.demo_actions``, ``gail.demo_actions``).
-DEMO_ACTIONS = ("mean", "sample")
-
-
-@dataclasses.dataclass
-class DAPGConfig:
-    """The behaviour-cloning term of DAPG (recipe group ``dapg``)."""
-
-    demo_frames: int = 200_000  # teacher transitions gathered before training (part of the frame budget)
-    bc_coeff: float = 0.1  # lambda_0
-    bc_decay: float = 0.99  # lambda_1, per update
-    demo_minibatch: int = 512  # demonstrations per PPO minibatch
-    demo_actions: str = "mean"  # the teachers' mean actions | sample: drawn from their Gaussians
-
-    def __post_init__(self):
-        if self.demo_frames < 1 or self.demo_minibatch < 1:
-            raise ValueError("dapg.demo_frames and dapg.demo_minibatch must be >= 1")
-        check_demo_actions(self.demo_actions, "dapg")
-        if self.bc_coeff < 0 or not 0 < self.bc_decay <= 1:
-            raise ValueError(f"dapg.bc_coeff must be >= 0 and dapg.bc_decay in (0, 1], got {self.bc_coeff}, "
-                             f"{self.bc_decay}")  # fmt: skip
-
-
-def check_demo_actions(value: str, group: str) -> None:
-    if value not in DEMO_ACTIONS:
-        raise ValueError(f"{group}.demo_actions must be one of {', '.join(DEMO_ACTIONS)}, got {value!r}")
 
 
 @torch.no_grad()

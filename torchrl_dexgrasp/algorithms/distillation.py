@@ -12,7 +12,6 @@ the critic, each with its own Adam, as the reference.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 
 import torch
@@ -25,49 +24,12 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives.value import GAE
 
 from torchrl_dexgrasp.algorithms.base import Algorithm
-from torchrl_dexgrasp.algorithms.ppo import ADAM_IMPLS, make_adam, update_autocast
+from torchrl_dexgrasp.algorithms.ppo import make_adam, update_autocast
+from torchrl_dexgrasp.configs.algorithms import DistillConfig
 from torchrl_dexgrasp.modules.ensemble import StackedModules
 from torchrl_dexgrasp.modules.mlp import find_norm, norm_key
 from torchrl_dexgrasp.modules.specs import PolicySpec
 from torchrl_dexgrasp.objectives import DAggerValueLoss
-
-
-@dataclasses.dataclass
-class DistillConfig:
-    """DAgger + value settings (the reference's ``cfg/dagger_value/config.yaml`` by default)."""
-
-    buffer_steps: int = 2000  # steps per env kept as labels (a ring: the oldest are dropped)
-    epochs: int = 5
-    minibatches: int = 4
-    lr: float = 3e-4  # the actor's and the critic's Adam
-    value_clip: float | None = 0.2
-    value_coeff: float = 1.0
-    gamma: float = 0.96
-    gae_lambda: float = 0.95
-    act: str = "student"  # who acts: "student" (DAgger, the paper's) or "teacher" (BC + value on teacher rollouts)
-    # data reuse: None trains every epoch over the whole buffer (the reference: 5 x 2000 gradient
-    # samples per collected frame once full); a number r trains each update's epochs on a random
-    # subset of r x (frames collected) buffered samples: epochs x r gradient samples per frame
-    replay_ratio: float | None = None
-    # "bf16": autocast the update's forward passes to bfloat16 (the labels and the collection stay
-    # fp32); no faster at the vision CPU preset on an AMX Xeon (docs/vision.md), for wider students
-    precision: str = "fp32"
-    adam: str = "default"  # the actor's and critic's Adam: "foreach" / "fused" are faster and round differently
-
-    def __post_init__(self):
-        if self.adam not in ADAM_IMPLS:
-            raise ValueError(f"distill.adam must be 'default', 'foreach' or 'fused', got {self.adam!r}")
-        if self.precision not in ("fp32", "bf16"):
-            raise ValueError(f"distill.precision must be 'fp32' or 'bf16', got {self.precision!r}")
-        if self.replay_ratio is not None and not self.replay_ratio > 0:
-            raise ValueError(f"distill.replay_ratio must be > 0 (or null: the whole buffer), got {self.replay_ratio}")
-        if self.act not in ("student", "teacher"):
-            raise ValueError(f"distill.act must be 'student' (DAgger) or 'teacher' (BC), got {self.act!r}")
-        for name in ("buffer_steps", "epochs", "minibatches"):
-            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
-                raise ValueError(f"distill.{name} must be an integer >= 1, got {getattr(self, name)}")
-        if not self.lr > 0:
-            raise ValueError(f"distill.lr must be > 0, got {self.lr}")
 
 
 class MeanActor(TensorDictModuleBase):

@@ -10,7 +10,6 @@ checkpoint, so a killed run resumes exactly.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 
 import torch
@@ -19,34 +18,10 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.objectives import GAILLoss
 
-from torchrl_dexgrasp.algorithms.dapg import check_demo_actions
 from torchrl_dexgrasp.algorithms.ppo import PPO, PPOLossConfig, PPOOptimConfig
+from torchrl_dexgrasp.configs.algorithms import GAILConfig
 from torchrl_dexgrasp.modules.mlp import find_norm, mlp
 from torchrl_dexgrasp.modules.specs import PolicySpec
-
-
-@dataclasses.dataclass
-class GAILConfig:
-    """The discriminator and the reward (recipe group ``gail``)."""
-
-    demo_frames: int = 200_000  # teacher transitions gathered before training (part of the frame budget)
-    hidden: tuple[int, ...] = (256, 256)
-    lr: float = 3e-4
-    steps: int = 4  # discriminator steps per collected batch
-    minibatch: int = 1024  # demonstrations (and as many student transitions) per discriminator step
-    env_reward_coeff: float = 0.0  # the env's reward added to the discriminator's (0: pure imitation)
-    grad_penalty: float = 0.0  # GAILLoss's gradient penalty lambda (0: off)
-    # the teachers' mean actions | sample: drawn from their Gaussians (then the discriminator cannot tell
-    # a sampling student from the teachers by the action noise alone)
-    demo_actions: str = "mean"
-
-    def __post_init__(self):
-        self.hidden = tuple(int(h) for h in self.hidden)
-        if self.steps < 1 or self.minibatch < 1 or self.demo_frames < 1 or not self.lr > 0:
-            raise ValueError("gail.steps, gail.minibatch and gail.demo_frames must be >= 1 and gail.lr > 0")
-        if self.env_reward_coeff < 0 or self.grad_penalty < 0:
-            raise ValueError("gail.env_reward_coeff and gail.grad_penalty must be >= 0")
-        check_demo_actions(self.demo_actions, "gail")
 
 
 class _Discriminator(nn.Module):

@@ -4,7 +4,6 @@ KLAdaptiveLR, with the reference code's update (UniDexGrasp++ Table B; method.md
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import functools
 
 import torch
@@ -15,81 +14,9 @@ from torchrl.objectives import ClipPPOLoss, KLAdaptiveLR
 from torchrl.objectives.value import GAE
 
 from torchrl_dexgrasp.algorithms.base import Algorithm
+from torchrl_dexgrasp.configs.algorithms import PPOLossConfig, PPOOptimConfig, check_minibatches
 from torchrl_dexgrasp.modules.mlp import find_norm, norm_key
 from torchrl_dexgrasp.modules.specs import PolicySpec
-
-
-@dataclasses.dataclass
-class PPOLossConfig:
-    """The PPO loss and its epochs (recipe group ``loss``); defaults are Table B."""
-
-    gamma: float = 0.96
-    gae_lambda: float = 0.95
-    clip_epsilon: float = 0.2
-    entropy_coeff: float = 0.0
-    value_coeff: float = 1.0  # the reference code's is 2
-    epochs: int = 5
-    minibatches: int = 4
-
-    def __post_init__(self):
-        for name in ("epochs", "minibatches"):
-            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
-                raise ValueError(f"loss.{name} must be an integer >= 1, got {getattr(self, name)}")
-        if not (0.0 <= self.gamma <= 1.0 and 0.0 <= self.gae_lambda <= 1.0):
-            raise ValueError(f"loss.gamma and loss.gae_lambda must lie in [0, 1], got {self.gamma}, {self.gae_lambda}")
-        if not self.clip_epsilon > 0:
-            raise ValueError(f"loss.clip_epsilon must be > 0, got {self.clip_epsilon}")
-        if self.entropy_coeff < 0 or self.value_coeff < 0:
-            raise ValueError("loss.entropy_coeff and loss.value_coeff must be >= 0")
-
-
-#: torch's Adam implementations :func:`make_adam` builds (``optim.adam``, ``distill.adam``)
-ADAM_IMPLS = ("default", "foreach", "fused")
-
-
-@dataclasses.dataclass
-class PPOOptimConfig:
-    """Adam, its KL-adaptive learning rate and the update's precision (recipe group ``optim``)."""
-
-    lr: float = 3e-4
-    desired_kl: float = 0.016  # the reference code's; the paper prints 0.16
-    # the adaptive lr's bounds (the reference's 1e-5 and 1e-2): a fine-tuning run that starts below
-    # 1e-5 needs a lower min_lr, or the first KL above target raises its lr to the floor
-    min_lr: float = 1e-5
-    max_lr: float = 1e-2
-    kl: str = "analytic"  # what drives the adaptive lr: the "analytic" Gaussian KL (the reference) or "approx"
-    # when the analytic KL is read: "after_step" (ours so far: after each minibatch's optimiser step,
-    # the lr applies from the next one) or "before_step" (the reference: this minibatch, current
-    # parameters, and the adapted lr applies to this minibatch's step)
-    kl_timing: str = "after_step"
-    max_grad_norm: float = 1.0
-    precision: str = "fp32"  # "bf16": autocast the update's forward passes; "auto": bf16 where it pays (auto_precision)
-    adam: str = "default"  # torch's Adam implementation: "default" (single-tensor on CPU), "foreach" or "fused"
-    compile: bool = False  # torch.compile the loss (forward and backward); the first update compiles (about a minute)
-    # the critic's own constant lr (its own Adam parameter group, not adapted by the KL); None: the
-    # reference's one adaptive lr for actor and critic, which at a small KL target leaves a warm-started
-    # critic (a distilled generalist's) almost frozen (docs/distillation.md)
-    critic_lr: float | None = None
-
-    def __post_init__(self):
-        for name in ("lr", "desired_kl", "max_grad_norm", "min_lr", "max_lr"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"optim.{name} must be > 0, got {getattr(self, name)}")
-        if self.critic_lr is not None and not self.critic_lr > 0:
-            raise ValueError(f"optim.critic_lr must be > 0 (or null: the actor's adaptive lr), got {self.critic_lr}")
-        if self.min_lr > self.max_lr:
-            raise ValueError(f"optim.min_lr ({self.min_lr}) must not exceed optim.max_lr ({self.max_lr})")
-        if self.kl not in ("analytic", "approx"):
-            raise ValueError(f"optim.kl must be 'analytic' or 'approx', got {self.kl!r}")
-        if self.kl_timing not in ("after_step", "before_step"):
-            raise ValueError(f"optim.kl_timing must be 'after_step' or 'before_step', got {self.kl_timing!r}")
-        if self.kl_timing == "before_step" and self.kl != "analytic":
-            raise ValueError("optim.kl_timing=before_step reads the analytic KL: use optim.kl=analytic")
-        if self.precision not in ("fp32", "bf16", "auto"):
-            raise ValueError(f"optim.precision must be 'fp32', 'bf16' or 'auto', got {self.precision!r}")
-        if self.adam not in ADAM_IMPLS:
-            raise ValueError(f"optim.adam must be 'default', 'foreach' or 'fused', got {self.adam!r}")
-
 
 #: The widest layer from which bf16 pays on a CPU with native bf16 matmul (AMX / AVX512-BF16):
 #: measured 2.39x at the paper's 1024-wide MLPs and 0.95x at the CPU preset's 256 on a Xeon with AMX
@@ -132,15 +59,6 @@ def make_adam(params, lr: float, impl: str = "default") -> torch.optim.Adam:
     loop on CPU), ``"foreach"`` or ``"fused"``; the last two are faster and round differently."""
     kwargs = {"default": {}, "foreach": {"foreach": True}, "fused": {"fused": True}}[impl]
     return torch.optim.Adam(params, lr=lr, **kwargs)
-
-
-def check_minibatches(frames: int, minibatches: int) -> None:
-    """Refuse a batch of ``frames`` that does not split into ``minibatches`` equal minibatches."""
-    if frames % minibatches or frames < minibatches:
-        divisors = [d for d in range(1, min(frames, 64) + 1) if frames % d == 0]
-        raise ValueError(f"a batch of {frames} frames does not split into loss.minibatches={minibatches} equal "
-                         f"minibatches; use a divisor of {frames} ({', '.join(map(str, divisors[-6:]))}, ...) or "
-                         f"change num_envs x rollout_steps")  # fmt: skip
 
 
 def minibatch_step(loss_fn: ClipPPOLoss, optim: torch.optim.Optimizer, batch: TensorDictBase, max_grad_norm: float,

@@ -3,8 +3,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import torch
 from tensordict import TensorDictBase
 from torch import nn
@@ -12,31 +10,8 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.objectives import SACLoss, SoftUpdate
 
 from torchrl_dexgrasp.algorithms.base import Algorithm
+from torchrl_dexgrasp.configs.algorithms import SACConfig
 from torchrl_dexgrasp.modules.specs import PolicySpec
-
-
-@dataclasses.dataclass
-class SACConfig:
-    """SAC's loss, replay and optimiser (recipe groups ``loss`` and ``replay`` of ``recipes/sac.py``)."""
-
-    gamma: float = 0.99
-    tau: float = 0.005  # target networks' soft-update rate
-    alpha_init: float = 1.0
-    lr: float = 3e-4
-    batch_size: int = 256
-    buffer_size: int = 200_000  # transitions (about 0.4 GB of float32 at 218-d observations)
-    updates_per_batch: int = 64  # gradient steps per collected batch
-    init_random_frames: int = 10_000  # uniformly random actions first
-    save_buffer: bool = True  # the buffer in every checkpoint: exact resume (large files) or a fresh buffer
-
-    def __post_init__(self):
-        for name in ("batch_size", "buffer_size", "updates_per_batch"):
-            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
-                raise ValueError(f"sac.{name} must be an integer >= 1, got {getattr(self, name)}")
-        if not (0.0 <= self.gamma <= 1.0 and 0.0 < self.tau <= 1.0) or self.lr <= 0 or self.alpha_init <= 0:
-            raise ValueError("sac: gamma must lie in [0, 1], tau in (0, 1], lr and alpha_init > 0")
-        if self.init_random_frames < 0:
-            raise ValueError(f"sac.init_random_frames must be >= 0, got {self.init_random_frames}")
 
 
 class SAC(Algorithm):

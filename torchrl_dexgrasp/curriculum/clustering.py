@@ -5,10 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from torchrl_dexgrasp.configs.stages import KINDS
 from torchrl_dexgrasp.curriculum.geo import kmeans
-
-#: the clusterings: GeoClustering (k-means on z) and the paper's Table F ablations (named groups)
-KINDS = ("geo", "random", "category")
 
 
 class Clustering:

@@ -10,6 +10,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from torchrl_dexgrasp.configs.models import AutoencoderConfig
 from torchrl_dexgrasp.utils.checkpoint import CheckpointError, atomic_save, safe_load
 
 #: With ``normalize="fixed"`` clouds are divided by this, so that every object of the reference
@@ -44,18 +45,6 @@ def chamfer_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         raise ValueError(f"expected [B, N, 3] and [B, M, 3] clouds, got {tuple(a.shape)} and {tuple(b.shape)}")
     d = torch.cdist(a, b).square()  # [B, N, M]
     return d.min(dim=2).values.mean(dim=1) + d.min(dim=1).values.mean(dim=1)
-
-
-@dataclasses.dataclass
-class AutoencoderConfig:
-    """Everything needed to rebuild the networks (saved in every checkpoint)."""
-
-    latent_dim: int = 64
-    point_widths: tuple[int, ...] = (64, 128, 1024)
-    head_widths: tuple[int, ...] = (512,)
-    decoder_widths: tuple[int, ...] = (256, 256)
-    num_points: int = 1024
-    normalize: str = "unit_sphere"
 
 
 def _mlp(sizes, last_act=False) -> list[nn.Module]:

@@ -38,8 +38,6 @@ from torchrl_dexgrasp.utils.optional import missing
 
 logger = logging.getLogger(__name__)
 
-BACKENDS = ("process", "ray")
-
 
 def ray_available() -> str | None:
     """None where Ray imports, else why not (one line)."""

@@ -21,9 +21,10 @@ from torchrl.envs import EnvBase, RewardSum, StepCounter, TransformedEnv
 from tqdm import tqdm
 
 from torchrl_dexgrasp.algorithms.base import Algorithm
+from torchrl_dexgrasp.configs.runner import CheckpointConfig, CollectorConfig
 from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, POLICY_FILE, policy_record
 from torchrl_dexgrasp.runners import _torchrl
-from torchrl_dexgrasp.runners.collectors import BACKENDS, flatten_workers, make_workers_collector
+from torchrl_dexgrasp.runners.collectors import flatten_workers, make_workers_collector
 from torchrl_dexgrasp.runners.envstate import base_env, get_env_state, restore_env_state, transforms_of
 from torchrl_dexgrasp.utils.checkpoint import CheckpointError, atomic_save, safe_load
 from torchrl_dexgrasp.utils.files import atomic_write_json, remove_stale_temps
@@ -71,43 +72,6 @@ class EpisodeWindow:
         if all(b[2] is not None for b in self._batches):
             out["held"] = f"{sum(b[2] for b in self._batches) / self._episodes:.2f}"
         return out
-
-
-@dataclasses.dataclass
-class CollectorConfig:
-    """How much to collect (recipe group ``collector``)."""
-
-    total_frames: int = 10_000_000
-    rollout_steps: int = 8  # steps per env per batch (per update)
-    workers: int = 1  # collection workers, each with its own env of env.num_envs envs (runners/collectors.py)
-    backend: str = "process"  # where workers run: process (torchrl MultiSync/MultiAsyncCollector) | ray
-    sync: bool = True  # every worker's rollout in every batch; false: one worker's batch at a time (process only)
-
-    def __post_init__(self):
-        for name in ("total_frames", "rollout_steps", "workers"):
-            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
-                raise ValueError(f"collector.{name} must be an integer >= 1, got {getattr(self, name)}")
-        if self.backend not in BACKENDS:
-            raise ValueError(f"collector.backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
-        if self.backend == "ray" and not self.sync:
-            raise ValueError("collector.backend=ray supports sync=true only")
-
-
-@dataclasses.dataclass
-class CheckpointConfig:
-    """When to write ``checkpoint.pt`` and ``policy.pt`` (recipe group ``checkpoint``); always at the end."""
-
-    every: int = 50  # batches (updates)
-    # and at least this many seconds after the last one (0: no floor): a distiller's checkpoint holds
-    # its label buffer (about 150 MB, ~1 s to write), and its updates come every fraction of a second
-    min_seconds: float = 0.0
-    allow_pickle: bool = False  # resume from a checkpoint written before the safe format (only one you wrote)
-
-    def __post_init__(self):
-        if int(self.every) != self.every or self.every < 1:
-            raise ValueError(f"checkpoint.every must be an integer >= 1, got {self.every}")
-        if not self.min_seconds >= 0:
-            raise ValueError(f"checkpoint.min_seconds must be >= 0, got {self.min_seconds}")
 
 
 def learner_device(name: str | torch.device) -> torch.device:

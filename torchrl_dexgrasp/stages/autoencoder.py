@@ -16,54 +16,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from torchrl_dexgrasp.configs.stages import AECheckpointConfig, AEDataConfig, AEEvalConfig, AEOptimConfig
 from torchrl_dexgrasp.modules.pointnet import AutoencoderConfig, PointCloudAutoencoder, chamfer_distance, save_encoder
 from torchrl_dexgrasp.objects.tasks import TaskSet
 from torchrl_dexgrasp.utils.checkpoint import atomic_save, safe_load
 from torchrl_dexgrasp.utils.files import atomic_write_json
 
 logger = logging.getLogger(__name__)
-
-
-@dataclasses.dataclass
-class AEDataConfig:
-    """The training clouds (recipe group ``data``)."""
-
-    num_samples: int = 20_000  # distinct (task, resting pose, yaw) samples (paper: 270,000)
-    points: int = 512  # points of each training cloud (a random subset of the 1024 of P_0)
-    jitter: float = 0.01  # Gaussian jitter, as a fraction of each cloud's radius
-    rotation: str = "yaw"  # random rotation augmentation: yaw (about z, like initial poses), so3, none
-
-    def __post_init__(self):
-        if self.rotation not in ("yaw", "so3", "none"):
-            raise ValueError(f"data.rotation must be 'yaw', 'so3' or 'none', got {self.rotation!r}")
-        if self.num_samples < 1 or self.points < 1 or self.jitter < 0:
-            raise ValueError("data.num_samples and data.points must be >= 1, data.jitter >= 0")
-
-
-@dataclasses.dataclass
-class AEOptimConfig:
-    """Adam with a cosine schedule (recipe group ``optim``; the reference's values)."""
-
-    steps: int = 600
-    batch_size: int = 32
-    lr: float = 5e-4
-    weight_decay: float = 1e-5
-    lr_min: float = 1e-7
-
-    def __post_init__(self):
-        if self.steps < 1 or self.batch_size < 1 or not self.lr > 0:
-            raise ValueError("optim.steps and optim.batch_size must be >= 1, optim.lr > 0")
-
-
-@dataclasses.dataclass
-class AEEvalConfig:
-    every: int = 200  # steps between evaluations
-
-
-@dataclasses.dataclass
-class AECheckpointConfig:
-    every: int = 200  # steps between checkpoints
-    resume: bool = False  # continue from the run directory's checkpoint.pt
 
 
 @dataclasses.dataclass

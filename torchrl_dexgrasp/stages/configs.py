@@ -16,21 +16,28 @@ from typing import Any, ClassVar
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_dexgrasp.algorithms.dapg import DAPGConfig
-from torchrl_dexgrasp.algorithms.distillation import DistillConfig
-from torchrl_dexgrasp.algorithms.gail import GAILConfig
-from torchrl_dexgrasp.algorithms.ppo import PPOLossConfig, PPOOptimConfig, check_minibatches
-from torchrl_dexgrasp.algorithms.sac import SACConfig
-from torchrl_dexgrasp.modules.pointnet import AutoencoderConfig
+from torchrl_dexgrasp.configs.algorithms import (
+    DAPGConfig,
+    DistillConfig,
+    GAILConfig,
+    PPOLossConfig,
+    PPOOptimConfig,
+    SACConfig,
+    check_minibatches,
+)
+from torchrl_dexgrasp.configs.models import AutoencoderConfig, MLPConfig, SACModelConfig
+from torchrl_dexgrasp.configs.runner import CheckpointConfig, CollectorConfig
+from torchrl_dexgrasp.configs.stages import (
+    AECheckpointConfig,
+    AEDataConfig,
+    AEEvalConfig,
+    AEOptimConfig,
+    CurriculumConfig,
+    IGSLConfig,
+)
 from torchrl_dexgrasp.objects.loaders import MeshBuildConfig, load_objects, objects_kind
 from torchrl_dexgrasp.objects.tasks import SPLITS
-from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig
 from torchrl_dexgrasp.sim.scene import SceneConfig
-from torchrl_dexgrasp.stages.autoencoder import AECheckpointConfig, AEDataConfig, AEEvalConfig, AEOptimConfig
-from torchrl_dexgrasp.stages.curriculum import CurriculumConfig
-from torchrl_dexgrasp.stages.igsl import IGSLConfig
-from torchrl_dexgrasp.stages.ppo import MLPConfig
-from torchrl_dexgrasp.stages.sac import SACModelConfig
 from torchrl_dexgrasp.utils.logging import LoggerConfig
 
 #: SceneConfig's fields as optional overrides (None: keep the default, or the policy's scene)

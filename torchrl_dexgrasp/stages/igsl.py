@@ -37,80 +37,17 @@ from torchrl_dexgrasp.algorithms.dapg import DAPG, DAPGConfig, collect_demos
 from torchrl_dexgrasp.algorithms.distillation import Distillation, DistillConfig
 from torchrl_dexgrasp.algorithms.gail import GAIL, GAILConfig
 from torchrl_dexgrasp.algorithms.ppo import PPOLossConfig, PPOOptimConfig
+from torchrl_dexgrasp.configs.stages import IGSLConfig
 from torchrl_dexgrasp.curriculum import Clustering, TaskBank, latent_router, task_router
-from torchrl_dexgrasp.curriculum.clustering import KINDS
 from torchrl_dexgrasp.modules.ensemble import StackedModules
 from torchrl_dexgrasp.modules.mlp import clone_actor_critic
 from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, LoadedPolicy, PolicySpec
 from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig, Runner
-from torchrl_dexgrasp.stages.specialists import MODES, Specialists, train_specialists
+from torchrl_dexgrasp.stages.specialists import Specialists, train_specialists
 from torchrl_dexgrasp.utils.files import atomic_write_json
 from torchrl_dexgrasp.utils.logging import RunLogs, run_log
 
 logger = logging.getLogger(__name__)
-
-CRITERIA = ("specialists", "generalist")
-#: the distillers of the paper's Table D: DAgger + value (the paper's), BC + value on the teachers'
-#: rollouts, DAPG (PPO with a decaying BC term on the teachers' demonstrations), GAIL (PPO on a
-#: discriminator's reward)
-DISTILLERS = ("dagger", "bc", "dapg", "gail")
-
-
-@dataclasses.dataclass
-class IGSLConfig:
-    """The loop's settings (recipe group ``igsl``; the paper: 20 clusters, stop under a 0.5% gain)."""
-
-    clusters: int = 4
-    # how the tasks are split: "geo" (GeoClustering: k-means on z, routed by the z in the
-    # observation), "random" (objects at random) or "category" (categories split evenly), both
-    # routed by the sample's task (the paper's Table F)
-    clustering: str = "geo"
-    mode: str = "sequential"  # the specialists: sequential | stacked (one vmapped update) | ray (K Ray tasks)
-    specialist_frames: int = 2_000_000  # per specialist and iteration
-    distill_frames: int = 2_000_000  # per iteration
-    rollout_steps: int = 8  # the specialists' PPO
-    # the specialists' first PPO lr (then KL-adaptive). None: recipes/igsl.py takes the start run's
-    # last lr (its checkpoint), else optim.lr. A trained policy's lr sits near the floor (1e-5);
-    # fresh Adam at optim.lr (3e-4) takes sign-like steps 30x larger and wrecks it (docs/distillation.md)
-    specialist_lr: float | None = None
-    distill_rollout_steps: int = 1  # env steps per distillation update (the reference: 1)
-    max_iterations: int = 5
-    min_gain: float = 0.005
-    criterion: str = "specialists"  # what the gain compares: "specialists" (the paper's state stage) or "generalist"
-    distiller: str = "dagger"  # specialists -> generalist: "dagger" (the paper's), "bc", "dapg", "gail" (Table D)
-    # iteration 0's specialists from another loop's run directory (same start, bank, clusters, seed
-    # and specialist settings; finished there), or from the one file export_specialists wrote of them:
-    # copied and read back, so that the arms of Table D and the other distillers' runs share their
-    # teachers without training them again
-    teachers_from: str | None = None
-    eval_entries: int = 128  # bank entries per cluster each evaluation runs (one episode each)
-    bank_samples: int = 4096  # the task bank the clusters are fitted on (as the curriculum's: the same cache)
-    bank_seed: int = 0
-    seed: int = 0  # the clusters' k-means and the evaluation probe; the training runs' too unless train_seed
-    # the loop's training runs (the specialists' PPO, the distillation, DAPG's and GAIL's demonstrations);
-    # None: seed. Another value is another seed of the same arm: the same clusters, probe and shared teachers
-    train_seed: int | None = None
-
-    @property
-    def run_seed(self) -> int:
-        """The training runs' seed: ``train_seed``, or ``seed`` where it is None."""
-        return self.seed if self.train_seed is None else int(self.train_seed)
-
-    def __post_init__(self):
-        if self.clusters < 1 or self.max_iterations < 1 or self.specialist_frames < 1 or self.distill_frames < 1:
-            raise ValueError("igsl: clusters, max_iterations, specialist_frames and distill_frames must be >= 1")
-        if self.clustering not in KINDS:
-            raise ValueError(f"igsl.clustering must be one of {KINDS}, got {self.clustering!r}")
-        if self.mode not in MODES:
-            raise ValueError(f"igsl.mode must be one of {MODES}, got {self.mode!r}")
-        if self.specialist_lr is not None and not self.specialist_lr > 0:
-            raise ValueError(f"igsl.specialist_lr must be > 0 (or null), got {self.specialist_lr}")
-        if self.distiller not in DISTILLERS:
-            raise ValueError(f"igsl.distiller must be one of {DISTILLERS}, got {self.distiller!r}")
-        if self.criterion not in CRITERIA:
-            raise ValueError(f"igsl.criterion must be one of {CRITERIA}, got {self.criterion!r}")
-        if self.eval_entries < 1 or self.bank_samples < 1:
-            raise ValueError("igsl.eval_entries and igsl.bank_samples must be >= 1")
 
 
 #: ``evaluate(policy, bank_entries) -> {"success": ..., "success_held": ...}`` (one episode per entry)

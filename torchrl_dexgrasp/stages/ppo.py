@@ -6,7 +6,6 @@ passing the policy and critic of the previous stage.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable, Sequence
 from functools import partial
 from pathlib import Path
@@ -15,32 +14,9 @@ import torch
 from torchrl.envs import EnvBase
 
 from torchrl_dexgrasp.algorithms.ppo import PPO, PPOLossConfig, PPOOptimConfig, check_minibatches
-from torchrl_dexgrasp.modules.specs import PolicySpec, mlp_policy_spec
+from torchrl_dexgrasp.configs.models import MLPConfig
+from torchrl_dexgrasp.modules.specs import PolicySpec
 from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig, Runner, RunResult
-
-
-@dataclasses.dataclass
-class MLPConfig:
-    """The state policy's Gaussian MLP actor and critic (recipe group ``model``); defaults are Table B."""
-
-    hidden: tuple[int, ...] = (1024, 1024, 512, 512)
-    init_std: float = 0.8
-    obs_norm: bool = True  # running observation normalisation (the reference has none)
-    obs_key: str = "observation"
-
-    def __post_init__(self):
-        self.hidden = tuple(int(h) for h in self.hidden)
-        if not self.hidden or min(self.hidden) < 1:
-            raise ValueError(f"model.hidden must be a non-empty list of sizes >= 1, got {list(self.hidden)}")
-        if not self.init_std > 0:
-            raise ValueError(f"model.init_std must be > 0, got {self.init_std}")
-
-    def spec(self, env: EnvBase, observation: Sequence[dict] | None = None) -> PolicySpec:
-        """The policy spec of this MLP on ``env`` (dimensions read from its specs)."""
-        obs_dim = env.observation_spec[self.obs_key].shape[-1]
-        act_dim = env.action_spec.shape[-1]
-        return mlp_policy_spec(obs_dim, act_dim, self.hidden, self.init_std, obs_key=self.obs_key,
-                               obs_norm=self.obs_norm, observation=observation)  # fmt: skip
 
 
 def train_ppo(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, collector: CollectorConfig | None = None,

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -10,21 +9,9 @@ import torch
 from torchrl.envs import EnvBase
 
 from torchrl_dexgrasp.algorithms.sac import SAC, SACConfig
+from torchrl_dexgrasp.configs.models import SACModelConfig
 from torchrl_dexgrasp.modules.specs import sac_policy_spec
 from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig, Runner, RunResult
-
-
-@dataclasses.dataclass
-class SACModelConfig:
-    """SAC's actor and Q networks (recipe group ``model`` of ``recipes/sac.py``)."""
-
-    hidden: tuple[int, ...] = (256, 256)
-    obs_key: str = "observation"
-
-    def __post_init__(self):
-        self.hidden = tuple(int(h) for h in self.hidden)
-        if not self.hidden or min(self.hidden) < 1:
-            raise ValueError(f"model.hidden must be a non-empty list of sizes >= 1, got {list(self.hidden)}")
 
 
 def train_sac(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, collector: CollectorConfig | None = None,

@@ -34,14 +34,13 @@ from torchrl.envs import EnvBase
 
 from torchrl_dexgrasp.algorithms.ppo import PPOLossConfig, PPOOptimConfig, check_minibatches
 from torchrl_dexgrasp.algorithms.stacked_ppo import StackedPPO
+from torchrl_dexgrasp.configs.stages import MODES
 from torchrl_dexgrasp.curriculum import Curriculum, Stage, TaskBank
 from torchrl_dexgrasp.modules.mlp import clone_actor_critic
 from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, PolicySpec
 from torchrl_dexgrasp.runners.runner import CheckpointConfig, CollectorConfig, Runner, RunResult
 from torchrl_dexgrasp.stages.ppo import train_ppo
 from torchrl_dexgrasp.utils.logging import RunLogs, run_log
-
-MODES = ("sequential", "stacked", "ray")
 
 
 @dataclasses.dataclass
