@@ -163,7 +163,8 @@ class _Trained:
     critic: nn.Module
 
 
-def _remote_specialist(job: dict):
+def _remote_specialist(job: dict, threads: int):
+    torch.set_num_threads(threads)  # the task's reserved CPUs (Ray's OMP_NUM_THREADS, made explicit)
     res = _one_specialist(**job)
     return res.algorithm.actor.cpu(), res.algorithm.critic.cpu(), res.metrics, res.evals
 
@@ -178,7 +179,7 @@ def _ray_specialists(jobs: list[dict], cpus: int) -> list[RunResult]:
 
     ray_init()
     task = ray.remote(num_cpus=cpus)(_remote_specialist)
-    refs = [task.remote({**job, "runner_kwargs": {**job["runner_kwargs"], "progress": False}}) for job in jobs]
+    refs = [task.remote({**job, "runner_kwargs": {**job["runner_kwargs"], "progress": False}}, cpus) for job in jobs]
     out = []
     for actor, critic, metrics, evals in ray.get(refs):
         out.append(RunResult(_Trained(actor, critic), metrics, evals))
