@@ -145,7 +145,7 @@ def main() -> None:
            "teacher": str(args.teacher.resolve().relative_to(ROOT)) if args.teacher.resolve().is_relative_to(ROOT)
            else args.teacher.name,
            "num_envs": n, "cloud": {"num_points": cfg.cloud.num_points, "resolution": cfg.cloud.resolution},
-           "backbone": cfg.model.backbone, "backbone_kwargs": dict(cfg.model.backbone_kwargs),
+           "backbone": cfg.model.backbone, "backbone_kwargs": cfg.model.chosen_kwargs(),
            "distill": {"epochs": cfg.distill.epochs, "minibatches": cfg.distill.minibatches,
                        "buffer_steps": cfg.distill.buffer_steps},
            "updates": updates, "median": med, "rounds": rows,

@@ -48,7 +48,7 @@ SMOKE = {
              "igsl.eval_entries=2", "igsl.bank_samples=24", "distill.buffer_steps=4", "distill.epochs=1",
              "eval.episodes_per_task=1", "eval.max_tasks=1"],
     "vision": ["env.num_tasks=6", "env.num_envs=4", "cloud.resolution=8",
-               "cloud.num_points=32", "model.backbone_kwargs={point_widths:[8,16],head_widths:[16],out_dim:8}",
+               "cloud.num_points=32", "model.pn={point_widths:[8,16],head_widths:[16],out_dim:8}",
                "model.hidden=[16]", "model.critic_hidden=[16]", "collector.total_frames=16", "distill.buffer_steps=4",
                "distill.epochs=1", "eval.episodes_per_task=1", "eval.max_tasks=1"],
 }  # fmt: skip

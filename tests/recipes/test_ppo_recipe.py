@@ -64,7 +64,7 @@ def _other_value(path: str, default, kind):
                "igsl.mode": "stacked", "igsl.criterion": "generalist", "igsl.distiller": "bc", "gail.hidden": [7, 5],
                "igsl.clustering": "random",
                "cloud.geoms": "visual", "cloud.sampling": "random", "cloud.pad": "repeat", "model.backbone": "transpn",
-               "model.backbone_kwargs": {"point_widths": [7, 5], "head_widths": [7], "out_dim": 32}, "loop": True,
+               "model.transpn.embed": 8, "model.transpn.heads": 2, "model.pn.out_dim": 32, "loop": True,
                "teachers": "a/run", "igsl.teachers_from": "a/run",
                "distill.act": "teacher", "distill.precision": "bf16", "distill.adam": "fused",
                "collector.backend": "ray", "optim.kl_timing": "before_step", "dapg.demo_actions": "sample",
@@ -276,12 +276,41 @@ def test_every_recipe_refuses_a_bad_setting_before_it_imports_torch(tmp_path, re
      "evaluate: tasks.splits must be a non-empty list of train, unseen_object, unseen_category"),
     (configs.AutoencoderRecipeConfig, "ae", ["benchmark.objects=builtin"],
      "ae: benchmark.objects=builtin is one object: the autoencoder needs a task set"),
+    (configs.VisionRecipeConfig, "vision", ["model.backbone=transpn", "model.transpn.head_widths=[8]"],
+     "vision: unknown setting 'model.transpn.head_widths'"),
+    (configs.VisionRecipeConfig, "vision", ["model.backbone=transpn", "model.transpn.embed=30"],
+     "vision: model.transpn: embed, heads, blocks and out_dim must be >= 1 and embed a multiple of heads, got "
+     "embed=30, heads=4"),
 ])  # fmt: skip
 def test_a_bad_setting_is_refused_before_any_work_in_one_line(schema, prog, args, message):
     """What a recipe does before any work: check the keys, then build the config (its checks)."""
-    recipe = {"ppo": "ppo", "sac": "sac", "evaluate": "evaluate", "ae": "autoencoder", "curriculum": "curriculum"}[prog]
+    recipe = {"ppo": "ppo", "sac": "sac", "evaluate": "evaluate", "ae": "autoencoder", "curriculum": "curriculum",
+              "vision": "vision"}[prog]  # fmt: skip
     message_got = _refusal(recipe, schema, prog, args)
     assert message_got.startswith(message) and "\n" not in message_got, message_got
+
+
+def test_each_backbone_gets_its_own_preset_widths():
+    """model.backbone=transpn on the CPU preset builds the preset's narrow transpn (the preset's pn widths
+    would not fit it); each backbone's settings are its constructor's arguments and defaults."""
+    import inspect
+
+    from torchrl_dexgrasp.configs.models import BACKBONE_CONFIGS
+    from torchrl_dexgrasp.modules.vision import BACKBONES, make_vision_actor
+
+    for name, cls in BACKBONES.items():
+        params = {k: p.default for k, p in inspect.signature(cls).parameters.items() if k != "state_dim"}
+        assert params == dataclasses.asdict(BACKBONE_CONFIGS[name]()), name
+    configs.register()
+    for backbone, expected in (("pn", {"point_widths": (64, 128), "head_widths": (128,), "out_dim": 64}),
+                               ("transpn", {"embed": 64, "heads": 4, "blocks": 2, "dropout": 0.1,
+                                            "point_widths": (64, 64), "out_dim": 64})):  # fmt: skip
+        with initialize_config_dir(str(ROOT / "recipes" / "config" / "vision"), version_base=None):
+            raw = compose(config_name="vision", overrides=[f"model.backbone={backbone}"])
+        cfg = configs.to_object(raw, "vision", overrides=[f"model.backbone={backbone}"])
+        assert cfg.model.chosen_kwargs() == expected
+        net = make_vision_actor(backbone, 197, 24, hidden=(8,), backbone_kwargs=cfg.model.chosen_kwargs())
+        assert net.module[0].module.backbone.out_dim == 64
 
 
 def _refusal(recipe, schema, prog, args, then=None) -> str:
@@ -441,7 +470,7 @@ def test_vision_recipe_distils_a_state_teacher_and_reports_both(tmp_path, monkey
              "env.scene.root_force=300"]  # the teacher's scene
     run = tmp_path / "vision"
     proc = _recipe("vision", f"hydra.run.dir={run}", f"teachers={sg1}", *tasks, "cloud.resolution=8",
-                   "cloud.num_points=32", "model.backbone_kwargs={point_widths:[8,16],head_widths:[16],out_dim:8}",
+                   "cloud.num_points=32", "model.pn={point_widths:[8,16],head_widths:[16],out_dim:8}",
                    "model.hidden=[16]", "model.critic_hidden=[16]", "collector.total_frames=16",
                    "distill.buffer_steps=4", "distill.epochs=1", "logger.backend=csv", "loop=true", "igsl.clusters=2",
                    "igsl.max_iterations=1", "igsl.specialist_frames=16", "igsl.distill_frames=8",

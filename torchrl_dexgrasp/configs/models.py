@@ -1,5 +1,5 @@
-"""The networks' settings: the point-cloud autoencoder, the state policy's MLP and SAC's networks (recipe
-group ``model``; :mod:`torchrl_dexgrasp.modules` builds them)."""
+"""The networks' settings: the point-cloud autoencoder, the state policy's MLP, SAC's networks and the vision
+backbones (recipe group ``model``; :mod:`torchrl_dexgrasp.modules` builds them)."""
 
 from __future__ import annotations
 
@@ -63,3 +63,50 @@ class SACModelConfig:
         if not self.hidden or min(self.hidden) < 1:
             raise ValueError(f"model.hidden must be a non-empty list of sizes >= 1, got {list(self.hidden)}")
 
+
+def _widths(values, name: str) -> tuple[int, ...]:
+    widths = tuple(int(w) for w in values)
+    if not widths or min(widths) < 1:
+        raise ValueError(f"{name} must be a non-empty list of sizes >= 1, got {list(widths)}")
+    return widths
+
+
+@dataclasses.dataclass
+class PNConfig:
+    """The ``"pn"`` backbone's widths (``model.pn``; ``modules.vision.PointNetBackbone``): the paper's by default."""
+
+    point_widths: tuple[int, ...] = (128, 256)
+    head_widths: tuple[int, ...] = (256,)
+    out_dim: int = 128
+
+    def __post_init__(self):
+        self.point_widths = _widths(self.point_widths, "model.pn.point_widths")
+        self.head_widths = tuple(int(w) for w in self.head_widths)
+        if self.out_dim < 1:
+            raise ValueError(f"model.pn.out_dim must be >= 1, got {self.out_dim}")
+
+
+@dataclasses.dataclass
+class TransPNConfig:
+    """The ``"transpn"`` backbone's widths (``model.transpn``; ``modules.vision.TransPNBackbone``): the paper's
+    (method.md 5.6) by default."""
+
+    embed: int = 128
+    heads: int = 4
+    blocks: int = 2
+    dropout: float = 0.1
+    point_widths: tuple[int, ...] = (128, 128)
+    out_dim: int = 128
+
+    def __post_init__(self):
+        self.point_widths = _widths(self.point_widths, "model.transpn.point_widths")
+        if self.embed < 1 or self.heads < 1 or self.blocks < 1 or self.out_dim < 1 or self.embed % self.heads:
+            raise ValueError(f"model.transpn: embed, heads, blocks and out_dim must be >= 1 and embed a multiple of "
+                             f"heads, got embed={self.embed}, heads={self.heads}, blocks={self.blocks}, "
+                             f"out_dim={self.out_dim}")  # fmt: skip
+        if not 0 <= self.dropout < 1:
+            raise ValueError(f"model.transpn.dropout must lie in [0, 1), got {self.dropout}")
+
+
+#: the vision backbones' settings by name (``model.backbone``)
+BACKBONE_CONFIGS = {"pn": PNConfig, "transpn": TransPNConfig}

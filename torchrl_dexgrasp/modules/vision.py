@@ -25,6 +25,7 @@ from torch import nn
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules import IndependentNormal, ProbabilisticActor
 
+from torchrl_dexgrasp.configs.models import PNConfig, TransPNConfig
 from torchrl_dexgrasp.modules.mlp import RunningNorm, mlp
 
 
@@ -76,8 +77,8 @@ class PointNetBackbone(nn.Module):
         out_dim: the feature (128).
     """
 
-    def __init__(self, point_widths: Sequence[int] = (128, 256), head_widths: Sequence[int] = (256,),
-                 out_dim: int = 128):  # fmt: skip
+    def __init__(self, point_widths: Sequence[int] = PNConfig.point_widths,
+                 head_widths: Sequence[int] = PNConfig.head_widths, out_dim: int = PNConfig.out_dim):  # fmt: skip
         super().__init__()
         self.points = PointMLP([8, *point_widths])
         self.head = mlp(point_widths[-1], out_dim, head_widths, activation=nn.ReLU)
@@ -102,8 +103,10 @@ class TransPNBackbone(nn.Module):
 
     GROUPS = ("background", "hand", "object", "all")
 
-    def __init__(self, state_dim: int, embed: int = 128, heads: int = 4, blocks: int = 2, dropout: float = 0.1,
-                 point_widths: Sequence[int] = (128, 128), out_dim: int = 128):  # fmt: skip
+    def __init__(self, state_dim: int, embed: int = TransPNConfig.embed, heads: int = TransPNConfig.heads,
+                 blocks: int = TransPNConfig.blocks, dropout: float = TransPNConfig.dropout,
+                 point_widths: Sequence[int] = TransPNConfig.point_widths,
+                 out_dim: int = TransPNConfig.out_dim):  # fmt: skip
         super().__init__()
         self.out_dim = out_dim
         self.nets = nn.ModuleList(nn.ModuleDict({"points": PointMLP([6 + state_dim, *point_widths]),

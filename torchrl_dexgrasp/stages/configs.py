@@ -25,7 +25,14 @@ from torchrl_dexgrasp.configs.algorithms import (
     SACConfig,
     check_minibatches,
 )
-from torchrl_dexgrasp.configs.models import AutoencoderConfig, MLPConfig, SACModelConfig
+from torchrl_dexgrasp.configs.models import (
+    BACKBONE_CONFIGS,
+    AutoencoderConfig,
+    MLPConfig,
+    PNConfig,
+    SACModelConfig,
+    TransPNConfig,
+)
 from torchrl_dexgrasp.configs.runner import CheckpointConfig, CollectorConfig
 from torchrl_dexgrasp.configs.stages import (
     AECheckpointConfig,
@@ -290,15 +297,22 @@ class VisionModelConfig:
     """The vision student (recipe group ``model``; :func:`~torchrl_dexgrasp.modules.specs.vision_policy_spec`)."""
 
     backbone: str = "pn"  # pn | transpn
-    backbone_kwargs: dict = dataclasses.field(default_factory=dict)  # e.g. {point_widths: [64, 128], out_dim: 64}
+    # each backbone's widths (the chosen one's are used; a preset sets both, so that model.backbone=transpn
+    # gets the preset's transpn and not its pn): model.transpn.embed=64
+    pn: PNConfig = dataclasses.field(default_factory=PNConfig)
+    transpn: TransPNConfig = dataclasses.field(default_factory=TransPNConfig)
     hidden: tuple[int, ...] = (256, 256, 128)
     init_std: float = 0.5
     critic_hidden: tuple[int, ...] = (256, 256, 128)
     leak_object_pose: bool = False  # the reference's leak (method.md 2.2), as an ablation only
 
     def __post_init__(self):
-        if self.backbone not in ("pn", "transpn"):
+        if self.backbone not in BACKBONE_CONFIGS:
             raise ValueError(f"model.backbone must be 'pn' or 'transpn', got {self.backbone!r}")
+
+    def chosen_kwargs(self) -> dict:
+        """The chosen backbone's constructor arguments (``model.pn`` or ``model.transpn``)."""
+        return dataclasses.asdict(getattr(self, self.backbone))
 
 
 @dataclasses.dataclass

@@ -412,7 +412,7 @@ def vision_student(cfg, setup: RecipeSetup, teacher_spec) -> tuple[RecipeSetup, 
     stack = vision_observation_stack(teacher_spec.observation, leak_object_pose=m.leak_object_pose, **cloud)
     spec = vision_policy_spec(m.backbone, teacher_spec.kwargs["action_dim"], m.hidden, m.init_std,
                               critic_dim=teacher_spec.kwargs["obs_dim"], critic_hidden=m.critic_hidden,
-                              backbone_kwargs=m.backbone_kwargs, observation=stack,
+                              backbone_kwargs=m.chosen_kwargs(), observation=stack,
                               leak_object_pose=m.leak_object_pose)  # fmt: skip
     return dataclasses.replace(setup, observation=stack), spec
 

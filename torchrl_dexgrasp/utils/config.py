@@ -33,6 +33,7 @@ def check_overrides(schema, overrides: Sequence[str], prog: str) -> None:
     Raises:
         SystemExit: e.g. ``"ppo: unknown setting 'kl'; did you mean 'optim.kl'?"``.
     """
+    from hydra.core.override_parser.overrides_parser import OverridesParser
     from omegaconf import OmegaConf
 
     paths = schema_paths(schema)
@@ -58,7 +59,8 @@ def check_overrides(schema, overrides: Sequence[str], prog: str) -> None:
             raise SystemExit(f"{prog}: unknown setting {key!r}{hint}")
         if "${" in value or arg.startswith("~"):
             continue
-        try:  # the field's type, checked as hydra will, before any work
-            OmegaConf.structured(schema).merge_with_dotlist([f"{key}={value}"])
+        try:  # the field's type, checked as hydra will (its own parser reads the value), before any work
+            parsed = OverridesParser.create().parse_overrides([f"{key}={value}"])[0].value()
+            OmegaConf.update(OmegaConf.structured(schema), key, parsed, merge=True)
         except Exception as err:
             raise SystemExit(f"{prog}: {key}={value}: {str(err).splitlines()[0]}") from None

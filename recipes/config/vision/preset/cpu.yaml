@@ -13,10 +13,9 @@ cloud:
   num_points: 512
 model:
   backbone: pn
-  backbone_kwargs:
-    point_widths: [64, 128]
-    head_widths: [128]
-    out_dim: 64
+  # narrower than the paper's (docs/vision.md, "Cost"); model.backbone=transpn gets its own
+  pn: {point_widths: [64, 128], head_widths: [128], out_dim: 64}
+  transpn: {embed: 64, point_widths: [64, 64], out_dim: 64}
   hidden: [256, 256, 128]
 distill:
   buffer_steps: 200  # 200 steps x 64 envs of clouds: about 140 MB
