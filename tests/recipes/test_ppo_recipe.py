@@ -311,6 +311,12 @@ def test_each_backbone_gets_its_own_preset_widths():
         assert cfg.model.chosen_kwargs() == expected
         net = make_vision_actor(backbone, 197, 24, hidden=(8,), backbone_kwargs=cfg.model.chosen_kwargs())
         assert net.module[0].module.backbone.out_dim == 64
+    with initialize_config_dir(str(ROOT / "recipes" / "config" / "vision"), version_base=None):
+        raw = compose(config_name="vision", overrides=["preset=paper", "model.backbone=transpn"])
+    paper = configs.to_object(raw, "vision", overrides=["preset=paper", "model.backbone=transpn"])
+    assert paper.preset_name == "paper"
+    assert paper.model.chosen_kwargs() == dataclasses.asdict(BACKBONE_CONFIGS["transpn"]())  # the paper's widths
+    assert paper.cloud.num_points == 1024 and paper.distill.buffer_steps == 2000 and paper.distill.replay_ratio is None
 
 
 def _refusal(recipe, schema, prog, args, then=None) -> str:
