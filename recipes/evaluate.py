@@ -64,7 +64,7 @@ def eval_tasks(cfg: configs.EvalTasksConfig) -> tuple[list, dict]:
 @hydra.main(config_path="config/evaluate", config_name="evaluate", version_base=None)
 def main(raw: DictConfig) -> None:
     cfg: configs.EvaluateRecipeConfig = configs.to_object(raw, "evaluate")
-    # the heavy imports after the config is checked: a bad setting is refused in about a second
+    # the heavy imports after the config is checked: a bad setting is refused in 2-3 s, not ~10
     import torch
     from torchrl.envs import StepCounter
 

@@ -31,7 +31,7 @@ class PPOLossConfig:
             raise ValueError("loss.entropy_coeff and loss.value_coeff must be >= 0")
 
 
-#: torch's Adam implementations :func:`make_adam` builds (``optim.adam``, ``distill.adam``)
+#: torch's Adam implementations ``algorithms.ppo.make_adam`` builds (``optim.adam``, ``distill.adam``)
 ADAM_IMPLS = ("default", "foreach", "fused")
 
 
