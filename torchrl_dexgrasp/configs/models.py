@@ -13,6 +13,13 @@ if TYPE_CHECKING:
     from torchrl_dexgrasp.modules.specs import PolicySpec
 
 
+def _widths(values, name: str) -> tuple[int, ...]:
+    widths = tuple(int(w) for w in values)
+    if not widths or min(widths) < 1:
+        raise ValueError(f"{name} must be a non-empty list of sizes >= 1, got {list(widths)}")
+    return widths
+
+
 @dataclasses.dataclass
 class AutoencoderConfig:
     """Everything needed to rebuild the networks (saved in every checkpoint)."""
@@ -35,9 +42,7 @@ class MLPConfig:
     obs_key: str = "observation"
 
     def __post_init__(self):
-        self.hidden = tuple(int(h) for h in self.hidden)
-        if not self.hidden or min(self.hidden) < 1:
-            raise ValueError(f"model.hidden must be a non-empty list of sizes >= 1, got {list(self.hidden)}")
+        self.hidden = _widths(self.hidden, "model.hidden")
         if not self.init_std > 0:
             raise ValueError(f"model.init_std must be > 0, got {self.init_std}")
 
@@ -59,16 +64,7 @@ class SACModelConfig:
     obs_key: str = "observation"
 
     def __post_init__(self):
-        self.hidden = tuple(int(h) for h in self.hidden)
-        if not self.hidden or min(self.hidden) < 1:
-            raise ValueError(f"model.hidden must be a non-empty list of sizes >= 1, got {list(self.hidden)}")
-
-
-def _widths(values, name: str) -> tuple[int, ...]:
-    widths = tuple(int(w) for w in values)
-    if not widths or min(widths) < 1:
-        raise ValueError(f"{name} must be a non-empty list of sizes >= 1, got {list(widths)}")
-    return widths
+        self.hidden = _widths(self.hidden, "model.hidden")
 
 
 @dataclasses.dataclass

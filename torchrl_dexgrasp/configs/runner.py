@@ -43,4 +43,3 @@ class CheckpointConfig:
             raise ValueError(f"checkpoint.every must be an integer >= 1, got {self.every}")
         if not self.min_seconds >= 0:
             raise ValueError(f"checkpoint.min_seconds must be >= 0, got {self.min_seconds}")
-
