@@ -27,7 +27,6 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported
 import hydra  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
-from torchrl_dexgrasp.objects.builtin import builtin_task  # noqa: E402
 from torchrl_dexgrasp.stages import configs  # noqa: E402
 from torchrl_dexgrasp.utils.config import check_overrides  # noqa: E402
 from torchrl_dexgrasp.utils.files import atomic_write_json  # noqa: E402
@@ -49,6 +48,8 @@ def eval_tasks(cfg: configs.EvalTasksConfig) -> tuple[list, dict]:
     """The tasks a ``tasks:`` config block names (the first ``max_tasks`` of each split the objects
     have) and the objects' description (source, skipped files)."""
     if cfg.objects == "builtin":
+        from torchrl_dexgrasp.objects.builtin import builtin_task
+
         return [builtin_task(cfg.category, cfg.scale)], {"source": "builtin"}
     from torchrl_dexgrasp.stages.evaluate import split_tasks
 

@@ -211,7 +211,8 @@ try:
     runpy.run_path(sys.argv[0], run_name="__main__")
 except SystemExit as err:
     print(err)
-print("torch imported" if "torch" in sys.modules else "torch not imported")
+heavy = [m for m in ("torch", "torchrl", "mujoco", "trimesh", "coacd") if m in sys.modules]
+print(f"imported {heavy}" if heavy else "nothing heavy imported")
 """
 
 
@@ -226,12 +227,13 @@ print("torch imported" if "torch" in sys.modules else "torch not imported")
     ("train_autoencoder", "optim.step=3", "train_autoencoder: unknown setting 'optim.step'"),
 ])  # fmt: skip
 def test_every_recipe_refuses_a_bad_setting_before_it_imports_torch(tmp_path, recipe, arg, message):
-    """The settings are torch-free dataclasses (torchrl_dexgrasp.configs): a typo or a bad value is refused
-    in about a second, not after the ~10 s of torch, tensordict and torchrl imports."""
+    """The settings are dataclasses that import neither torch nor the simulator nor the mesh tools
+    (torchrl_dexgrasp.configs): a typo or a bad value is refused in about a second, not after the ~10 s of
+    torch, torchrl, MuJoCo and trimesh imports."""
     proc = subprocess.run([sys.executable, "-c", _NO_TORCH, str(ROOT / "recipes" / f"{recipe}.py"),
                            f"hydra.run.dir={tmp_path}", arg], capture_output=True, text=True, timeout=120,
                           env={**os.environ, "WANDB_MODE": "offline"})  # fmt: skip
-    assert message in proc.stdout and proc.stdout.strip().endswith("torch not imported"), proc.stdout + proc.stderr
+    assert message in proc.stdout and proc.stdout.strip().endswith("nothing heavy imported"), proc.stdout + proc.stderr
 
 
 @pytest.mark.parametrize("schema, prog, args, message", [

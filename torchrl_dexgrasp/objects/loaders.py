@@ -13,7 +13,6 @@ with a time cap.
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import logging
@@ -29,6 +28,8 @@ import numpy as np
 import trimesh
 from tqdm import tqdm
 
+from torchrl_dexgrasp.configs.objects import SPLITS, MeshBuildConfig, objects_kind
+from torchrl_dexgrasp.configs.objects import is_unidexgrasp_root as is_unidexgrasp_root  # re-exported
 from torchrl_dexgrasp.objects.meshes import (
     BadMeshError,
     ObjectRecord,
@@ -40,7 +41,7 @@ from torchrl_dexgrasp.objects.meshes import (
     normalise,
     normalise_parts,
 )
-from torchrl_dexgrasp.objects.tasks import SPLITS, TaskSet, procedural_benchmark
+from torchrl_dexgrasp.objects.tasks import TaskSet, procedural_benchmark
 
 logger = logging.getLogger(__name__)
 
@@ -152,20 +153,6 @@ def check_thickness(mesh: trimesh.Trimesh, min_ratio: float = MIN_THICKNESS) -> 
     if extents[0] < min_ratio * extents[-1]:
         raise BadMeshError(f"too thin (its thinnest extent is {extents[0] / extents[-1]:.1%} of its largest; "
                            f"below {min_ratio:.0%} a sheet cannot be picked up from a table)")  # fmt: skip
-
-
-@dataclasses.dataclass
-class MeshBuildConfig:
-    """How real meshes become objects (recipe setting ``env.meshes``)."""
-
-    coacd_threshold: float = 0.08  # CoACD concavity threshold (the reference's decomposition log)
-    max_parts: int = 16  # at most this many convex parts per object (merged by CoACD)
-    timeout_s: float = 300.0  # per mesh; a mesh that takes longer is skipped with that reason
-    workers: int = 0  # processes (0: all CPUs)
-
-    def __post_init__(self):
-        if not self.coacd_threshold > 0 or self.max_parts < 1 or not self.timeout_s > 0 or self.workers < 0:
-            raise ValueError("coacd_threshold and timeout_s must be > 0, max_parts >= 1, workers >= 0")
 
 
 def build_object(path: str | Path, name: str, category: str, seed: int,
@@ -365,11 +352,6 @@ UNIDEXGRASP_SPLITS = {
 _SPLIT_LINE = re.compile(r"""['"]?([^'":\s]+)['"]?\s*:\s*\[([^\]]*)\]""")
 
 
-def is_unidexgrasp_root(root: str | Path) -> bool:
-    """Whether ``root`` has the UniDexGrasp layout (a ``meshdatav3_scaled`` folder)."""
-    return (Path(root) / "meshdatav3_scaled").is_dir()
-
-
 def parse_unidexgrasp_split(path: str | Path) -> dict[str, list[float]]:
     """``code -> [scales]`` from a UniDexGrasp split file, merging repeated codes.
 
@@ -447,22 +429,6 @@ def _unidexgrasp_object(code: str, folder: Path, seed: int) -> ObjectRecord:
 
 
 # --------------------------------------------------------------------------- the recipes' one path
-def objects_kind(objects: str) -> str:
-    """What an ``objects`` setting names: ``"builtin"``, ``"procedural"``, ``"unidexgrasp"`` (a root
-    with ``meshdatav3_scaled``) or ``"folder"`` (a folder of mesh files).
-
-    Raises:
-        FileNotFoundError: ``objects`` is neither keyword nor an existing folder.
-    """
-    if objects in ("builtin", "procedural"):
-        return objects
-    path = Path(objects).expanduser()
-    if not path.is_dir():
-        raise FileNotFoundError(f"objects={objects!r} is not 'builtin', 'procedural', or an existing folder (of "
-                                f"mesh files, or a UniDexGrasp root)")  # fmt: skip
-    return "unidexgrasp" if is_unidexgrasp_root(path) else "folder"
-
-
 def load_objects(objects: str, *, benchmark_preset: str = "small", scales: Sequence[float] = (0.06, 0.08, 0.10),
                  seed: int = 0, config: MeshBuildConfig | None = None) -> TaskSet:  # fmt: skip
     """The task set an ``objects`` setting names (every recipe's one path to its objects).

@@ -25,6 +25,7 @@ import numpy as np
 import trimesh
 from tqdm import tqdm
 
+from torchrl_dexgrasp.configs.objects import SPLITS as SPLITS  # re-exported
 from torchrl_dexgrasp.objects.generate import CATEGORIES, GENERATOR_VERSION, generate
 from torchrl_dexgrasp.objects.meshes import (
     ObjectRecord,
@@ -40,7 +41,6 @@ logger = logging.getLogger(__name__)
 #: The reference dataset's scales (bounding radius, metres) and how often its train set uses each.
 SCALES: tuple[float, ...] = (0.06, 0.08, 0.10, 0.12, 0.15)
 SCALE_WEIGHTS: tuple[float, ...] = (1342, 913, 543, 281, 121)
-SPLITS: tuple[str, ...] = ("train", "unseen_object", "unseen_category")
 #: Categories never seen in training in the procedural benchmark.
 HELD_OUT: tuple[str, ...] = ("mug", "torus", "star", "stool", "lamp", "wedge")
 

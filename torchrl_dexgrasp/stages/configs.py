@@ -33,7 +33,9 @@ from torchrl_dexgrasp.configs.models import (
     SACModelConfig,
     TransPNConfig,
 )
+from torchrl_dexgrasp.configs.objects import SPLITS, MeshBuildConfig, objects_kind
 from torchrl_dexgrasp.configs.runner import CheckpointConfig, CollectorConfig
+from torchrl_dexgrasp.configs.scene import SceneConfig
 from torchrl_dexgrasp.configs.stages import (
     AECheckpointConfig,
     AEDataConfig,
@@ -42,9 +44,6 @@ from torchrl_dexgrasp.configs.stages import (
     CurriculumConfig,
     IGSLConfig,
 )
-from torchrl_dexgrasp.objects.loaders import MeshBuildConfig, load_objects, objects_kind
-from torchrl_dexgrasp.objects.tasks import SPLITS
-from torchrl_dexgrasp.sim.scene import SceneConfig
 from torchrl_dexgrasp.utils.logging import LoggerConfig
 
 #: SceneConfig's fields as optional overrides (None: keep the default, or the policy's scene)
@@ -117,6 +116,8 @@ class ObjectsConfig:
 
     def load(self):
         """The task set (every kind but ``builtin``), through :func:`~torchrl_dexgrasp.objects.loaders.load_objects`."""
+        from torchrl_dexgrasp.objects.loaders import load_objects  # trimesh and CoACD: not for checking a config
+
         return load_objects(self.objects, benchmark_preset=self.benchmark_preset, scales=self.mesh_scales,
                             seed=self.benchmark_seed, config=self.meshes)  # fmt: skip
 
