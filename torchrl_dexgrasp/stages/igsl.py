@@ -215,10 +215,12 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
                                             progress=progress, prepare=stage.prepare, logs=logs)  # fmt: skip
         done = saved["iterations"][i] if saved is not None and i < len(saved["iterations"]) else None
         pending = (saved or {}).get("pending") or {}
+        seconds = specialists.seconds  # a resumed loop read its trained specialists back: theirs were recorded
         if done is not None:
             own = done["specialists"]["own_cluster_held"]
         elif pending.get("iteration") == i:  # evaluated before the run stopped in their distillation
             own = pending["specialists"]["own_cluster_held"]
+            seconds = pending.get("specialist_seconds", seconds)
         else:  # the specialists' own clusters, before distilling: the state stage may end here
             own = [float(evaluate(a, p)["success_held"]) for a, p in zip(specialists.actors, probe, strict=True)]
         mean_own = float(np.mean(own))
@@ -228,7 +230,7 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
                          "generalist": None, "cluster_sizes": [len(m) for m in members],
                          **({"centres": clustering.centres.tolist()} if isinstance(stage, VisionStage) else {}),
                          "specialist_frames": cfg.specialist_frames * cfg.clusters, "distill_frames": 0,
-                         "specialist_seconds": specialists.seconds}  # fmt: skip
+                         "specialist_seconds": seconds}  # fmt: skip
         if done is None:  # recorded before distilling (``"pending"``), so that a run stopped there still ships them
             _write_record(out_dir, {**record, "pending": entry})
         if (cfg.criterion == "specialists" and previous is not None and mean_own - previous < cfg.min_gain
