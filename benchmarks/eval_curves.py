@@ -1,0 +1,122 @@
+"""Learning per frame and per training second: the periodic deterministic evaluations (``eval.every``)
+of several runs side by side, e.g. the vision distiller's data reuse (issue 18):
+
+    python benchmarks/eval_curves.py r1=outputs/vision_pn_ss r0.5=outputs/vision_pn_ss_r0.5 \\
+        r2=outputs/vision_pn_ss_r2 --max-frames 500000 --throughput vision_train_throughput_amd \\
+        --name vision_reuse
+        -> benchmarks/results/<name>.json, docs/figures/<name>.png
+
+A run is read from its ``result.json``, or, while it still trains, from its ``checkpoint.pt``. Each
+evaluation has its frames and the run's training seconds so far (collection + updates, across resumes;
+evaluations excluded), which depend on what else shared the CPU. ``--throughput <result>`` adds a second
+clock that does not: frames / the idle frames/s that ``benchmarks/vision_train_throughput.py`` measured
+for the run's ``distill.replay_ratio`` and ``collector.rollout_steps``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import matplotlib
+from _meta import RESULTS, repo_path, run_metadata, write_result
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SPLITS = ("train", "unseen_object", "unseen_category")
+
+
+def read_run(run: Path) -> tuple[list[dict], dict, bool]:
+    """The run's periodic evaluations, its recorded config, and whether it has finished."""
+    if (run / "result.json").is_file():
+        record = json.loads((run / "result.json").read_text())
+        return record["evals"], record.get("config", {}), True
+    if (run / "checkpoint.pt").is_file():
+        from torchrl_dexgrasp.utils.checkpoint import safe_load
+
+        ckpt = safe_load(run / "checkpoint.pt")
+        return ckpt["evals"], ckpt.get("config", {}), False
+    raise SystemExit(f"eval_curves: {run} has neither result.json nor checkpoint.pt")
+
+
+def _knob(config: dict, group: str, name: str, default: float) -> float:
+    return float((config.get(group) or {}).get(name, default))
+
+
+def idle_fps(throughput: dict, ratio: float, steps: int) -> float | None:
+    """The idle frames/s ``vision_train_throughput.py`` measured at replay ratio ``ratio`` and ``steps``
+    env steps per update (its keys ``train_r<r>[_t<T>]_fps``), or None where it did not measure them."""
+    r = f"{ratio:g}"
+    key = f"train_r{r}_fps" if steps == 1 else f"train_r{r}_t{steps}_fps"
+    return throughput.get("median", {}).get(key)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("runs", nargs="+", metavar="LABEL=RUN")
+    parser.add_argument("--max-frames", type=float, help="only evaluations up to this many frames")
+    parser.add_argument("--throughput", help="a vision_train_throughput result name (benchmarks/results/<it>.json)")
+    parser.add_argument("--name", required=True)
+    parser.add_argument("--note", default="")
+    args = parser.parse_args()
+
+    throughput = json.loads((RESULTS / f"{args.throughput}.json").read_text()) if args.throughput else None
+    runs = {}
+    for item in args.runs:
+        label, sep, path = item.partition("=")
+        if not sep:
+            raise SystemExit(f"eval_curves: {item!r} is not LABEL=RUN")
+        evals, config, finished = read_run(ROOT / path if not Path(path).is_absolute() else Path(path))
+        ratio = _knob(config, "distill", "replay_ratio", 1.0)
+        steps = int(_knob(config, "collector", "rollout_steps", 1))
+        fps = idle_fps(throughput, ratio, steps) if throughput else None
+        rows = []
+        for e in evals:
+            if args.max_frames is not None and e["frames"] > args.max_frames + 1000:  # the batch that crosses it
+                continue
+            row = {"frames": e["frames"], "train_s": e.get("time/train_s"), "eval_s": e.get("time/eval_s"),
+                   **({"idle_s": e["frames"] / fps} if fps else {})}  # fmt: skip
+            for split in SPLITS:
+                if f"eval/{split}/success_held" in e:
+                    row[split] = {"held": e[f"eval/{split}/success_held"], "reached": e[f"eval/{split}/success"]}
+            rows.append(row)
+        if not rows:
+            raise SystemExit(f"eval_curves: {path} has no periodic evaluation (train with eval.every > 0)")
+        runs[label] = {"run": repo_path(Path(path)), "finished": finished, "replay_ratio": ratio,
+                       "rollout_steps": steps, "idle_fps": fps, "evals": rows}  # fmt: skip
+        last = rows[-1]
+        print(f"{label:>8}  r={ratio:g} T={steps}  {last['frames']:>9,} frames  train {last['train_s'] or 0:8.0f} s"
+              + (f"  idle {last['idle_s']:7.0f} s" if fps else "")
+              + "".join(f"  {s} {last[s]['held']:.3f}" for s in SPLITS if s in last))  # fmt: skip
+
+    out = {"benchmark": "eval_curves", **run_metadata(0, "compare"), "throughput": args.throughput, "runs": runs,
+           "note": args.note}  # fmt: skip
+    write_result(args.name, out)
+
+    clocks = [("frames", "frames (k)", 1e3), ("train_s", "training seconds (shared CPU, h)", 3600)]
+    if throughput:
+        clocks.append(("idle_s", f"seconds at the idle rate of {args.throughput} (h)", 3600))
+    fig, ax = plt.subplots(len(clocks), len(SPLITS), figsize=(5 * len(SPLITS), 3.6 * len(clocks)), squeeze=False)
+    for i, (clock, xlabel, scale) in enumerate(clocks):
+        for j, split in enumerate(SPLITS):
+            for label, run in runs.items():
+                pts = [(r[clock] / scale, r[split]["held"]) for r in run["evals"] if r.get(clock) and split in r]
+                if pts:
+                    ax[i][j].plot(*zip(*pts), marker="o", label=label)
+            ax[i][j].set_xlabel(xlabel)
+            ax[i][j].set_ylabel(f"{split}: held (periodic eval)")
+            ax[i][j].grid(alpha=0.3)
+    ax[0][-1].legend(fontsize=8)
+    fig.suptitle(args.name)
+    fig.tight_layout()
+    path = ROOT / "docs" / "figures" / f"{args.name}.png"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
