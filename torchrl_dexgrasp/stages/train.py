@@ -5,12 +5,14 @@ included), periodic and final deterministic evaluation, and the run's ``result.j
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import logging
 from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
+import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import TransformedEnv
 
@@ -55,6 +57,9 @@ class RecipeSetup:
     objects_meta: dict
     scene: object
     observation: list
+    #: the last evaluation and the weights it saw: the recipe's final evaluation of the same weights
+    #: (the periodic one at the last frame) is that one, not run twice
+    _last: tuple | None = dataclasses.field(default=None, init=False, repr=False, compare=False)
 
     @property
     def env_kwargs(self) -> dict:
@@ -69,16 +74,40 @@ class RecipeSetup:
         return build_observation(self.observation)
 
     def evaluate(self, policy, video=None) -> EvalResult:
-        """Deterministic episodes of every evaluation set (other initial poses than training's first)."""
+        """Deterministic episodes of every evaluation set (other initial poses than training's first).
+        A policy with the same weights as the last one evaluated (without video) gets that result again:
+        the episodes are deterministic, so evaluating it again would give the same."""
+        weights = policy_fingerprint(policy)
+        if video is None and self._last is not None and self._last[0] == weights:
+            return self._last[1]
         every = [t for ts in self.eval_sets.values() for t in ts]
-        return evaluate(policy, every, episodes_per_task=self.cfg.eval.episodes_per_task,
-                        num_envs=self.cfg.env.num_envs, env_transform=self.transform, seed=self.cfg.seed + 1,
-                        video=video, progress=False, **self.env_kwargs)  # fmt: skip
+        result = evaluate(policy, every, episodes_per_task=self.cfg.eval.episodes_per_task,
+                          num_envs=self.cfg.env.num_envs, env_transform=self.transform, seed=self.cfg.seed + 1,
+                          video=video, progress=False, **self.env_kwargs)  # fmt: skip
+        if video is None:
+            self._last = (weights, result)
+        return result
 
     def periodic(self, policy) -> dict:
         """``{split}/{success, success_held}`` of :meth:`evaluate`, for the runner's ``evaluator``."""
         return {f"{split}/{m}": s[m] for split, s in self.evaluate(policy).summary().items()
                 for m in ("success", "success_held")}  # fmt: skip
+
+
+def policy_fingerprint(policy) -> tuple:
+    """What a deterministic policy's actions depend on: its module type and the bytes of its state
+    (parameters and buffers). A :class:`~torchrl_dexgrasp.algorithms.distillation.MeanActor` is its
+    actor's (it acts as its actor does under the deterministic evaluation)."""
+    from torchrl_dexgrasp.algorithms.distillation import MeanActor
+
+    while isinstance(policy, MeanActor):
+        policy = policy.actor
+    digest = hashlib.sha1()
+    for name, value in policy.state_dict().items():
+        digest.update(name.encode())
+        if isinstance(value, torch.Tensor):
+            digest.update(value.detach().cpu().contiguous().view(-1).view(torch.uint8).numpy().tobytes())
+    return type(policy).__qualname__, digest.hexdigest()
 
 
 def recipe_setup(cfg, prog: str, obs_key: str = "observation") -> RecipeSetup:

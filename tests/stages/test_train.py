@@ -1,0 +1,35 @@
+"""stages.train: the recipes' shared setup."""
+
+from types import SimpleNamespace
+
+import torch
+from tensordict.nn import TensorDictModule
+
+from torchrl_dexgrasp.algorithms.distillation import MeanActor
+from torchrl_dexgrasp.stages import train as train_stage
+
+
+def test_the_same_weights_are_evaluated_once_and_changed_weights_or_a_video_again(monkeypatch):
+    """The recipe's final evaluation of the weights its last periodic evaluation saw is that result
+    (deterministic episodes), so a vision run does not spend one more evaluation on it."""
+    calls = []
+
+    def fake_evaluate(policy, tasks, **kwargs):
+        calls.append(kwargs["video"])
+        return SimpleNamespace(n=len(calls))
+
+    monkeypatch.setattr(train_stage, "evaluate", fake_evaluate)
+    cfg = SimpleNamespace(eval=SimpleNamespace(episodes_per_task=1), env=SimpleNamespace(num_envs=2, reward="x",
+                          nthread=1), seed=0)  # fmt: skip
+    setup = train_stage.RecipeSetup(cfg, [], {"train": ["a task"]}, {}, None, [])
+    actor = TensorDictModule(torch.nn.Linear(3, 2), in_keys=["observation"], out_keys=["action"])
+    first = setup.evaluate(MeanActor(actor))  # as the runner's periodic evaluation gets it
+    assert setup.evaluate(actor) is first and len(calls) == 1  # the final one: the same weights
+    with torch.no_grad():
+        actor.module.weight[0, 0] += 1e-6
+    assert setup.evaluate(actor).n == 2  # other weights: evaluated
+    assert setup.evaluate(actor, video="rollout.gif").n == 3 and calls[-1] == "rollout.gif"  # a video is recorded
+    other = TensorDictModule(torch.nn.Linear(3, 2), in_keys=["observation"], out_keys=["action"])
+    other.load_state_dict(actor.state_dict())
+    assert setup.evaluate(other).n == 2  # equal weights in another module of the same kind: the same actions
+    assert train_stage.policy_fingerprint(torch.nn.Linear(3, 2)) != train_stage.policy_fingerprint(actor)
