@@ -114,8 +114,17 @@ def test_behaviour_cloning_collects_with_the_teachers_and_learns_the_same_labels
         batches.append(data.clone())
         assert torch.allclose(data["action"], torch.full_like(data["action"], 0.5))  # teacher 0 acted
 
+    judged = []
+
+    def evaluator(policy):
+        judged.append(policy)
+        return {}
+
     one = lambda: _env(one_task=True)  # noqa: E731
-    Runner(one, make, tmp_path, collector=CollectorConfig(8 * 12, 2), progress=False, hooks=[seen]).run()
+    Runner(one, make, tmp_path, collector=CollectorConfig(8 * 12, 2), progress=False, hooks=[seen],
+           evaluator=evaluator, eval_every=8 * 6).run()  # fmt: skip
+    # the teachers collect, but the periodic evaluation judges the student, acting with its mean
+    assert len(judged) == 2 and all(isinstance(p, MeanActor) and p.actor is made[0].actor for p in judged)
     with torch.no_grad():  # on the teacher's states (on its own, a BC student drifts: covariate shift)
         td = MeanActor(made[0].actor)(batches[-1].reshape(-1).exclude("loc", "scale", "action"))
     assert (td["loc"] - 0.5).pow(2).mean().item() < 0.01 and losses[-1] < 0.01

@@ -33,6 +33,12 @@ class Algorithm(abc.ABC):
     spec: PolicySpec | None = None
     init_random_frames: int = 0
 
+    @property
+    def eval_policy(self) -> nn.Module:
+        """The policy the runner's periodic evaluation judges: the one being trained. It is :attr:`policy`
+        unless another policy collects (behaviour cloning: the teachers act, the student learns)."""
+        return self.policy
+
     @abc.abstractmethod
     def update(self, data: TensorDictBase) -> dict[str, float]:
         """Learn from one collected batch ``[*batch, T]`` (time last); returns ``train/*`` metrics."""

@@ -96,7 +96,8 @@ class Distillation(Algorithm):
         self.device = torch.device(device)
         self.actor, self.critic, self.teachers, self.route = actor, critic, teachers, route
         self.obs_key = obs_key
-        self.policy = MeanActor(actor) if self.cfg.act == "student" else TeacherActor(teachers, route, obs_key)
+        self._student = MeanActor(actor)
+        self.policy = self._student if self.cfg.act == "student" else TeacherActor(teachers, route, obs_key)
         self.modules = {"actor": actor, "critic": critic}
         self.spec = spec
         c = self.cfg
@@ -108,6 +109,11 @@ class Distillation(Algorithm):
         self.autocast = update_autocast(c.precision, self.device.type)
         self.buffer: ReplayBuffer | None = None  # sized at the first batch (buffer_steps x envs)
         self.capacity = 0
+
+    @property
+    def eval_policy(self) -> TensorDictModuleBase:
+        """The student, acting with its mean, also where the teachers collect (BC)."""
+        return self._student
 
     @torch.no_grad()
     def label(self, flat: TensorDictBase) -> torch.Tensor:

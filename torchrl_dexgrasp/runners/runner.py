@@ -318,7 +318,7 @@ class Runner:
             self._call_hooks(data, metrics)
             if self.eval_every and frames // self.eval_every > (frames - data.numel()) // self.eval_every:
                 t_eval = time.perf_counter()
-                eval_metrics = self._evaluate(algo.policy)
+                eval_metrics = self._evaluate(getattr(algo, "eval_policy", algo.policy))  # duck-typed ones too
                 eval_metrics["time/eval_s"] = time.perf_counter() - t_eval  # in time/wall_s, not in collect/update
                 # the training seconds so far (collection + updates, across resumes): learning per wall-clock second
                 evals.append({"frames": frames, "time/train_s": collect_time + update_time, **eval_metrics})
