@@ -115,6 +115,46 @@ def ppo(run: Path) -> dict:
                        for s, v in (result.get("eval") or {}).items() if s in SPLITS}}  # fmt: skip
 
 
+BAR_GROUPS = ("own clusters", *SPLITS)
+
+
+def bar_values(loops: dict) -> dict[str, list]:
+    """Per arm of one iteration, its generalist's held on its own clusters and on each split (None where
+    not measured), after ``"start"``: the start's where every arm has the same (Table E's arms share it
+    on the splits, not on their own clusters)."""
+
+    def values(row):
+        return [row["generalist"], *(row["splits"].get(s, {}).get("held") for s in SPLITS)]
+
+    starts = [values(lp["rows"][0]) for lp in loops.values()]
+    start = [v[0] if all(u == v[0] for u in v) else None for v in zip(*starts)]
+    return ({"start": start} if any(v is not None for v in start) else {}) | {
+        k: values(lp["rows"][1]) for k, lp in loops.items()}
+
+
+def bars(loops: dict, path: Path, floor: float = 0.6) -> None:
+    """Arms of one iteration each side by side (:func:`bar_values`), as bars from ``floor`` (a bar below
+    it is drawn at the floor with its value written on it)."""
+    groups, arms = BAR_GROUPS, bar_values(loops)
+    width = 0.8 / len(arms)
+    fig, ax = plt.subplots(figsize=(11, 4.2))
+    for i, (label, vals) in enumerate(arms.items()):
+        xs = [g + (i - (len(arms) - 1) / 2) * width for g in range(len(groups))]
+        shown = [max(v, floor) if v is not None else floor for v in vals]  # None: no bar
+        ax.bar(xs, [v - floor for v in shown], width, bottom=floor, label=label,
+               color="lightgray" if label == "start" else None, edgecolor="black", linewidth=0.4)  # fmt: skip
+        for x, v in zip(xs, vals):
+            if v is not None:
+                ax.text(x, max(v, floor) + 0.004, f"{100 * v:.1f}", ha="center", va="bottom", fontsize=6, rotation=90)
+    ax.set_xticks(range(len(groups)), groups)
+    ax.set_ylim(floor, 1.04)
+    ax.set_ylabel("generalist held (deterministic)")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=7, ncol=len(arms), loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("loops", nargs="+", metavar="LABEL=RUN")
@@ -138,6 +178,9 @@ def main() -> None:
         print(f"{label:>10} {'ppo':>5} {p['frames']:>11,} {'-':>8} {'-':>8} " + " ".join(f"{c:>16}" for c in cells))
     record = {"benchmark": "igsl_table", **run_metadata(0, "compare"), "loops": loops, "ppo": ppos}
     (ROOT / "benchmarks" / "results" / f"{args.name}.json").write_text(json.dumps(record, indent=2))
+    if not ppos and all(len(lp["rows"]) == 2 for lp in loops.values()):  # one iteration each: Table D, E
+        bars(loops, ROOT / "docs" / "figures" / f"{args.name}.png")
+        return
     fig, axes = plt.subplots(1, len(SPLITS), figsize=(13, 3.6), sharey=True)
     for ax, split in zip(axes, SPLITS):
         for label, lp in loops.items():

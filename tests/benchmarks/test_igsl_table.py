@@ -61,3 +61,23 @@ def test_a_dapg_arm_without_its_bc_term_does_not_count_the_specialists_frames(tm
         (tmp_path / "result.json").write_text(json.dumps({"start_meta": {"frames": 0}, "config": config}))
         table = igsl_table.loop(tmp_path)
         assert [r["frames"] for r in table["rows"]] == [0, frames] and table["teachers_teach"] == (bc_coeff > 0)
+
+
+def test_one_iteration_arms_become_bars_with_the_start_where_they_share_it(tmp_path):
+    def arm(name, start_clusters, held):
+        split = lambda v: {s: {"success_held": v, "success": v} for s in igsl_table.SPLITS}  # noqa: E731
+        its = [{"iteration": 0, "specialists": {"mean_held": 0.9, "own_cluster_held": [0.9]},
+                "generalist": {"mean_held": held, "splits": split(held)}, "specialist_frames": 8, "distill_frames": 4,
+                "gain": None}]  # fmt: skip
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "igsl.json").write_text(json.dumps({
+            "clusters": 2, "config": {}, "iterations": its, "initial": {"mean_held": start_clusters,
+                                                                        "splits": split(0.8)}}))  # fmt: skip
+        return igsl_table.loop(tmp_path / name)
+
+    values = igsl_table.bar_values({"k2": arm("k2", 0.85, 0.9), "k4": arm("k4", 0.83, 0.004)})
+    assert list(values) == ["start", "k2", "k4"]
+    assert values["start"] == [None, 0.8, 0.8, 0.8]  # their own clusters differ: no common start there
+    assert values["k2"] == [0.9] * 4 and values["k4"] == [0.004] * 4  # a collapsed arm keeps its value
+    igsl_table.bars({"k2": arm("k2b", 0.85, 0.9)}, tmp_path / "bars.png")
+    assert (tmp_path / "bars.png").stat().st_size > 0
