@@ -33,3 +33,6 @@ def test_the_same_weights_are_evaluated_once_and_changed_weights_or_a_video_agai
     other.load_state_dict(actor.state_dict())
     assert setup.evaluate(other).n == 2  # equal weights in another module of the same kind: the same actions
     assert train_stage.policy_fingerprint(torch.nn.Linear(3, 2)) != train_stage.policy_fingerprint(actor)
+    stateless = torch.nn.Identity()  # nothing tells two such policies apart: never a cached result
+    assert train_stage.policy_fingerprint(stateless) is None
+    assert setup.evaluate(stateless).n == 4 and setup.evaluate(stateless).n == 5

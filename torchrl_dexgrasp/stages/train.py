@@ -78,7 +78,7 @@ class RecipeSetup:
         A policy with the same weights as the last one evaluated (without video) gets that result again:
         the episodes are deterministic, so evaluating it again would give the same."""
         weights = policy_fingerprint(policy)
-        if video is None and self._last is not None and self._last[0] == weights:
+        if video is None and weights is not None and self._last is not None and self._last[0] == weights:
             return self._last[1]
         every = [t for ts in self.eval_sets.values() for t in ts]
         result = evaluate(policy, every, episodes_per_task=self.cfg.eval.episodes_per_task,
@@ -94,16 +94,20 @@ class RecipeSetup:
                 for m in ("success", "success_held")}  # fmt: skip
 
 
-def policy_fingerprint(policy) -> tuple:
+def policy_fingerprint(policy) -> tuple | None:
     """What a deterministic policy's actions depend on: its module type and the bytes of its state
-    (parameters and buffers). A :class:`~torchrl_dexgrasp.algorithms.distillation.MeanActor` is its
-    actor's (it acts as its actor does under the deterministic evaluation)."""
+    (parameters and buffers); None for a policy without state (nothing to tell two such apart by). A
+    :class:`~torchrl_dexgrasp.algorithms.distillation.MeanActor` is its actor's (it acts as its actor does
+    under the deterministic evaluation)."""
     from torchrl_dexgrasp.algorithms.distillation import MeanActor
 
     while isinstance(policy, MeanActor):
         policy = policy.actor
+    state = policy.state_dict() if hasattr(policy, "state_dict") else {}
+    if not state:
+        return None
     digest = hashlib.sha1()
-    for name, value in policy.state_dict().items():
+    for name, value in state.items():
         digest.update(name.encode())
         if isinstance(value, torch.Tensor):
             digest.update(value.detach().cpu().contiguous().view(-1).view(torch.uint8).numpy().tobytes())
