@@ -23,11 +23,12 @@ import matplotlib
 from _meta import run_metadata
 from learning_curves import read_scalars
 
+from torchrl_dexgrasp.configs.objects import SPLITS
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-SPLITS = ("train", "unseen_object", "unseen_category")
 
 
 def arm(run: Path) -> dict:

@@ -22,11 +22,12 @@ from pathlib import Path
 import matplotlib
 from _meta import RESULTS, repo_path, run_metadata, write_result
 
+from torchrl_dexgrasp.configs.objects import SPLITS
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-SPLITS = ("train", "unseen_object", "unseen_category")
 
 
 def read_run(run: Path) -> tuple[list[dict], dict, bool]:

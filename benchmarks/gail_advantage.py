@@ -21,9 +21,7 @@ from _meta import ROOT, run_metadata, write_result
 
 
 def _corr(a: torch.Tensor, b: torch.Tensor) -> float:
-    a, b = a.flatten().double(), b.flatten().double()
-    a, b = a - a.mean(), b - b.mean()
-    return float((a * b).sum() / (a.norm() * b.norm()).clamp_min(1e-12))
+    return float(torch.corrcoef(torch.stack([a.flatten().double(), b.flatten().double()]))[0, 1])
 
 
 def main() -> None:
@@ -41,6 +39,7 @@ def main() -> None:
     from torchrl.envs import TransformedEnv
     from torchrl.objectives.value import GAE
 
+    from torchrl_dexgrasp.configs.algorithms import PPOLossConfig
     from torchrl_dexgrasp.envs import DexGraspEnv
     from torchrl_dexgrasp.modules.specs import load_policy
     from torchrl_dexgrasp.stages.configs import EnvConfig
@@ -56,7 +55,8 @@ def main() -> None:
         data = env.rollout(args.steps, policy.actor, break_when_any_done=False)  # [envs, steps]
     data.names = [None, "time"]
     critic = policy.modules["critic"]
-    gae = GAE(gamma=0.96, lmbda=0.95, value_network=critic, average_gae=False)  # the recipe's loss.gamma, lambda
+    loss = PPOLossConfig()  # the recipe's loss.gamma and loss.gae_lambda
+    gae = GAE(gamma=loss.gamma, lmbda=loss.gae_lambda, value_network=critic, average_gae=False)
     r_env = data["next", "reward"].clone()
     with torch.no_grad():
         env_adv = gae(data.clone())["advantage"]

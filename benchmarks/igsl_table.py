@@ -26,11 +26,12 @@ from pathlib import Path
 import matplotlib
 from _meta import repo_path, run_metadata
 
+from torchrl_dexgrasp.configs.objects import SPLITS
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-SPLITS = ("train", "unseen_object", "unseen_category")
 
 
 def _start_frames(run: Path) -> int:

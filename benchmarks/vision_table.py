@@ -32,11 +32,12 @@ import matplotlib
 from _meta import repo_path, run_metadata
 from scipy import stats
 
+from torchrl_dexgrasp.configs.objects import SPLITS
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-SPLITS = ("train", "unseen_object", "unseen_category")
 GOAL = 0.9  # the bar: vision >= 90 % of the teacher's success on every split
 
 
