@@ -34,7 +34,7 @@ configs.register()
 @hydra.main(config_path="config/curriculum", config_name="curriculum", version_base=None)
 def main(raw: DictConfig) -> None:
     cfg: configs.CurriculumRecipeConfig = configs.to_object(raw, "curriculum")
-    # the heavy imports after the config is checked: a bad setting is refused in 2-3 s, not ~10
+    # the heavy imports after the config is checked: a bad setting is refused in under a second, not ~10 s
     import torch
 
     from torchrl_dexgrasp.modules.pointnet import load_encoder

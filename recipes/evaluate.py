@@ -65,7 +65,7 @@ def eval_tasks(cfg: configs.EvalTasksConfig) -> tuple[list, dict]:
 @hydra.main(config_path="config/evaluate", config_name="evaluate", version_base=None)
 def main(raw: DictConfig) -> None:
     cfg: configs.EvaluateRecipeConfig = configs.to_object(raw, "evaluate")
-    # the heavy imports after the config is checked: a bad setting is refused in 2-3 s, not ~10
+    # the heavy imports after the config is checked: a bad setting is refused in under a second, not ~10 s
     import torch
     from torchrl.envs import StepCounter
 

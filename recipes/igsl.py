@@ -32,7 +32,7 @@ configs.register()
 @hydra.main(config_path="config/igsl", config_name="igsl", version_base=None)
 def main(raw: DictConfig) -> None:
     cfg: configs.IGSLRecipeConfig = configs.to_object(raw, "igsl")
-    # the heavy imports after the config is checked: a bad setting is refused in 2-3 s, not ~10
+    # the heavy imports after the config is checked: a bad setting is refused in under a second, not ~10 s
     import torch
 
     from torchrl_dexgrasp.stages.train import run_igsl_recipe

@@ -36,7 +36,7 @@ configs.register()
 @hydra.main(config_path="config/ppo", config_name="ppo", version_base=None)
 def main(raw: DictConfig) -> None:
     cfg: configs.PPORecipeConfig = configs.to_object(raw, "ppo")
-    # the heavy imports after the config is checked: a bad setting is refused in 2-3 s, not ~10
+    # the heavy imports after the config is checked: a bad setting is refused in under a second, not ~10 s
     import torch
 
     from torchrl_dexgrasp.stages.ppo import recipe_trainer

@@ -29,7 +29,7 @@ configs.register()
 @hydra.main(config_path="config/sac", config_name="sac", version_base=None)
 def main(raw: DictConfig) -> None:
     cfg: configs.SACRecipeConfig = configs.to_object(raw, "sac")
-    # the heavy imports after the config is checked: a bad setting is refused in 2-3 s, not ~10
+    # the heavy imports after the config is checked: a bad setting is refused in under a second, not ~10 s
     import torch
 
     from torchrl_dexgrasp.stages.sac import train_sac

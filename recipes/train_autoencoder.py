@@ -61,7 +61,7 @@ def embedding_plot(encoder, tasks, path: Path, title: str) -> bool:
 @hydra.main(config_path="config/autoencoder", config_name="autoencoder", version_base=None)
 def main(raw: DictConfig) -> None:
     cfg: configs.AutoencoderRecipeConfig = configs.to_object(raw, "train_autoencoder")
-    # the heavy imports after the config is checked: a bad setting is refused in 2-3 s, not ~10
+    # the heavy imports after the config is checked: a bad setting is refused in under a second, not ~10 s
     import numpy as np
     import torch
 
