@@ -3,6 +3,8 @@
     python recipes/evaluate.py                                        # the scripted grasp on a box
     python recipes/evaluate.py policy=outputs/ppo/<run>               # any saved policy (run dir, policy.pt)
     python recipes/evaluate.py policy=box010_runner_10M               # a committed one: benchmarks/results/policies/
+    python recipes/evaluate.py policy=igsl_kl4_specialists_it0        # exported specialists, each env routed to
+                                                                      # the one of its GeoCluster
     python recipes/evaluate.py policy=outputs/ppo/<run> tasks.objects=procedural tasks.max_tasks=null
     python recipes/evaluate.py policy=outputs/ppo/<run> tasks.objects=procedural tasks.num_categories=10
     python recipes/evaluate.py policy=outputs/ppo/<run> tasks.objects=my_meshes/    # <category>/<file> meshes
@@ -78,14 +80,23 @@ def main(raw: DictConfig) -> None:
     try:
         if cfg.policy == "scripted":
             policy, transform, preset, trained = ScriptedGraspPolicy(), StepCounter, "scripted", None
+            described = "the scripted grasp"
         else:
             path = resolve_policy(cfg.policy)
             loaded = load_policy(path)
+            described = "one policy"
             if loaded.spec.builder == "stacked_actor_critic":
-                raise ValueError(f"{cfg.policy}: {loaded.spec.kwargs['num']} stacked specialists, each acting for its "
-                                 f"own cluster's env group: evaluate one policy (igsl.json has each specialist's "
-                                 f"success on its cluster)")  # fmt: skip
-            policy, transform, preset = loaded.actor, loaded.make_transform, str(cfg.policy)
+                if "specialists" not in loaded.meta:  # a run's stacked specialists: no centres to route by
+                    raise ValueError(f"{cfg.policy}: {loaded.spec.kwargs['num']} stacked specialists, each acting for "
+                                     f"its own cluster's env group, without the GeoClusters' centres that route an "
+                                     f"env to one: export them (stages.igsl.export_specialists) and evaluate that "
+                                     f"file")  # fmt: skip
+                from torchrl_dexgrasp.stages.train import routed_specialists
+
+                policy, transform, described = routed_specialists(path)
+            else:
+                policy, transform = loaded.actor, loaded.make_transform
+            preset = str(cfg.policy)
             trained = policy_scene(loaded)  # from the record just read
         scene = configs.scene_from(cfg.scene, trained)
         tasks, objects_meta = eval_tasks(cfg.tasks)
@@ -97,7 +108,8 @@ def main(raw: DictConfig) -> None:
                       scene_config=scene)  # fmt: skip
     summary = result.summary()
     video = Path(result.video).name if result.video else None  # beside result.json
-    record = {"recipe": "evaluate", **run_metadata(cfg.seed, preset), "summary": summary, "video": video,
+    record = {"recipe": "evaluate", **run_metadata(cfg.seed, preset), "policy_is": described,
+              "summary": summary, "video": video,
               "per_task": result.per_task(), "objects": objects_meta, "tasks": [t.name for t in tasks],
               "scene": dataclasses.asdict(scene),
               "config": OmegaConf.to_container(raw, resolve=True)}  # fmt: skip

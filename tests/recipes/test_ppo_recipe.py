@@ -459,6 +459,28 @@ def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path,
     assert torch.equal(exported.route({"observation": obs}), teachers.route({"observation": obs}))
     assert torch.allclose(exported.stacked(obs)[0], teachers.stacked(obs)[0])
     assert exported.spec.observation[-1]["name"] == teachers.spec.observation[-1]["name"]
+    # exported specialists evaluate as one policy, each env routed: two copies of SG_1 act as SG_1 does
+    from tensordict import TensorDict
+
+    from torchrl_dexgrasp.modules.ensemble import stacked_actor_critic
+    from torchrl_dexgrasp.modules.specs import save_policy
+    from torchrl_dexgrasp.stages.train import routed_specialists
+
+    one, file = load_policy(sg1), load_policy(tmp_path / "specialists.pt")
+    twins = stacked_actor_critic([one.actor] * 2, [one.modules["critic"]] * 2)
+    save_policy(tmp_path / "twins.pt", file.spec, dict(zip(("actor", "critic"), twins)), file.meta)
+    policy, make_transform, described = routed_specialists(tmp_path / "twins.pt")
+    obs = torch.randn(64, exported.spec.kwargs["obs_dim"], generator=torch.Generator().manual_seed(0))
+    assert exported.route({"observation": obs}).unique().numel() == 2  # both members act
+    action = policy(TensorDict({"observation": obs}, [64]))["action"]
+    assert torch.allclose(action, one.actor.module[0].module(obs)[0], atol=1e-5)
+    assert described == "2 specialists of iteration 0 (exported), routed by their GeoClusters"
+    assert [t.__class__ for t in make_transform()] == [t.__class__ for t in one.make_transform()]
+    proc = _recipe("evaluate", f"hydra.run.dir={tmp_path / 'eval_twins'}", f"policy={tmp_path / 'twins.pt'}",
+                   "episodes_per_task=1", "num_envs=1", "video=false", extra_env=cache)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    evaluated = json.loads((tmp_path / "eval_twins" / "result.json").read_text())
+    assert evaluated["policy_is"] == described and evaluated["scene"]["root_force"] == 300
     for where, iteration, message in ((run, 1, "has 1 finished iteration"), (sg1, 0, "no iGSL run")):
         with pytest.raises(SystemExit, match=message):
             load_teachers(where, iteration=iteration)
@@ -529,13 +551,14 @@ def test_sac_recipe_trains_and_evaluate_reproduces_its_numbers(tmp_path):
     assert again["summary"]["train"]["success"] == result["eval"]["train"]["success"]
 
 
-def test_evaluate_recipe_refuses_stacked_specialists_in_one_line(tmp_path):
+def test_evaluate_recipe_refuses_unexported_stacked_specialists_in_one_line(tmp_path):
     from torchrl_dexgrasp.modules.specs import mlp_policy_spec, save_policy, stacked_spec
 
     spec = stacked_spec(mlp_policy_spec(218, 24, hidden=(8,)), 2)
     save_policy(tmp_path / "policy.pt", spec, spec.build())
     proc = _recipe("evaluate", f"hydra.run.dir={tmp_path / 'e'}", f"policy={tmp_path / 'policy.pt'}")
-    assert proc.returncode != 0 and "2 stacked specialists" in proc.stderr.strip().splitlines()[-1]
+    last = proc.stderr.strip().splitlines()[-1]
+    assert proc.returncode != 0 and "2 stacked specialists" in last and "export_specialists" in last
 
 
 def test_evaluate_recipe_without_a_policy_says_so(tmp_path):

@@ -434,6 +434,20 @@ def load_teachers(path: str | Path, prog: str = "vision", iteration: int = -1) -
                     loaded.meta.get("scene"))  # fmt: skip
 
 
+def routed_specialists(path: str | Path, prog: str = "evaluate"):
+    """``(policy, make_transform, described)``: the exported specialists at ``path`` as one policy,
+    each env acting with the mean action of the specialist of its nearest GeoCluster (routed by the
+    latent in their observation), as the vision recipe evaluates them as its teachers; and their
+    observation stack. What ``recipes/evaluate.py`` runs for a file of exported specialists."""
+    from torchrl_dexgrasp.algorithms.distillation import TeacherActor
+
+    teachers = load_teachers(path, prog)
+    if teachers.described == "one generalist":
+        raise ValueError(f"{path} is one policy, not specialists")
+    policy = TeacherActor(teachers.stacked, teachers.route, teachers.spec.in_keys[0])
+    return policy, teachers.spec.make_transform, f"{teachers.described}, routed by their GeoClusters"
+
+
 def vision_student(cfg, setup: RecipeSetup, teacher_spec) -> tuple[RecipeSetup, object]:
     """The vision recipe's student: its setup (the teachers' tasks, the cloud and honest robot state
     as its observation stack) and its policy spec (``cfg.model``, ``cfg.cloud``; a privileged state
