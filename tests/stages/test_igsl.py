@@ -264,7 +264,9 @@ def test_a_loop_stopped_in_its_distillation_still_ships_its_specialists(tmp_path
         _loop(tmp_path, env, bank, spec, "sequential", _Scripted([0.5, 0.5, 0.7, 0.8]), max_iterations=1)
     record = json.loads((tmp_path / "loop" / "igsl.json").read_text())
     assert record["iterations"] == [] and record["pending"]["specialists"]["own_cluster_held"] == [0.7, 0.8]
-    trained_s = record["pending"]["specialist_seconds"]
+    trained_s, train_s = record["pending"]["specialist_seconds"], record["pending"]["specialist_train_seconds"]
+    runs = [json.loads(p.read_text()) for p in (tmp_path / "loop" / "iter_0" / "specialists").glob("*/metrics.json")]
+    assert len(runs) == 2 and train_s == pytest.approx(sum(m["time/collect_s"] + m["time/update_s"] for m in runs))
     export_specialists(tmp_path / "loop", tmp_path / "specialists.pt")
     assert read_specialists(tmp_path / "specialists.pt").info["own_cluster_held"] == [0.7, 0.8]
     monkeypatch.undo()
@@ -274,6 +276,7 @@ def test_a_loop_stopped_in_its_distillation_still_ships_its_specialists(tmp_path
     assert record["iterations"][0]["specialists"]["own_cluster_held"] == [0.7, 0.8] and "pending" not in record
     assert record["iterations"][0]["generalist"]["mean_held"] == 0.5  # only the new generalist was evaluated
     assert record["iterations"][0]["specialist_seconds"] == trained_s  # their training's, not the reading back
+    assert record["iterations"][0]["specialist_train_seconds"] == pytest.approx(train_s)  # read back from the runs
     assert "pending" not in json.loads((tmp_path / "loop" / "igsl.json").read_text())
 
 

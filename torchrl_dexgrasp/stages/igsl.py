@@ -230,7 +230,8 @@ def igsl_loop(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor:
                          "generalist": None, "cluster_sizes": [len(m) for m in members],
                          **({"centres": clustering.centres.tolist()} if isinstance(stage, VisionStage) else {}),
                          "specialist_frames": cfg.specialist_frames * cfg.clusters, "distill_frames": 0,
-                         "specialist_seconds": seconds}  # fmt: skip
+                         "specialist_seconds": seconds,
+                         "specialist_train_seconds": specialists.train_seconds}  # fmt: skip
         if done is None:  # recorded before distilling (``"pending"``), so that a run stopped there still ships them
             _write_record(out_dir, {**record, "pending": entry})
         if (cfg.criterion == "specialists" and previous is not None and mean_own - previous < cfg.min_gain

@@ -55,6 +55,17 @@ class Specialists:
     mode: str
     seconds: float
 
+    @property
+    def train_seconds(self) -> float | None:
+        """The runs' collection + update seconds, summed over the specialists and across resumes
+        (each run's ``time/collect_s`` + ``time/update_s``): what training them cost, however many
+        processes it took (``seconds`` is this call's wall clock). None where no run is known
+        (specialists read from an exported file)."""
+        if not self.results:
+            return None
+        return float(sum(r.metrics.get("time/collect_s", 0.0) + r.metrics.get("time/update_s", 0.0)
+                         for r in self.results.values()))  # fmt: skip
+
 
 def train_specialists(env_factory: Callable[[], EnvBase], out_dir: str | Path, *, actor: nn.Module, critic: nn.Module,
                       spec: PolicySpec, bank: TaskBank, labels: np.ndarray, clusters: Sequence[int] | None = None,
