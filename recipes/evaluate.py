@@ -93,14 +93,14 @@ def main(raw: DictConfig) -> None:
                                      f"file")  # fmt: skip
                 from torchrl_dexgrasp.stages.train import routed_specialists
 
-                policy, transform, described = routed_specialists(path)
+                policy, transform, described = routed_specialists(loaded, path)
             else:
                 policy, transform = loaded.actor, loaded.make_transform
             preset = str(cfg.policy)
             trained = policy_scene(loaded)  # from the record just read
         scene = configs.scene_from(cfg.scene, trained)
         tasks, objects_meta = eval_tasks(cfg.tasks)
-    except (TypeError, ValueError, FileNotFoundError) as err:
+    except (TypeError, ValueError, KeyError, FileNotFoundError) as err:
         raise SystemExit(f"evaluate: {err}") from None
     result = evaluate(policy, tasks, episodes_per_task=cfg.episodes_per_task,
                       num_envs=cfg.num_envs, env_transform=transform, seed=cfg.seed,

@@ -466,10 +466,12 @@ def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path,
     from torchrl_dexgrasp.modules.specs import save_policy
     from torchrl_dexgrasp.stages.train import routed_specialists
 
-    one, file = load_policy(sg1), load_policy(tmp_path / "specialists.pt")
+    one, shipped = load_policy(sg1), load_policy(tmp_path / "specialists.pt")
     twins = stacked_actor_critic([one.actor] * 2, [one.modules["critic"]] * 2)
-    save_policy(tmp_path / "twins.pt", file.spec, dict(zip(("actor", "critic"), twins)), file.meta)
-    policy, make_transform, described = routed_specialists(tmp_path / "twins.pt")
+    save_policy(tmp_path / "twins.pt", shipped.spec, dict(zip(("actor", "critic"), twins)), shipped.meta)
+    policy, make_transform, described = routed_specialists(load_policy(tmp_path / "twins.pt"), tmp_path / "twins.pt")
+    with pytest.raises(ValueError, match="no exported specialists file"):  # one policy is no specialists
+        routed_specialists(one, sg1)
     obs = torch.randn(64, exported.spec.kwargs["obs_dim"], generator=torch.Generator().manual_seed(0))
     assert exported.route({"observation": obs}).unique().numel() == 2  # both members act
     action = policy(TensorDict({"observation": obs}, [64]))["action"]

@@ -368,23 +368,37 @@ class Teachers(NamedTuple):
     scene: dict | None  # the scene they were trained in, as their policy records it (None if none)
 
 
+def _geo_route(k: int, seed: int, centres) -> Callable:
+    """Each sample to the specialist of its nearest GeoCluster (by the latent in its observation)."""
+    import numpy as np
+
+    from torchrl_dexgrasp.curriculum import Clustering, latent_router
+
+    clustering = Clustering("geo", n=k, seed=seed)
+    clustering.centres = np.asarray(centres, np.float64)
+    return latent_router(clustering)
+
+
+def exported_teachers(loaded, path: str | Path) -> Teachers:
+    """The teachers in a file of exported specialists already read (``loaded``, from ``path``):
+    stacked, routed by their GeoClusters' centres. Anything else is refused (ValueError)."""
+    from torchrl_dexgrasp.stages.igsl import exported_member
+
+    member, info = exported_member(loaded, path), loaded.meta["specialists"]
+    return Teachers(loaded.actor.module[0].stacked, _geo_route(info["clusters"], info["seed"], info["centres"]),
+                    member, f"{info['clusters']} specialists of iteration {info['iteration']} (exported)",
+                    loaded.meta.get("scene"))  # fmt: skip
+
+
 def load_teachers(path: str | Path, prog: str = "vision", iteration: int = -1) -> Teachers:
     """The state teachers at ``path``: a policy (run directory or ``policy.pt``: one teacher, every
     sample routed to it), an iGSL run directory (``igsl.json``: the specialists of its finished
     ``iteration``, -1 the last, routed online by its GeoClusters' centres) or the one file
     :func:`~torchrl_dexgrasp.stages.igsl.export_specialists` wrote of such specialists."""
-    import numpy as np
     import torch
 
-    from torchrl_dexgrasp.curriculum import Clustering, latent_router
     from torchrl_dexgrasp.modules.ensemble import StackedModules
     from torchrl_dexgrasp.modules.specs import load_policy
-    from torchrl_dexgrasp.stages.igsl import exported_member
-
-    def geo_route(k: int, seed: int, centres):  # each sample to the specialist of its nearest GeoCluster
-        clustering = Clustering("geo", n=k, seed=seed)
-        clustering.centres = np.asarray(centres, np.float64)
-        return latent_router(clustering)
 
     path = Path(path)
     try:
@@ -411,17 +425,14 @@ def load_teachers(path: str | Path, prog: str = "vision", iteration: int = -1) -
                 members = [load_policy(runs / f"specialist_{i}") for i in range(k)]
                 teachers = StackedModules([m.actor.module[0].module for m in members])
                 spec, loaded = members[0].spec, members[0]
-            return Teachers(teachers, geo_route(k, record["config"]["seed"], record["centres"]), spec,
+            return Teachers(teachers, _geo_route(k, record["config"]["seed"], record["centres"]), spec,
                             f"{k} specialists of iteration {chosen}", loaded.meta.get("scene"))  # fmt: skip
         if iteration != -1:
             raise ValueError(f"teachers_iteration={iteration} picks the specialists of an iGSL run, and this is "
                              f"no iGSL run directory (no igsl.json)")  # fmt: skip
         loaded = load_policy(path)
         if loaded.spec.builder == "stacked_actor_critic":  # one file of exported specialists
-            member, info = exported_member(loaded, path), loaded.meta["specialists"]
-            return Teachers(loaded.actor.module[0].stacked, geo_route(info["clusters"], info["seed"], info["centres"]),
-                            member, f"{info['clusters']} specialists of iteration {info['iteration']} (exported)",
-                            loaded.meta.get("scene"))  # fmt: skip
+            return exported_teachers(loaded, path)
     except (OSError, ValueError, KeyError, CheckpointError) as err:
         raise SystemExit(f"{prog}: teachers={str(path)!r}: {err}") from None
     if loaded.spec.builder != "mlp_actor_critic":
@@ -434,16 +445,15 @@ def load_teachers(path: str | Path, prog: str = "vision", iteration: int = -1) -
                     loaded.meta.get("scene"))  # fmt: skip
 
 
-def routed_specialists(path: str | Path, prog: str = "evaluate"):
-    """``(policy, make_transform, described)``: the exported specialists at ``path`` as one policy,
-    each env acting with the mean action of the specialist of its nearest GeoCluster (routed by the
-    latent in their observation), as the vision recipe evaluates them as its teachers; and their
-    observation stack. What ``recipes/evaluate.py`` runs for a file of exported specialists."""
+def routed_specialists(loaded, path: str | Path):
+    """``(policy, make_transform, described)``: the exported specialists ``loaded`` (read from
+    ``path``) as one policy, each env acting with the mean action of the specialist of its nearest
+    GeoCluster (routed by the latent in their observation), as the vision recipe evaluates them as its
+    teachers; and their observation stack. What ``recipes/evaluate.py`` runs for a file of exported
+    specialists; anything else is refused (ValueError)."""
     from torchrl_dexgrasp.algorithms.distillation import TeacherActor
 
-    teachers = load_teachers(path, prog)
-    if teachers.described == "one generalist":
-        raise ValueError(f"{path} is one policy, not specialists")
+    teachers = exported_teachers(loaded, path)
     policy = TeacherActor(teachers.stacked, teachers.route, teachers.spec.in_keys[0])
     return policy, teachers.spec.make_transform, f"{teachers.described}, routed by their GeoClusters"
 
