@@ -5,6 +5,9 @@ of several runs side by side, e.g. the vision distiller's data reuse (issue 18):
         r2=outputs/vision_pn_ss_r2 --max-frames 500000 --throughput vision_train_throughput_amd \\
         --name vision_reuse
         -> benchmarks/results/<name>.json, docs/figures/<name>.png
+    # any runner recipe's runs, e.g. one PPO configuration over seeds, and when each first met a bar
+    python benchmarks/eval_curves.py s0=outputs/box010_runner_amd s1=outputs/box010_runner_s1 --bar 0.8 \
+        --name box010_seeds
 
 A run is read from its ``result.json``, or, while it still trains, from its ``checkpoint.pt``. Each
 evaluation has its frames and the run's training seconds so far (collection + updates, across resumes;
@@ -55,11 +58,18 @@ def idle_fps(throughput: dict, ratio: float, steps: int) -> float | None:
     return throughput.get("median", {}).get(key)
 
 
+def first_at(rows: list[dict], bar: float) -> int | None:
+    """The frames of the first evaluation whose held rate is at least ``bar`` on every split it has."""
+    return next((r["frames"] for r in rows if all(r[s]["held"] >= bar for s in SPLITS if s in r)), None)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("runs", nargs="+", metavar="LABEL=RUN")
     parser.add_argument("--max-frames", type=float, help="only evaluations up to this many frames")
     parser.add_argument("--throughput", help="a vision_train_throughput result name (benchmarks/results/<it>.json)")
+    parser.add_argument("--bar", type=float,
+                        help="report the first evaluation whose held rate reaches this on every split")  # fmt: skip
     parser.add_argument("--name", required=True)
     parser.add_argument("--note", default="")
     args = parser.parse_args()
@@ -86,28 +96,41 @@ def main() -> None:
             rows.append(row)
         if not rows:
             raise SystemExit(f"eval_curves: {path} has no periodic evaluation (train with eval.every > 0)")
-        runs[label] = {"run": repo_path(Path(path)), "finished": finished, "replay_ratio": ratio,
-                       "rollout_steps": steps, "idle_fps": fps, "evals": rows}  # fmt: skip
+        runs[label] = {"run": repo_path(Path(path)), "finished": finished, "seed": config.get("seed"),
+                       "preset": config.get("preset_name"), "replay_ratio": ratio, "rollout_steps": steps,
+                       "idle_fps": fps, "evals": rows}  # fmt: skip
+        if args.bar is not None:  # the first evaluation at the bar on every split, None if none reached it
+            runs[label]["first_at_bar"] = first_at(rows, args.bar)
         last = rows[-1]
         print(f"{label:>8}  r={ratio:g} T={steps}  {last['frames']:>9,} frames  train {last['train_s'] or 0:8.0f} s"
               + (f"  idle {last['idle_s']:7.0f} s" if fps else "")
-              + "".join(f"  {s} {last[s]['held']:.3f}" for s in SPLITS if s in last))  # fmt: skip
+              + "".join(f"  {s} {last[s]['held']:.3f}" for s in SPLITS if s in last)
+              + (f"  first at {args.bar:g}: {runs[label]['first_at_bar']}" if args.bar is not None else "")
+              )  # fmt: skip
 
-    out = {"benchmark": "eval_curves", **run_metadata(0, "compare"), "throughput": args.throughput, "runs": runs,
-           "note": args.note}  # fmt: skip
+    presets = {r["preset"] for r in runs.values()}
+    first = next(iter(runs.values()))
+    preset = presets.pop() if len(presets) == 1 else "mixed"
+    out = {"benchmark": "eval_curves", **run_metadata(first["seed"] or 0, preset),
+           "throughput": args.throughput, "bar": args.bar, "runs": runs, "note": args.note}  # fmt: skip
     write_result(args.name, out)
 
-    clocks = [("frames", "frames (k)", 1e3), ("train_s", "training seconds (shared CPU, h)", 3600)]
+    most = max(r["frames"] for run in runs.values() for r in run["evals"])
+    clocks = [("frames", "frames (M)", 1e6) if most > 2e6 else ("frames", "frames (k)", 1e3),
+              ("train_s", "training seconds (shared CPU, h)", 3600)]  # fmt: skip
     if throughput:
         clocks.append(("idle_s", f"seconds at the idle rate of {args.throughput} (h)", 3600))
-    fig, ax = plt.subplots(len(clocks), len(SPLITS), figsize=(5 * len(SPLITS), 3.6 * len(clocks)), squeeze=False)
+    splits = [s for s in SPLITS if any(s in r for run in runs.values() for r in run["evals"])]
+    fig, ax = plt.subplots(len(clocks), len(splits), figsize=(5 * len(splits), 3.6 * len(clocks)), squeeze=False)
     for i, (clock, xlabel, scale) in enumerate(clocks):
-        for j, split in enumerate(SPLITS):
+        for j, split in enumerate(splits):
             for label, run in runs.items():
                 pts = [(r[clock] / scale, r[split]["held"]) for r in run["evals"] if r.get(clock) and split in r]
                 if pts:
                     ax[i][j].plot(*zip(*pts), marker="o", label=label)
             ax[i][j].set_xlabel(xlabel)
+            if args.bar is not None:
+                ax[i][j].axhline(args.bar, color="gray", ls="--", lw=0.8)
             ax[i][j].set_ylabel(f"{split}: held (periodic eval)")
             ax[i][j].grid(alpha=0.3)
     ax[0][-1].legend(fontsize=8)

@@ -26,3 +26,12 @@ def test_a_finished_run_is_read_from_its_result_and_the_idle_rate_matches_its_kn
 def test_a_directory_without_a_run_is_refused_in_one_line(tmp_path):
     with pytest.raises(SystemExit, match="has neither result.json nor checkpoint.pt"):
         eval_curves.read_run(tmp_path)
+
+
+def test_the_first_evaluation_at_the_bar_needs_every_split_it_has():
+    rows = [{"frames": 1, "train": {"held": 0.9}, "unseen_object": {"held": 0.7}},
+            {"frames": 2, "train": {"held": 0.7}, "unseen_object": {"held": 0.85}},
+            {"frames": 3, "train": {"held": 0.8}, "unseen_object": {"held": 0.8}}]  # fmt: skip
+    assert eval_curves.first_at(rows, 0.8) == 3
+    assert eval_curves.first_at(rows, 0.95) is None
+    assert eval_curves.first_at([{"frames": 5, "train": {"held": 0.81}}], 0.8) == 5  # a box run: one split
