@@ -28,10 +28,11 @@ from torchrl_dexgrasp.transforms import ObjectPointCloud, ScenePointCloud
 RESULTS = Path(__file__).parent / "results"
 
 
-def make_env(tasks, n, seed, vision: bool, geoms: str, sampling: str, num_points: int = 1024):
+def make_env(tasks, n, seed, vision: bool, geoms: str, sampling: str, num_points: int = 1024, cull: bool = True):
     transforms = [StepCounter(), state_observation()]
     if vision:
-        transforms += [ObjectPointCloud(), ScenePointCloud(geoms=geoms, sampling=sampling, num_points=num_points)]
+        cloud = ScenePointCloud(geoms=geoms, sampling=sampling, num_points=num_points, cull=cull)
+        transforms += [ObjectPointCloud(), cloud]
     env = TransformedEnv(DexGraspEnv(tasks, num_envs=n, seed=seed), Compose(*transforms))
     return env
 
@@ -42,7 +43,8 @@ def run(env, steps: int) -> tuple[float, float, float]:
     pc = next((t for t in env.transform if isinstance(t, ScenePointCloud)), None)
     ray_t = sample_t = 0.0
     if pc is not None:  # time the two halves of the transform by wrapping them
-        cast, sample = pc.cast, pc._sample
+        name = "cast_culled" if pc.cull else "cast"
+        cast, sample = getattr(pc, name), pc._sample
 
         def timed_cast():
             nonlocal ray_t
@@ -58,7 +60,8 @@ def run(env, steps: int) -> tuple[float, float, float]:
             sample_t += time.perf_counter() - t0
             return out
 
-        pc.cast, pc._sample = timed_cast, timed_sample
+        setattr(pc, name, timed_cast)
+        pc._sample = timed_sample
     td = env.reset()
     ray_t = sample_t = 0.0
     n = env.batch_size[0]
@@ -69,7 +72,8 @@ def run(env, steps: int) -> tuple[float, float, float]:
         _, td = env.step_and_maybe_reset(td)
     wall = time.perf_counter() - start
     if pc is not None:
-        pc.cast, pc._sample = cast, sample
+        setattr(pc, name, cast)
+        pc._sample = sample
     return n * steps / wall, 1e3 * ray_t / (n * steps), 1e3 * sample_t / (n * steps)
 
 
@@ -85,11 +89,12 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     tasks = procedural_benchmark("small", seed=args.seed).split("train")
-    configs = [("state", False, "collision", "fps")]
-    configs += [(f"vision-{g}-{s}", True, g, s) for g in ("collision", "visual") for s in ("fps", "random")]
+    configs = [("state", False, "collision", "fps", True)]
+    configs += [(f"vision-{g}-{s}", True, g, s, True) for g in ("collision", "visual") for s in ("fps", "random")]
+    configs += [(f"vision-{g}-fps-nocull", True, g, "fps", False) for g in ("collision", "visual")]  # every ray cast
     configs = [c for c in configs if args.only is None or c[0] in args.only]
-    envs = {(name, n): make_env(tasks, n, args.seed, vision, g, s, args.num_points) for n in args.sizes
-            for name, vision, g, s in configs}  # fmt: skip
+    envs = {(name, n): make_env(tasks, n, args.seed, vision, g, s, args.num_points, cull) for n in args.sizes
+            for name, vision, g, s, cull in configs}  # fmt: skip
     runs: dict = {key: [] for key in envs}
     for _ in range(args.rounds):
         for key, env in envs.items():

@@ -201,3 +201,43 @@ def test_geometry_feature_can_append_the_object_size():
     z = env.reset()["geometry_feature"]
     assert z.shape == (2, 65)
     assert z[:, -1].tolist() == pytest.approx([0.06 / SIZE_UNIT, 0.12 / SIZE_UNIT], rel=0.05)
+
+
+@pytest.mark.parametrize("geoms", ["collision", "visual"])
+def test_culled_rays_give_every_hit_of_all_rays_in_order(tasks, geoms):
+    """cast_culled(): the rays _cull() keeps contain every ray that hits the hand or the object, and
+    their hits are cast()'s, bit for bit and in the same order, while the hand moves at random."""
+    env = TransformedEnv(DexGraspEnv(tasks, num_envs=6, seed=2, nthread=1), ScenePointCloud(resolution=20, geoms=geoms))
+    td, gen, kept = env.reset(), torch.Generator().manual_seed(0), []
+    for _ in range(12):
+        points, labels = env.transform.cast()
+        culled, culled_labels = env.transform.cast_culled(groups=3)
+        mask = env.transform._cull()
+        assert not ((labels > 0) & ~mask).any()  # no hit outside the culled rays
+        for i in range(6):
+            hit, chit = np.flatnonzero(labels[i]), np.flatnonzero(culled_labels[i])
+            np.testing.assert_array_equal(culled[i, chit], points[i, hit])
+            np.testing.assert_array_equal(culled_labels[i, chit], labels[i, hit])
+        kept.append(mask.mean())
+        td = env.step(td.set("action", torch.rand(6, 24, generator=gen) * 2 - 1))["next"]
+    assert np.mean(kept) < 0.7  # and it does leave rays out
+
+
+@pytest.mark.parametrize("kw", [{}, {"geoms": "visual", "sampling": "random", "noise_std": 0.002, "dropout": 0.1},
+                                {"pad": "repeat", "num_points": 128}])  # fmt: skip
+def test_the_culled_cloud_equals_casting_every_ray(tasks, kw):
+    """cull=True (the default) changes the cost, not the cloud: the same points and masks bit for bit
+    over episodes with resets, random sub-sampling, noise and dropout included."""
+
+    def run(cull):
+        env = TransformedEnv(DexGraspEnv(tasks, num_envs=4, seed=3, nthread=1, episode_length=6),
+                             ScenePointCloud(resolution=20, cull=cull, seed=5, **kw))  # fmt: skip
+        td, gen, out = env.reset(), torch.Generator().manual_seed(1), []
+        for _ in range(10):
+            _, td = env.step_and_maybe_reset(td.set("action", torch.rand(4, 24, generator=gen) * 2 - 1))
+            out.append(torch.cat([td["pointcloud", "points"], td["pointcloud", "mask"]], -1))
+        return torch.stack(out)
+
+    culled, every = run(True), run(False)
+    assert (culled[..., 3:].sum(-1) > 0).any()
+    torch.testing.assert_close(culled, every, rtol=0, atol=0)

@@ -80,6 +80,9 @@ class ScenePointCloud(Transform):
         pad: ``"zeros"`` or ``"repeat"``: how a cloud with fewer hits than ``num_points`` is filled.
         cameras: names of the scene cameras to use (default the five of the paper).
         seed: seed of the random sub-sampling, the noise and the dropout.
+        cull: cast only the rays that can hit the hand or the object (:meth:`cast_culled`: each geom's
+            box bounds the pixels it can cover); the same cloud bit for bit as casting every ray
+            (``False``), about a fifth less ray-casting time (docs/pointcloud.md).
 
     The defaults, 5 x 28 x 28 rays at fovy 36 deg, give a typical object of the benchmark a
     median of about 280 points before sampling at the start of an episode (mujoco.md section 3
@@ -98,7 +101,7 @@ class ScenePointCloud(Transform):
                  geoms: Literal["collision", "visual"] = "collision", sampling: Literal["fps", "random"] = "fps",
                  noise_std: float = 0.0, cameras: Sequence[str] = ("cam0", "cam1", "cam2", "cam3", "cam4"),
                  seed: int = 0, out_keys: Sequence = (("pointcloud", "points"), ("pointcloud", "mask")),
-                 pad: Literal["zeros", "repeat"] = "zeros", dropout: float = 0.0):  # fmt: skip
+                 pad: Literal["zeros", "repeat"] = "zeros", dropout: float = 0.0, cull: bool = True):  # fmt: skip
         if pad not in ("zeros", "repeat"):
             raise ValueError(f"pad must be 'zeros' or 'repeat', got {pad!r}")
         if geoms not in _GEOM_GROUPS:
@@ -112,7 +115,7 @@ class ScenePointCloud(Transform):
         super().__init__(in_keys=[], out_keys=list(out_keys))
         self.num_points, self.resolution, self.fovy = int(num_points), int(resolution), float(fovy)
         self.geoms, self.sampling, self.noise_std, self.cameras = geoms, sampling, float(noise_std), tuple(cameras)
-        self.pad, self.dropout = pad, float(dropout)
+        self.pad, self.dropout, self.cull = pad, float(dropout), bool(cull)
         self._rng = np.random.default_rng(seed)
         self._rays = None
 
@@ -131,6 +134,15 @@ class ScenePointCloud(Transform):
         label[scene.hand_geoms] = 1
         label[scene.object_geoms] = 2
         self._rays = (origins, dirs, groups, label)
+        # the culling's constants: each camera's pose, its pixels' slopes, the geoms a point can come from
+        half = np.tan(np.deg2rad(self.fovy) / 2)
+        u = (np.arange(self.resolution) + 0.5) / self.resolution * 2 - 1
+        rot = np.stack([d.cam_xmat[c].reshape(3, 3) for c in cams])  # [C, 3, 3], columns: the camera's axes
+        self._cull_consts = {
+            "cam_pos": np.stack([d.cam_xpos[c] for c in cams]), "rot_t": rot.transpose(0, 2, 1).reshape(-1, 3),
+            "cam_local": np.einsum("cji,cj->ci", rot, np.stack([d.cam_xpos[c] for c in cams])),
+            "slope_x": u * half, "slope_y": -u * half, "geoms": np.flatnonzero(label[:-1] > 0),
+            "origins": origins, "dirs": dirs}  # fmt: skip
 
     def cast(self) -> tuple[np.ndarray, np.ndarray]:
         """Every ray of every env: hit points ``[N, R, 3]`` (0 where nothing was hit) and labels
@@ -154,6 +166,75 @@ class ScenePointCloud(Transform):
         points = dirs * dist[..., None]
         points += origins
         np.copyto(points, 0.0, where=(labels == 0)[..., None])
+        return points, labels
+
+    def _cull(self) -> np.ndarray:
+        """``[N, R]`` bool: the rays that can hit a hand or object geom, a superset of those that do.
+
+        Each such geom's box (its local AABB, ``geom_aabb``, in its current pose, 0.1 % + 0.1 mm
+        larger) bounds the slopes x/depth and y/depth of its points in each camera's frame (interval
+        arithmetic over the box's centre and extents); a pixel's ray can hit the geom only if its own
+        slopes lie inside both ranges. A box that reaches the camera's plane keeps the whole image.
+        """
+        physics, k = _base_env(self).physics, self._cull_consts
+        geoms = k["geoms"]
+        group = physics.batch.expanded("geom_group")[:, geoms]
+        aabb = physics.batch.expanded("geom_aabb")[:, geoms]  # [N, G, 6]: centre, half sizes, geom frame
+        n, g = group.shape
+        selectable = self._rays[2][group] > 0  # [N, G]: this env's geom is in a group the rays see
+        xmat = physics.batch.bind("geom_xmat")[:, geoms].reshape(n, g, 3, 3)
+        centre = physics.batch.bind("geom_xpos")[:, geoms] + np.einsum("ngij,ngj->ngi", xmat, aabb[..., :3])
+        axes = xmat * (aabb[..., None, 3:] * 1.001 + 1e-4)  # [N, G, 3, 3]: the box's half axes, world frame
+        cams = len(k["cam_pos"])
+        # into every camera's frame at once: [C * 3, 3] @ [3, ...]
+        c = (k["rot_t"] @ centre.reshape(-1, 3).T).reshape(cams, 3, n, g)
+        c -= k["cam_local"][..., None, None]
+        e = np.abs(k["rot_t"] @ axes.transpose(2, 0, 1, 3).reshape(3, -1)).reshape(cams, 3, n, g, 3).sum(-1)
+        depth_lo, depth_hi = -c[:, 2] - e[:, 2], -c[:, 2] + e[:, 2]  # cameras look along -z
+        front = depth_lo > 1e-6
+        lo_d, hi_d = np.where(front, depth_lo, 1.0), np.where(front, depth_hi, 1.0)
+        keep = []
+        for axis, slopes in ((0, k["slope_x"]), (1, k["slope_y"])):
+            a_lo, a_hi = c[:, axis] - e[:, axis], c[:, axis] + e[:, axis]
+            lo = np.minimum(a_lo / lo_d, a_lo / hi_d)[..., None]
+            hi = np.maximum(a_hi / lo_d, a_hi / hi_d)[..., None]
+            keep.append(((slopes >= lo) & (slopes <= hi)) | ~front[..., None])  # [C, N, G, W]
+        cols = keep[0] & selectable[None, :, :, None]
+        rows = keep[1].astype(np.float32).transpose(0, 1, 3, 2)  # [C, N, H, G]
+        hit = np.matmul(rows, cols.astype(np.float32)) > 0  # [C, N, H, W]: inside some geom's range
+        return hit.transpose(1, 0, 2, 3).reshape(n, -1)
+
+    def cast_culled(self, groups: int = 4) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`cast` of only the rays that can hit the hand or the object (:meth:`_cull`): hit
+        points ``[N, R', 3]`` and labels ``[N, R']``, each env's rays in :meth:`cast`'s order, then
+        padding (label 0, point 0). The hits are :meth:`cast`'s, bit for bit, in the same order.
+
+        Envs are cast in ``groups`` calls of similar ray counts (sorted), each padded to its own most.
+        """
+        physics = _base_env(self).physics
+        if self._rays is None or self._rays[0].shape[0] != physics.nsim:
+            self.cast()  # builds the rays and the culling's constants
+        k, label, ray_groups = self._cull_consts, self._rays[3], self._rays[2]
+        mask = self._cull()
+        counts = mask.sum(1)
+        most = int(counts.max(initial=0))
+        points = np.zeros((len(mask), most, 3))
+        labels = np.zeros((len(mask), most), np.int8)
+        for ids in np.array_split(np.argsort(-counts, kind="stable"), min(groups, len(mask))):
+            width = int(counts[ids].max(initial=0))
+            if width == 0:
+                continue
+            ids = np.sort(ids)
+            # each env's candidate rays first, in ray order (a stable sort of "not a candidate")
+            rays = np.argsort(~mask[ids], axis=1, kind="stable")[:, :width]
+            valid = np.arange(width) < counts[ids, None]
+            origins, dirs = np.take(k["origins"], rays, axis=0), np.take(k["dirs"], rays, axis=0)
+            dist, geom = physics.batch.ray(origins, dirs, geomgroup=ray_groups, flg_static=False, ids=ids)
+            lab = np.where(valid, label[geom], 0).astype(np.int8)
+            pts = dirs * dist[..., None]
+            pts += origins
+            np.copyto(pts, 0.0, where=(lab == 0)[..., None])
+            points[ids, :width], labels[ids, :width] = pts, lab
         return points, labels
 
     def get_env_state(self) -> dict:
@@ -197,7 +278,7 @@ class ScenePointCloud(Transform):
         return out, mask
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        points, labels = self.cast()
+        points, labels = self.cast_culled() if self.cull else self.cast()
         pts, mask = self._sample(points, labels)
         device = next_tensordict.device
         next_tensordict.set(self.out_keys[0], torch.from_numpy(pts).to(device))
