@@ -9,7 +9,15 @@ of several runs side by side, e.g. the vision distiller's data reuse (issue 18):
     python benchmarks/eval_curves.py s0=outputs/box010_runner_amd s1=outputs/box010_runner_s1 --bar 0.8 \
         --name box010_seeds
 
-A run is read from its ``result.json``, or, while it still trains, from its ``checkpoint.pt``. Each
+A run is read from its ``result.json``, or, while it still trains, from its ``checkpoint.pt``; or from a
+committed result, so that a run whose directory is gone can still be compared: a recipe's record kept
+by ``benchmarks/learning_curves.py`` (``results/ppo_box010_runner_amd_12M.json``) or one run of an earlier
+``eval_curves`` result (``results/vision_leak.json#honest``), e.g.
+
+    python benchmarks/eval_curves.py s0=benchmarks/results/ppo_box010_runner_amd_12M.json \
+        s1=outputs/box010_runner_s1 --bar 0.8 --max-frames 10000000 --name box010_seeds
+
+Each
 evaluation has its frames and the run's training seconds so far (collection + updates, across resumes;
 evaluations excluded), which depend on what else shared the CPU. ``--throughput <result>`` adds a second
 clock that does not: frames / the idle frames/s that ``benchmarks/vision_train_throughput.py`` measured
@@ -46,6 +54,51 @@ def read_run(run: Path) -> tuple[list[dict], dict, bool]:
     raise SystemExit(f"eval_curves: {run} has neither result.json nor checkpoint.pt")
 
 
+def read_source(source: str) -> tuple[list[dict] | None, list[dict] | None, dict, bool, dict]:
+    """``(evals, rows, config, finished, recorded)`` of a run directory or a committed result: a run's
+    raw evaluations (``evals``), or the rows an earlier ``eval_curves`` result kept (``rows``) with what it
+    recorded of that run (seed, preset, knobs). ``source`` is a directory, ``<result>.json`` (a recipe's
+    record, as ``learning_curves.py`` keeps it under ``"result"``) or ``<result>.json#<label>``."""
+    path_s, _, label = source.partition("#")
+    path = ROOT / path_s if not Path(path_s).is_absolute() else Path(path_s)
+    if path.is_dir() or not path_s.endswith(".json"):
+        if label:
+            raise SystemExit(f"eval_curves: {source!r}: '#<label>' picks a run of a result file, not of a directory")
+        evals, config, finished = read_run(path)
+        return evals, None, config, finished, {}
+    if not path.is_file():
+        raise SystemExit(f"eval_curves: no result file {path_s}")
+    data = json.loads(path.read_text())
+    if "runs" in data:  # an earlier eval_curves result: its rows, as it kept them
+        if label not in data["runs"]:
+            raise SystemExit(f"eval_curves: {source!r}: pick one of its runs with '#<label>', one of "
+                             f"{sorted(data['runs'])}")  # fmt: skip
+        run = data["runs"][label]
+        return None, run["evals"], {}, run.get("finished", True), run
+    if label:
+        raise SystemExit(f"eval_curves: {path_s} holds one run; drop '#{label}'")
+    record = data.get("result", data)  # learning_curves.py keeps the run's result.json under "result"
+    if "evals" not in record:
+        raise SystemExit(f"eval_curves: {path_s} holds no run's periodic evaluations")
+    recorded = {"run": data["run"]} if "run" in data else {}
+    return record["evals"], None, record.get("config", data.get("config", {})), True, recorded
+
+
+def eval_rows(evals: list[dict], max_frames: float | None, fps: float | None) -> list[dict]:
+    """A run's periodic evaluations as rows: frames, clocks, held and reached per split."""
+    rows = []
+    for e in evals:
+        if max_frames is not None and e["frames"] > max_frames + 1000:  # the batch that crosses it
+            continue
+        row = {"frames": e["frames"], "train_s": e.get("time/train_s"), "eval_s": e.get("time/eval_s"),
+               **({"idle_s": e["frames"] / fps} if fps else {})}  # fmt: skip
+        for split in SPLITS:
+            if f"eval/{split}/success_held" in e:
+                row[split] = {"held": e[f"eval/{split}/success_held"], "reached": e[f"eval/{split}/success"]}
+        rows.append(row)
+    return rows
+
+
 def _knob(config: dict, group: str, name: str, default: float) -> float:
     return float((config.get(group) or {}).get(name, default))
 
@@ -80,25 +133,21 @@ def main() -> None:
         label, sep, path = item.partition("=")
         if not sep:
             raise SystemExit(f"eval_curves: {item!r} is not LABEL=RUN")
-        evals, config, finished = read_run(ROOT / path if not Path(path).is_absolute() else Path(path))
-        ratio = _knob(config, "distill", "replay_ratio", 1.0)
-        steps = int(_knob(config, "collector", "rollout_steps", 1))
+        evals, kept, config, finished, recorded = read_source(path)
+        ratio = recorded.get("replay_ratio", _knob(config, "distill", "replay_ratio", 1.0))
+        steps = int(recorded.get("rollout_steps", _knob(config, "collector", "rollout_steps", 1)))
         fps = idle_fps(throughput, ratio, steps) if throughput else None
-        rows = []
-        for e in evals:
-            if args.max_frames is not None and e["frames"] > args.max_frames + 1000:  # the batch that crosses it
-                continue
-            row = {"frames": e["frames"], "train_s": e.get("time/train_s"), "eval_s": e.get("time/eval_s"),
-                   **({"idle_s": e["frames"] / fps} if fps else {})}  # fmt: skip
-            for split in SPLITS:
-                if f"eval/{split}/success_held" in e:
-                    row[split] = {"held": e[f"eval/{split}/success_held"], "reached": e[f"eval/{split}/success"]}
-            rows.append(row)
+        if kept is None:
+            rows = eval_rows(evals, args.max_frames, fps)
+        else:  # already rows: only the frame limit and this call's idle clock apply
+            rows = [{**{k: v for k, v in r.items() if k != "idle_s"}, **({"idle_s": r["frames"] / fps} if fps else {})}
+                    for r in kept if args.max_frames is None or r["frames"] <= args.max_frames + 1000]  # fmt: skip
         if not rows:
             raise SystemExit(f"eval_curves: {path} has no periodic evaluation (train with eval.every > 0)")
-        runs[label] = {"run": repo_path(Path(path)), "finished": finished, "seed": config.get("seed"),
-                       "preset": config.get("preset_name"), "replay_ratio": ratio, "rollout_steps": steps,
-                       "idle_fps": fps, "evals": rows}  # fmt: skip
+        runs[label] = {"run": recorded.get("run") or repo_path(ROOT / path.partition("#")[0]), "source": path,
+                       "finished": finished, "seed": recorded.get("seed", config.get("seed")),
+                       "preset": recorded.get("preset", config.get("preset_name")), "replay_ratio": ratio,
+                       "rollout_steps": steps, "idle_fps": fps, "evals": rows}  # fmt: skip
         if args.bar is not None:  # the first evaluation at the bar on every split, None if none reached it
             runs[label]["first_at_bar"] = first_at(rows, args.bar)
         last = rows[-1]
