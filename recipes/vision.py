@@ -6,6 +6,9 @@ generalist) into a policy that sees only the robot state and the fused scene poi
     python recipes/vision.py teachers=outputs/curr_geo4 model.backbone=transpn     # from a generalist
     python recipes/vision.py ... model.leak_object_pose=true     # the reference's leak, as an ablation
     python recipes/vision.py ... resume=true hydra.run.dir=<run>
+    # the vision loop from a saved VG_1 (its distillation skipped), e.g. the committed one
+    python recipes/vision.py teachers=benchmarks/results/policies/igsl_kl4_specialists_it0.pt \
+        start=benchmarks/results/policies/vision_pn_ss_2M.pt loop=true
 
 result.json has the student's and the routed teachers' success per split (held and reached, per
 scale) and their ratio; policy.pt is the student with its observation stack (the cloud included).

@@ -520,11 +520,28 @@ def test_vision_recipe_distils_a_state_teacher_and_reports_both(tmp_path, monkey
     student = load_policy(run / "policy.pt")
     assert set(student.actor.in_keys) == {("pointcloud", "points"), ("pointcloud", "mask"), "robot_state"}
     assert [e["name"] for e in student.spec.observation][-2:] == ["scene_point_cloud", "robot_observation"]
+    # the loop from the saved VG_1 (start=): no distillation, the same loop as from the VG_1 in memory
+    again = tmp_path / "from_saved"
+    loop_args = [a for a in proc.args[2:] if not a.startswith(("hydra.run.dir", "collector.total_frames"))]
+    proc = _recipe("vision", f"hydra.run.dir={again}", f"start={run / 'policy.pt'}", *loop_args, extra_env=cache)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    second = json.loads((again / "result.json").read_text())
+    assert second["start"] == str(run / "policy.pt") and second["start_meta"]["frames"] == 16
+    assert second["evals"] == [] and not (again / "checkpoint.pt").exists()  # VG_1 was not distilled again
+    assert second["eval"]["student"] == result["eval"]["student"]  # the same VG_1, evaluated the same
+    first_loop, second_loop = load_policy(run / "loop" / "policy.pt"), load_policy(again / "loop" / "policy.pt")
+    for name, module in first_loop.modules.items():
+        for (key, a), b in zip(module.state_dict().items(), second_loop.modules[name].state_dict().values()):
+            assert torch.equal(a, b), (name, key)
     from torchrl_dexgrasp.stages.train import run_vision_recipe  # its refusals before any work, in-process
 
     monkeypatch.setenv("TORCHRL_DEXGRASP_CACHE", cache["TORCHRL_DEXGRASP_CACHE"])
     other = [f"teachers={sg1}", *tasks[:-1]]  # the default root force
-    for args, message in ((tasks, "teachers="), (other, "another scene (root_force=300")):
+    narrower = [f"teachers={sg1}", *tasks, "cloud.resolution=8", "cloud.num_points=32", "model.hidden=[8]", "loop=true",
+                f"start={run}"]  # fmt: skip
+    for args, message in ((tasks, "teachers="), (other, "another scene (root_force=300"),
+                          ([*other, f"start={run}"], "skips its distillation: it starts the vision loop (loop=true)"),
+                          (narrower, "is not the student these settings build (model.*")):  # fmt: skip
         got = _refusal("vision", configs.VisionRecipeConfig, "vision", args,
                        then=lambda cfg, raw: run_vision_recipe(cfg, raw, tmp_path / "refused"))
         assert message in got and "\n" not in got, got

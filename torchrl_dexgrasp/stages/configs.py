@@ -330,6 +330,9 @@ class VisionRecipeConfig(TrainRecipeConfig):
     distill: DistillConfig = dataclasses.field(default_factory=DistillConfig)
     checkpoint: CheckpointConfig = dataclasses.field(default_factory=CheckpointConfig)
     loop: bool = False  # after VG_1, the vision loop (igsl group; the specialists' PPO: loss, optim)
+    # VG_1 is this saved vision student (a run directory or policy.pt; loop=true): its distillation is
+    # skipped and the loop starts from it, e.g. a committed one, benchmarks/results/policies/vision_pn_ss_2M.pt
+    start: str | None = None
     igsl: IGSLConfig = dataclasses.field(default_factory=lambda: IGSLConfig(criterion="generalist"))
     loss: PPOLossConfig = dataclasses.field(default_factory=PPOLossConfig)
     optim: PPOOptimConfig = dataclasses.field(default_factory=PPOOptimConfig)
@@ -339,6 +342,9 @@ class VisionRecipeConfig(TrainRecipeConfig):
         if self.collector.workers > 1:
             raise ValueError(f"collector.workers={self.collector.workers}: the vision distillation collects in one "
                              f"process for now (its teachers and point clouds are not wired to workers)")  # fmt: skip
+        if self.start and not self.loop:
+            raise ValueError(f"start={self.start!r} is VG_1 and skips its distillation: it starts the vision loop "
+                             f"(loop=true)")  # fmt: skip
         if self.loop and (self.igsl.distiller != "dagger" or self.igsl.mode != "sequential"):
             raise ValueError("the vision loop distils with igsl.distiller=dagger and igsl.mode=sequential")
 

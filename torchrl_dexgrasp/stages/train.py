@@ -482,13 +482,15 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
 
     if not cfg.teachers:
         raise SystemExit(f"{prog}: teachers=<state policy or iGSL run directory> is required")
-    if cfg.resume and not (out / "checkpoint.pt").exists():
-        raise SystemExit(f"{prog}: resume=true needs hydra.run.dir=<the run to continue> (no checkpoint.pt in {out})")
+    kept = out / "loop" if cfg.start else out / "checkpoint.pt"  # a run from a saved VG_1 keeps only its loop
+    if cfg.resume and not kept.exists():
+        raise SystemExit(f"{prog}: resume=true needs hydra.run.dir=<the run to continue> (no {kept.name} in {out})")
     setup = recipe_setup(cfg, prog)
     teachers, route, teacher_spec, described, scene = load_teachers(cfg.teachers, prog, cfg.teachers_iteration)
     refuse_other_scene(scene, setup.scene, f"{prog}: teachers={str(cfg.teachers)!r} were")
     teachers.eval()
     student, spec = vision_student(cfg, setup, teacher_spec)
+    saved = _saved_student(cfg.start, spec, setup.scene, prog) if cfg.start else None  # refused before any work
 
     def make(env, dev):
         modules = spec.build()
@@ -498,19 +500,24 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
     meta = run_metadata(cfg.seed, cfg.preset_name)
     meta["starts"] = record_start(out, meta, cfg.resume)
     config = OmegaConf.to_container(raw, resolve=True)
-    log = make_logger(cfg.logger.backend, out, cfg.logger.exp_name, cfg.logger.project, config)
-    runner = Runner(student.make_env, make, out, collector=cfg.collector, checkpoint=cfg.checkpoint, seed=cfg.seed,
-                    device=cfg.device, log=log, log_every=cfg.logger.every, config=config,
-                    evaluator=student.periodic if cfg.eval.every else None, eval_every=cfg.eval.every,
-                    desc="vision distil")  # fmt: skip
-    try:
-        result = runner.run(resume=cfg.resume)
-    except CheckpointError as err:
-        raise SystemExit(f"{prog}: {err}") from None
+    if saved is not None:  # VG_1 is a saved student: no distillation, the loop starts from it
+        (actor, critic, start_meta), metrics, evals = saved, {}, []
+    else:
+        log = make_logger(cfg.logger.backend, out, cfg.logger.exp_name, cfg.logger.project, config)
+        runner = Runner(student.make_env, make, out, collector=cfg.collector, checkpoint=cfg.checkpoint,
+                        seed=cfg.seed, device=cfg.device, log=log, log_every=cfg.logger.every, config=config,
+                        evaluator=student.periodic if cfg.eval.every else None, eval_every=cfg.eval.every,
+                        desc="vision distil")  # fmt: skip
+        try:
+            result = runner.run(resume=cfg.resume)
+        except CheckpointError as err:
+            raise SystemExit(f"{prog}: {err}") from None
+        actor, critic, start_meta = result.algorithm.actor, result.algorithm.critic, None
+        metrics, evals = result.metrics, result.evals
     evaluation = {}
     if cfg.eval.episodes_per_task > 0:
         rates = ("tasks", "success", "success_held", "per_scale")
-        res = student.evaluate(result.algorithm.actor, video=out / "rollout.gif" if cfg.eval.video else None)
+        res = student.evaluate(actor, video=out / "rollout.gif" if cfg.eval.video else None)
         evaluation["student"] = {k: {r: v[r] for r in rates} for k, v in res.summary().items()}
         evaluation["video"] = Path(res.video).name if res.video else None  # the camera and the cloud it saw
         teacher = dataclasses.replace(setup, observation=list(teacher_spec.observation))
@@ -522,11 +529,13 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
         print(json.dumps({k: {s: v[s]["success_held"] for s in v} for k, v in evaluation.items()
                           if k in ("student", "teachers")}, indent=2))  # fmt: skip
     record = {"recipe": prog, **meta, "teachers": str(cfg.teachers), "teachers_are": described,
-              "final": result.metrics, "evals": result.evals, "eval": evaluation, "objects": setup.objects_meta,
+              "final": metrics, "evals": evals, "eval": evaluation, "objects": setup.objects_meta,
               "tasks": task_names(setup.eval_sets), "scene": dataclasses.asdict(setup.scene),
               "config": config}  # fmt: skip
+    if cfg.start:
+        record["start"], record["start_meta"] = str(cfg.start), start_meta
     if cfg.loop:
-        record["loop"] = _vision_loop(cfg, setup, student, spec, result, meta, config, out / "loop")
+        record["loop"] = _vision_loop(cfg, setup, student, spec, actor, critic, meta, config, out / "loop")
         distilled = [it["generalist"] for it in record["loop"]["iterations"] if it["generalist"] is not None]
         last = distilled[-1].get("splits") if distilled else None
         if last and "teachers" in evaluation:
@@ -538,11 +547,33 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
     return record
 
 
-def _vision_loop(cfg, setup: RecipeSetup, student: RecipeSetup, spec, vg1: RunResult, meta: dict, config: dict,
+def _saved_student(path: str | Path, spec, scene, prog: str):
+    """``(actor, critic, meta)`` of the saved vision student ``path``, refused in one line unless it is the
+    student this recipe's settings build (same builder, widths and observation stack) in this scene."""
+    from torchrl_dexgrasp.modules.specs import load_policy
+
+    try:
+        loaded = load_policy(path)
+    except (OSError, ValueError, KeyError, CheckpointError) as err:
+        raise SystemExit(f"{prog}: start={str(path)!r}: {err}") from None
+    got = loaded.spec
+    built_alike = _same(got.kwargs, spec.kwargs) and _same(got.observation, spec.observation)
+    if got.builder != spec.builder or not built_alike:
+        raise SystemExit(f"{prog}: start={str(path)!r} is not the student these settings build (model.*, cloud.*, "
+                         f"the teachers' observation): set them as it was trained")  # fmt: skip
+    if "critic" not in loaded.modules:
+        raise SystemExit(f"{prog}: start={str(path)!r} has no critic: the vision specialists' PPO needs one")
+    refuse_other_scene(loaded.meta.get("scene"), scene, f"{prog}: start={str(path)!r} was")
+    meta = {k: v for k, v in loaded.meta.items() if k in ("frames", "updates", "commit", "cpu_model")}
+    return loaded.modules["actor"], loaded.modules["critic"], meta
+
+
+def _vision_loop(cfg, setup: RecipeSetup, student: RecipeSetup, spec, actor, critic, meta: dict, config: dict,
                  loop_dir: Path) -> dict:  # fmt: skip
-    """The vision loop from VG_1 (``out/loop``): a bank of pose-level entries (no latent: the stage
-    clusters on the backbone's feature), their first frames, and ``igsl_loop`` with the vision
-    stage; writes ``out/loop/policy.pt`` (the last generalist) and returns the loop's record."""
+    """The vision loop from VG_1 (``actor``, ``critic``; in ``out/loop``): a bank of pose-level entries
+    (no latent: the stage clusters on the backbone's feature), their first frames, and ``igsl_loop``
+    with the vision stage; writes ``out/loop/policy.pt`` (the last generalist) and returns the loop's
+    record."""
     import numpy as np
 
     from torchrl_dexgrasp.curriculum import TaskBank, draw_entries
@@ -570,7 +601,7 @@ def _vision_loop(cfg, setup: RecipeSetup, student: RecipeSetup, spec, vg1: RunRe
         return {split: {m: s[m] for m in ("tasks", "success", "success_held", "per_scale")}
                 for split, s in student.evaluate(policy).summary().items()}  # fmt: skip
 
-    record = igsl_loop(student.make_env, loop_dir, actor=vg1.algorithm.actor, critic=vg1.algorithm.critic, spec=spec,
+    record = igsl_loop(student.make_env, loop_dir, actor=actor, critic=critic, spec=spec,
                        bank=bank, evaluate=on_entries, splits=on_splits if cfg.eval.episodes_per_task > 0 else None,
                        config=ic, loss=cfg.loss, optim=cfg.optim, distill=cfg.distill, checkpoint=cfg.checkpoint,
                        device=cfg.device, resume=cfg.resume, stage=VisionStage(bank, first),
