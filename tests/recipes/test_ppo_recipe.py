@@ -533,6 +533,15 @@ def test_vision_recipe_distils_a_state_teacher_and_reports_both(tmp_path, monkey
     for name, module in first_loop.modules.items():
         for (key, a), b in zip(module.state_dict().items(), second_loop.modules[name].state_dict().values()):
             assert torch.equal(a, b), (name, key)
+    # resumed when finished: VG_1 and the teachers are not evaluated again (their result is kept with
+    # their fingerprints), and the record is the same
+    kept = (again / "eval_vg1.json").stat().st_mtime_ns
+    proc = _recipe("vision", f"hydra.run.dir={again}", f"start={run / 'policy.pt'}", *loop_args, "resume=true",
+                   extra_env=cache)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (again / "eval_vg1.json").stat().st_mtime_ns == kept
+    resumed = json.loads((again / "result.json").read_text())
+    assert resumed["eval"] == second["eval"] and resumed["loop"]["iterations"] == second["loop"]["iterations"]
     from torchrl_dexgrasp.stages.train import run_vision_recipe  # its refusals before any work, in-process
 
     monkeypatch.setenv("TORCHRL_DEXGRASP_CACHE", cache["TORCHRL_DEXGRASP_CACHE"])

@@ -36,3 +36,20 @@ def test_the_same_weights_are_evaluated_once_and_changed_weights_or_a_video_agai
     stateless = torch.nn.Identity()  # nothing tells two such policies apart: never a cached result
     assert train_stage.policy_fingerprint(stateless) is None
     assert setup.evaluate(stateless).n == 4 and setup.evaluate(stateless).n == 5
+
+
+def test_a_kept_result_is_read_back_only_under_the_same_key(tmp_path):
+    from torchrl_dexgrasp.stages.train import cached_json
+
+    calls = []
+
+    def compute():
+        calls.append(1)
+        return {"held": 0.5 * len(calls)}
+
+    path = tmp_path / "kept.json"
+    key = {"policy": ("Net", "ab12"), "episodes": 3}
+    assert cached_json(path, key, compute) == {"held": 0.5}
+    assert cached_json(path, key, compute) == {"held": 0.5} and len(calls) == 1  # read back (tuples as lists)
+    assert cached_json(path, {**key, "episodes": 4}, compute) == {"held": 1.0} and len(calls) == 2  # another key
+    assert cached_json(path, {**key, "episodes": 4}, compute) == {"held": 1.0} and len(calls) == 2

@@ -114,6 +114,19 @@ def policy_fingerprint(policy) -> tuple | None:
     return type(policy).__qualname__, digest.hexdigest()
 
 
+def cached_json(path: Path, key: dict, compute: Callable[[], dict]) -> dict:
+    """``compute()``, kept in ``path`` with ``key``: a later call with the same key (a JSON-able dict, e.g.
+    the policies' fingerprints and the settings) reads it back instead of computing it again."""
+    key = json.loads(json.dumps(key))  # tuples as lists, as they read back
+    if path.is_file():
+        kept = json.loads(path.read_text())
+        if kept.get("key") == key:
+            return kept["value"]
+    value = compute()
+    atomic_write_json({"key": key, "value": value}, path)
+    return value
+
+
 def recipe_setup(cfg, prog: str, obs_key: str = "observation") -> RecipeSetup:
     """The :class:`RecipeSetup` of a recipe config (``env``, ``eval``, ``seed``, ``device``); a bad
     value, an unusable device or objects without a usable task end the recipe in one line."""
@@ -517,12 +530,21 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
     evaluation = {}
     if cfg.eval.episodes_per_task > 0:
         rates = ("tasks", "success", "success_held", "per_scale")
-        res = student.evaluate(actor, video=out / "rollout.gif" if cfg.eval.video else None)
-        evaluation["student"] = {k: {r: v[r] for r in rates} for k, v in res.summary().items()}
-        evaluation["video"] = Path(res.video).name if res.video else None  # the camera and the cloud it saw
-        teacher = dataclasses.replace(setup, observation=list(teacher_spec.observation))
-        summary = teacher.evaluate(TeacherActor(teachers, route, teacher_spec.in_keys[0])).summary()
-        evaluation["teachers"] = {k: {r: v[r] for r in rates} for k, v in summary.items()}
+
+        def evaluate_both() -> dict:
+            res = student.evaluate(actor, video=out / "rollout.gif" if cfg.eval.video else None)
+            both = {"student": {k: {r: v[r] for r in rates} for k, v in res.summary().items()},
+                    "video": Path(res.video).name if res.video else None}  # the camera and the cloud it saw
+            teacher = dataclasses.replace(setup, observation=list(teacher_spec.observation))
+            summary = teacher.evaluate(TeacherActor(teachers, route, teacher_spec.in_keys[0])).summary()
+            both["teachers"] = {k: {r: v[r] for r in rates} for k, v in summary.items()}
+            return both
+
+        # a resumed run (the loop's, most often) does not evaluate the same VG_1 and teachers again
+        key = {"student": policy_fingerprint(actor), "teachers": policy_fingerprint(teachers),
+               "routed_by": [str(cfg.teachers), cfg.teachers_iteration], "eval": dataclasses.asdict(cfg.eval),
+               "seed": cfg.seed}  # fmt: skip
+        evaluation.update(cached_json(out / "eval_vg1.json", key, evaluate_both))
         evaluation["student_over_teachers"] = {
             k: (evaluation["student"][k]["success_held"] / v["success_held"] if v["success_held"] > 0 else None)
             for k, v in evaluation["teachers"].items()}  # fmt: skip
