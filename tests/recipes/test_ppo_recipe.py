@@ -110,6 +110,8 @@ def _context(path: str, folder, recipe: str) -> list[str]:
     """The ``objects`` a setting is read with (one that no other objects read is refused)."""
     if recipe == "igsl" and path != "start":  # it needs a generalist to start from
         return ["start=a/run", *_context(path, folder, "curriculum")]  # its preset: the curriculum's objects
+    if recipe == "vision" and path == "start":  # a saved VG_1 starts the loop
+        return ["loop=true"]
     if recipe == "vision":  # its preset trains on the compare benchmark too
         return [] if path.startswith("collector.") else _context(path, folder, "curriculum")
     if recipe == "curriculum" and path == "collector.workers":  # workers are refused with a curriculum
