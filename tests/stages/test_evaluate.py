@@ -171,3 +171,22 @@ def test_a_vision_rollout_video_draws_the_cloud_beside_the_camera(tmp_path):
 
     with Image.open(res.video) as gif:
         assert gif.size == (2 * 240, 180)  # the camera, then the cloud
+
+
+def test_a_policy_is_evaluated_in_eval_mode_and_left_in_its_own_mode():
+    """transpn's Transformer has dropout: a deterministic evaluation must act without it, and training
+    after it must find the policy as it was."""
+    import torch
+
+    from torchrl_dexgrasp.stages.evaluate import eval_mode
+
+    net = torch.nn.Sequential(torch.nn.Linear(4, 4), torch.nn.Dropout(0.5))
+    net[0].eval()  # a submodule in its own mode
+    x = torch.ones(1000, 4)
+    with eval_mode(net):
+        assert not any(m.training for m in net.modules())
+        assert torch.equal(net(x), net(x))  # no dropout: the same actions twice
+    assert net.training and net[1].training and not net[0].training
+    assert not torch.equal(net(x), net(x))  # dropout again
+    with eval_mode(lambda td: td):  # a plain callable (the scripted grasp) is left alone
+        pass

@@ -14,6 +14,7 @@ an offscreen GL context the video is skipped with a warning and the evaluation c
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 from collections.abc import Callable, Sequence
@@ -304,6 +305,21 @@ def _policy_device(policy) -> torch.device:
 
 
 @torch.no_grad()
+@contextlib.contextmanager
+def eval_mode(policy):
+    """``policy`` (where it is a module) in eval mode inside the block, each submodule's mode restored after
+    it: an evaluation acts without dropout (transpn's Transformer has some) or batch statistics."""
+    modules = list(policy.modules()) if isinstance(policy, torch.nn.Module) else []
+    modes = [m.training for m in modules]
+    for m in modules:
+        m.training = False
+    try:
+        yield policy
+    finally:
+        for m, mode in zip(modules, modes):
+            m.training = mode
+
+
 def _run_chunk(env: EnvBase, base: DexGraspEnv, policy, recorder, frames,
                deterministic: bool = True) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """One episode in every env (the policy's mean action, or sampled ones); each env's outcome is
@@ -315,7 +331,8 @@ def _run_chunk(env: EnvBase, base: DexGraspEnv, policy, recorder, frames,
     td = env.reset()
     if hasattr(policy, "reset"):
         policy.reset()
-    with set_exploration_type(ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM):
+    with set_exploration_type(ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM), \
+            eval_mode(policy):
         for t in range(base.episode_length):
             td = policy(td)
             td = env.step(td)
