@@ -190,3 +190,19 @@ def test_a_policy_is_evaluated_in_eval_mode_and_left_in_its_own_mode():
     assert not torch.equal(net(x), net(x))  # dropout again
     with eval_mode(lambda td: td):  # a plain callable (the scripted grasp) is left alone
         pass
+    # inside an evaluation: eval mode and no autograd graph; the policy's own mode after it
+    seen = []
+
+    class Watched(ScriptedGraspPolicy):
+        def __init__(self):
+            super().__init__()
+            self.drop = torch.nn.Dropout(0.5)
+
+        def forward(self, td):
+            seen.append((torch.is_grad_enabled(), self.drop.training))
+            return super().forward(td)
+
+    policy = Watched()
+    evaluate(policy, [builtin_task("box", 0.06)], episodes_per_task=1, env_transform=StepCounter, progress=False)
+    assert seen and not any(grad or training for grad, training in seen)
+    assert policy.drop.training

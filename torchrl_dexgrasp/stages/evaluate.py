@@ -304,7 +304,6 @@ def _policy_device(policy) -> torch.device:
     return next(params, torch.empty(0)).device
 
 
-@torch.no_grad()
 @contextlib.contextmanager
 def eval_mode(policy):
     """``policy`` (where it is a module) in eval mode inside the block, each submodule's mode restored after
@@ -320,6 +319,7 @@ def eval_mode(policy):
             m.training = mode
 
 
+@torch.no_grad()
 def _run_chunk(env: EnvBase, base: DexGraspEnv, policy, recorder, frames,
                deterministic: bool = True) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """One episode in every env (the policy's mean action, or sampled ones); each env's outcome is
