@@ -140,6 +140,47 @@ def test_periodic_evaluation_is_logged_and_leaves_training_unchanged(tmp_path):
     _same_weights(plain, evald)
 
 
+@pytest.mark.parametrize("update_in_train_mode", [False, True])
+def test_the_policy_acts_in_eval_mode_and_updates_in_the_algorithms_mode(tmp_path, update_in_train_mode):
+    """transpn has dropout: collection and evaluation act without it; a PPO update too (its ratio needs the
+    forward pass that acted), a supervised one in train mode; a submodule kept in eval mode stays so, and
+    the modules leave the run in the modes they came in."""
+    phase, seen, algos = ["collect"], {"collect": [], "update": [], "eval": []}, []
+
+    def make(env, device):
+        algo = _make_ppo()(env, device)
+        algo.update_in_train_mode = update_in_train_mode
+        layers = [m for m in algo.actor.modules() if isinstance(m, torch.nn.Linear)]
+        layers[-1].eval()  # frozen, in its own eval mode
+        for layer in (layers[0], layers[-1]):
+            layer.register_forward_hook(lambda m, i, o: seen[phase[0]].append(m.training))
+        update = algo.update
+
+        def watched(data):
+            phase[0] = "update"
+            out = update(data)
+            phase[0] = "collect"
+            return out
+
+        algo.update = watched
+        algos.append(algo)
+        return algo
+
+    def evaluator(policy):
+        phase[0] = "eval"
+        evaluate(policy, [builtin_task("box", 0.06)], episodes_per_task=1, progress=False)
+        phase[0] = "collect"
+        return {}
+
+    _run(tmp_path / "run", 8 * 4 * 2, make=make, evaluator=evaluator, eval_every=32)
+    assert all(seen.values()) and not any(seen["collect"]) and not any(seen["eval"])  # eval mode, both layers
+    update = seen["update"]  # the first layer's mode, then the frozen last one's, at every forward pass
+    assert update[0::2] == [update_in_train_mode] * (len(update) // 2) and not any(update[1::2])
+    actor = algos[0].actor
+    layers = [m for m in actor.modules() if isinstance(m, torch.nn.Linear)]
+    assert actor.training and layers[0].training and not layers[-1].training
+
+
 def test_episode_statistics_match_the_rewards(tmp_path):
     """train/episode_return (RewardSum) is the sum of the rewards of the episodes that ended."""
     res = _run(tmp_path / "run", 8 * 4 * 3)  # episodes of 10 steps end in the third batch (steps 9-12)

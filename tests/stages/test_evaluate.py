@@ -178,7 +178,7 @@ def test_a_policy_is_evaluated_in_eval_mode_and_left_in_its_own_mode():
     after it must find the policy as it was."""
     import torch
 
-    from torchrl_dexgrasp.stages.evaluate import eval_mode
+    from torchrl_dexgrasp.modules.modes import eval_mode
 
     net = torch.nn.Sequential(torch.nn.Linear(4, 4), torch.nn.Dropout(0.5))
     net[0].eval()  # a submodule in its own mode

@@ -26,12 +26,17 @@ class Algorithm(abc.ABC):
             or None where they cannot be rebuilt from a spec.
         init_random_frames: frames the collector acts uniformly at random before :attr:`policy` (an
             off-policy algorithm's warm-up; 0 for PPO).
+        update_in_train_mode: the mode :attr:`modules` are in during :meth:`update` (``nn.Module.train``).
+            The runner's collection and evaluations always act in eval mode (no dropout); a supervised
+            update (distillation) trains in train mode, where dropout regularises; PPO's update sets False:
+            its probability ratio must see the forward pass that drew the actions, not one with dropout.
     """
 
     policy: nn.Module
     modules: dict[str, nn.Module]
     spec: PolicySpec | None = None
     init_random_frames: int = 0
+    update_in_train_mode: bool = True
 
     @property
     def eval_policy(self) -> nn.Module:

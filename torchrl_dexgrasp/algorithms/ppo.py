@@ -156,6 +156,8 @@ class PPO(Algorithm):
         (['actor', 'critic'], ['optim', 'schedule'])
     """
 
+    update_in_train_mode = False  # the ratio's log-probs from the forward pass that acted (no dropout)
+
     def __init__(self, actor: nn.Module, critic: nn.Module, loss: PPOLossConfig | None = None,
                  optim: PPOOptimConfig | None = None, device: torch.device | str = "cpu",
                  spec: PolicySpec | None = None, generator: torch.Generator | None = None):  # fmt: skip

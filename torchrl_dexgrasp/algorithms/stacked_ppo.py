@@ -70,6 +70,8 @@ class StackedPPO(Algorithm):
     ``train/success_held_<k>`` (episodes of group ``k`` that ended in the batch).
     """
 
+    update_in_train_mode = False  # the ratio's log-probs from the forward pass that acted (no dropout)
+
     def __init__(self, actors: Sequence[nn.Module], critics: Sequence[nn.Module], loss: PPOLossConfig | None = None,
                  optim: PPOOptimConfig | None = None, device: torch.device | str = "cpu",
                  spec: PolicySpec | None = None, generators: Sequence[torch.Generator] | None = None):  # fmt: skip

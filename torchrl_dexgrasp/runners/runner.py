@@ -22,6 +22,7 @@ from tqdm import tqdm
 
 from torchrl_dexgrasp.algorithms.base import Algorithm
 from torchrl_dexgrasp.configs.runner import CheckpointConfig, CollectorConfig
+from torchrl_dexgrasp.modules.modes import Modes
 from torchrl_dexgrasp.modules.specs import CHECKPOINT_FILE, POLICY_FILE, policy_record
 from torchrl_dexgrasp.runners import _torchrl
 from torchrl_dexgrasp.runners.collectors import flatten_workers, make_workers_collector
@@ -271,71 +272,83 @@ class Runner:
         for hook in self.hooks:  # before the collector's first reset: a curriculum sets its sampler here
             if hasattr(hook, "bind"):
                 hook.bind(env, frames)
-        remaining = total - frames
-        collector = None
-        if remaining > 0 and workers > 1:
-            collector = self._workers_collector(env, algo, frames, remaining, ckpt)
-        elif remaining > 0:
-            # a learner on another device than the env: the collector runs the policy and stores there
-            extra = {} if env.device == device else {"policy_device": device, "storing_device": device,
-                                                     "env_device": env.device}  # fmt: skip
-            random_frames = max(0, getattr(algo, "init_random_frames", 0) - frames)  # what is left of them
-            if random_frames:
-                extra["init_random_frames"] = random_frames
-            collector = Collector(env, algo.policy, frames_per_batch=frames_per_batch, total_frames=remaining,
-                                  track_traj_ids=False, auto_register_policy_transforms=False, **extra)  # fmt: skip
-            if _torchrl.holds_policy_copy(collector):
-                raise RuntimeError(f"the collector copied the policy to {device}: it would collect with stale weights")
-            if ckpt is not None:  # the collector's construction reset the env and drew actions: undo both
-                if restore_env_state(env, ckpt["env_state"]):
-                    _torchrl.restore_pending_observation(collector, ckpt["carrier"])
-                torch.set_rng_state(ckpt["torch_rng"])
-                if device.type == "cuda" and ckpt.get("cuda_rng") is not None:  # the policy samples there
-                    torch.cuda.set_rng_state(ckpt["cuda_rng"], device)
+        # the policy acts (collects, is evaluated) in eval mode: no dropout; the update runs in the
+        # algorithm's mode (Algorithm.update_in_train_mode); every submodule's own mode is restored after
+        modes = Modes(algo.policy, *algo.modules.values())
+        modes.eval()
+        try:
+            remaining = total - frames
+            collector = None
+            if remaining > 0 and workers > 1:
+                collector = self._workers_collector(env, algo, frames, remaining, ckpt)
+            elif remaining > 0:
+                # a learner on another device than the env: the collector runs the policy and stores there
+                extra = {} if env.device == device else {"policy_device": device, "storing_device": device,
+                                                         "env_device": env.device}  # fmt: skip
+                random_frames = max(0, getattr(algo, "init_random_frames", 0) - frames)  # what is left of them
+                if random_frames:
+                    extra["init_random_frames"] = random_frames
+                collector = Collector(env, algo.policy, frames_per_batch=frames_per_batch, total_frames=remaining,
+                                      track_traj_ids=False, auto_register_policy_transforms=False, **extra)  # fmt: skip
+                if _torchrl.holds_policy_copy(collector):
+                    raise RuntimeError(f"the collector copied the policy to {device}: it would collect with stale "
+                                       f"weights")
+                if ckpt is not None:  # the collector's construction reset the env and drew actions: undo both
+                    if restore_env_state(env, ckpt["env_state"]):
+                        _torchrl.restore_pending_observation(collector, ckpt["carrier"])
+                    torch.set_rng_state(ckpt["torch_rng"])
+                    if device.type == "cuda" and ckpt.get("cuda_rng") is not None:  # the policy samples there
+                        torch.cuda.set_rng_state(ckpt["cuda_rng"], device)
 
-        wall0 = time.perf_counter() - collect_time - update_time
-        last_save = time.perf_counter()
-        bar = tqdm(total=total, initial=frames, desc=self.desc, unit="frame", disable=not self.progress)
-        window = EpisodeWindow()  # the bar's ret/held: the last 256 episodes, not one batch's
-        t_collect = time.perf_counter()
-        for data in collector if collector is not None else ():
-            collect_time += time.perf_counter() - t_collect
-            t_update = time.perf_counter()
-            if workers > 1:
-                data = flatten_workers(data, env.batch_dims)
-            stats = batch_stats(data)  # before the update, which writes advantages into data
-            algo_metrics = algo.update(data)
-            if workers > 1:  # the workers act with the new weights (and normaliser statistics) next
-                collector.update_policy_weights_()
-            update_time += time.perf_counter() - t_update
-            frames += data.numel()
-            updates += 1
-            bar.update(data.numel())
-            wall = time.perf_counter() - wall0
-            metrics = {**stats, **algo_metrics, "time/fps": frames / wall, "time/collect_s": collect_time,
-                       "time/update_s": update_time, "time/wall_s": wall, "frames": frames,
-                       "updates": updates}  # fmt: skip
-            self._call_hooks(data, metrics)
-            if self.eval_every and frames // self.eval_every > (frames - data.numel()) // self.eval_every:
-                t_eval = time.perf_counter()
-                eval_metrics = self._evaluate(getattr(algo, "eval_policy", algo.policy))  # duck-typed ones too
-                eval_metrics["time/eval_s"] = time.perf_counter() - t_eval  # in time/wall_s, not in collect/update
-                # the training seconds so far (collection + updates, across resumes): learning per wall-clock second
-                evals.append({"frames": frames, "time/train_s": collect_time + update_time, **eval_metrics})
-                metrics.update(eval_metrics)
-            if "train/episode_return" in metrics:  # only batches in which episodes ended have these
-                window.add(metrics)
-                bar.set_postfix(window.postfix())
-            if self.log is not None and (updates % self.log_every == 0 or any(k.startswith("eval/") for k in metrics)):
-                self.log.log_metrics({k: v for k, v in metrics.items() if k not in ("frames", "updates")}, frames)
-            due = updates % self.checkpoint_cfg.every == 0
-            if (due and time.perf_counter() - last_save >= self.checkpoint_cfg.min_seconds) or frames >= total:
-                self._save(algo, env, collector, frames, updates, metrics, evals, collect_time, update_time, scene)
-                last_save = time.perf_counter()
+            wall0 = time.perf_counter() - collect_time - update_time
+            last_save = time.perf_counter()
+            bar = tqdm(total=total, initial=frames, desc=self.desc, unit="frame", disable=not self.progress)
+            window = EpisodeWindow()  # the bar's ret/held: the last 256 episodes, not one batch's
             t_collect = time.perf_counter()
-        bar.close()
-        if collector is not None:
-            collector.shutdown()
+            for data in collector if collector is not None else ():
+                collect_time += time.perf_counter() - t_collect
+                t_update = time.perf_counter()
+                if workers > 1:
+                    data = flatten_workers(data, env.batch_dims)
+                stats = batch_stats(data)  # before the update, which writes advantages into data
+                if algo.update_in_train_mode:  # dropout regularises a supervised update
+                    modes.restore()
+                algo_metrics = algo.update(data)
+                modes.eval()
+                if workers > 1:  # the workers act with the new weights (and normaliser statistics) next
+                    collector.update_policy_weights_()
+                update_time += time.perf_counter() - t_update
+                frames += data.numel()
+                updates += 1
+                bar.update(data.numel())
+                wall = time.perf_counter() - wall0
+                metrics = {**stats, **algo_metrics, "time/fps": frames / wall, "time/collect_s": collect_time,
+                           "time/update_s": update_time, "time/wall_s": wall, "frames": frames,
+                           "updates": updates}  # fmt: skip
+                self._call_hooks(data, metrics)
+                if self.eval_every and frames // self.eval_every > (frames - data.numel()) // self.eval_every:
+                    t_eval = time.perf_counter()
+                    eval_metrics = self._evaluate(getattr(algo, "eval_policy", algo.policy))  # duck-typed ones too
+                    eval_metrics["time/eval_s"] = time.perf_counter() - t_eval  # in time/wall_s, not in collect/update
+                    # the training seconds so far (collection + updates, across resumes): learning per wall-clock second
+                    evals.append({"frames": frames, "time/train_s": collect_time + update_time, **eval_metrics})
+                    metrics.update(eval_metrics)
+                if "train/episode_return" in metrics:  # only batches in which episodes ended have these
+                    window.add(metrics)
+                    bar.set_postfix(window.postfix())
+                logged = updates % self.log_every == 0 or any(k.startswith("eval/") for k in metrics)
+                if self.log is not None and logged:
+                    self.log.log_metrics({k: v for k, v in metrics.items() if k not in ("frames", "updates")}, frames)
+                due = updates % self.checkpoint_cfg.every == 0
+                if (due and time.perf_counter() - last_save >= self.checkpoint_cfg.min_seconds) or frames >= total:
+                    self._save(algo, env, collector, frames, updates, metrics, evals, collect_time, update_time, scene)
+                    last_save = time.perf_counter()
+                t_collect = time.perf_counter()
+            bar.close()
+            if collector is not None:
+                collector.shutdown()
+        finally:
+            modes.restore()
         atomic_write_json(metrics, self.out_dir / "metrics.json")
         return RunResult(algo, metrics, evals)
 

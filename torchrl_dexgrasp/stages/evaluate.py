@@ -14,7 +14,6 @@ an offscreen GL context the video is skipped with a warning and the evaluation c
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import logging
 from collections.abc import Callable, Sequence
@@ -27,6 +26,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 from tqdm import tqdm
 
 from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
+from torchrl_dexgrasp.modules.modes import eval_mode
 from torchrl_dexgrasp.objects.tasks import Task, TaskSet
 from torchrl_dexgrasp.sim.scene import SceneConfig
 
@@ -302,21 +302,6 @@ def _policy_device(policy) -> torch.device:
     """Where ``policy``'s parameters live (CPU for a policy without parameters)."""
     params = policy.parameters() if isinstance(policy, torch.nn.Module) else iter(())
     return next(params, torch.empty(0)).device
-
-
-@contextlib.contextmanager
-def eval_mode(policy):
-    """``policy`` (where it is a module) in eval mode inside the block, each submodule's mode restored after
-    it: an evaluation acts without dropout (transpn's Transformer has some) or batch statistics."""
-    modules = list(policy.modules()) if isinstance(policy, torch.nn.Module) else []
-    modes = [m.training for m in modules]
-    for m in modules:
-        m.training = False
-    try:
-        yield policy
-    finally:
-        for m, mode in zip(modules, modes):
-            m.training = mode
 
 
 @torch.no_grad()
