@@ -173,10 +173,10 @@ def main() -> None:
     fig, ax = plt.subplots(len(clocks), len(splits), figsize=(5 * len(splits), 3.6 * len(clocks)), squeeze=False)
     for i, (clock, xlabel, scale) in enumerate(clocks):
         for j, split in enumerate(splits):
-            for label, run in runs.items():
+            for k, (label, run) in enumerate(runs.items()):  # a run keeps its colour where a clock lacks others
                 pts = [(r[clock] / scale, r[split]["held"]) for r in run["evals"] if r.get(clock) and split in r]
                 if pts:
-                    ax[i][j].plot(*zip(*pts), marker="o", label=label)
+                    ax[i][j].plot(*zip(*pts), marker="o", label=label, color=f"C{k % 10}")
             ax[i][j].set_xlabel(xlabel)
             if args.bar is not None:
                 ax[i][j].axhline(args.bar, color="gray", ls="--", lw=0.8)
