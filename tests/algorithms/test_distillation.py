@@ -6,7 +6,7 @@ import torch
 from torchrl.envs import TransformedEnv
 
 from torchrl_dexgrasp.algorithms import Distillation, DistillConfig
-from torchrl_dexgrasp.algorithms.distillation import MeanActor
+from torchrl_dexgrasp.algorithms.distillation import MeanActor, set_state_independent_std
 from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
 from torchrl_dexgrasp.modules.ensemble import StackedModules
 from torchrl_dexgrasp.modules.mlp import make_actor_critic
@@ -19,13 +19,16 @@ def _env(one_task=False):
     return TransformedEnv(DexGraspEnv(tasks, num_envs=4, seed=0, nthread=1, episode_length=5), state_observation())
 
 
-def _teachers(constant=False):
-    """Two random teachers, or two that answer the constant actions 0.5 and -0.3 everywhere."""
+def _teachers(constant=False, stds=None):
+    """Two random teachers, or two that answer the constant actions 0.5 and -0.3 everywhere (``stds``:
+    the two teachers' action std)."""
     nets = []
     for k in range(2):
         torch.manual_seed(100 + k)
         actor, _ = make_actor_critic(218, 24, hidden=(16,), obs_norm=False)
         net = actor.module[0].module
+        if stds is not None:
+            set_state_independent_std(net, torch.tensor(stds[k]))
         if constant:
             with torch.no_grad():
                 last = [m for m in net.modules() if isinstance(m, torch.nn.Linear)][-1]
@@ -39,11 +42,11 @@ def route_by_task(flat):
     return flat["next", "info", "task_id"].reshape(-1)  # teacher k for task k
 
 
-def _make(cfg, log=None, constant=False):
+def _make(cfg, log=None, constant=False, stds=None):
     def make(env, device):
         torch.manual_seed(0)
         actor, critic = make_actor_critic(218, 24, hidden=(32,))
-        algo = Distillation(actor, critic, _teachers(constant)[0], route_by_task, cfg, device=device)
+        algo = Distillation(actor, critic, _teachers(constant, stds)[0], route_by_task, cfg, device=device)
         if log is not None:
             log.append(algo)
         return algo
@@ -51,9 +54,9 @@ def _make(cfg, log=None, constant=False):
     return make
 
 
-def _run(out, frames, cfg, resume=False, log=None):
-    return Runner(_env, _make(cfg, log), out, collector=CollectorConfig(frames, 2), checkpoint=CheckpointConfig(1),
-                  progress=False).run(resume=resume)  # fmt: skip
+def _run(out, frames, cfg, resume=False, log=None, stds=None, hooks=()):
+    return Runner(_env, _make(cfg, log, stds=stds), out, collector=CollectorConfig(frames, 2),
+                  checkpoint=CheckpointConfig(1), progress=False, hooks=list(hooks)).run(resume=resume)  # fmt: skip
 
 
 def test_labels_come_from_each_envs_routed_teacher(tmp_path):
@@ -84,15 +87,38 @@ def test_the_student_moves_toward_its_teacher_and_acts_with_its_mean(tmp_path, p
     assert error < 0.01 and losses[-1] < 0.01, (error, losses)
 
 
-def test_distillation_resumes_exactly(tmp_path):
-    cfg = DistillConfig(buffer_steps=4, epochs=2, minibatches=2)
-    whole = _run(tmp_path / "whole", 8 * 6, cfg)
-    _run(tmp_path / "split", 8 * 3, cfg)
-    resumed = _run(tmp_path / "split", 8 * 6, cfg, resume=True)
+@pytest.mark.parametrize("student_std", ["own", "teachers"])
+def test_distillation_resumes_exactly(tmp_path, student_std):
+    cfg = DistillConfig(buffer_steps=4, epochs=2, minibatches=2, student_std=student_std)
+    stds = (0.2, 0.4)
+    whole = _run(tmp_path / "whole", 8 * 6, cfg, stds=stds)
+    _run(tmp_path / "split", 8 * 3, cfg, stds=stds)
+    resumed = _run(tmp_path / "split", 8 * 6, cfg, resume=True, stds=stds)
     for name in ("actor", "critic"):
         for (k, a), b in zip(whole.algorithm.modules[name].state_dict().items(),
                              resumed.algorithm.modules[name].state_dict().values()):  # fmt: skip
             assert torch.equal(a, b), (name, k)
+
+
+def test_the_student_takes_the_rms_std_of_its_routed_teachers(tmp_path):
+    """DAgger trains the mean only: with student_std="teachers" the student's std is the root mean square
+    of the std of the teachers its labelled samples were routed to (0.2 for the box, 0.4 for the sphere),
+    with "own" it keeps the std it was built with."""
+    from torchrl_dexgrasp.algorithms.ppo import policy_std
+
+    made, tasks = [], []
+    cfg = DistillConfig(buffer_steps=4, epochs=1, minibatches=2, student_std="teachers")
+    _run(tmp_path / "t", 8 * 5, cfg, log=made, stds=(0.2, 0.4),
+         hooks=[lambda data, metrics: tasks.append(data["next", "info", "task_id"].reshape(-1))])  # fmt: skip
+    box = (torch.cat(tasks) == 0).double().mean().item()
+    assert 0 < box < 1  # both teachers labelled some samples
+    want = (box * 0.2**2 + (1 - box) * 0.4**2) ** 0.5
+    assert policy_std(made[0].actor) == pytest.approx(want, rel=1e-5)
+    kept = []
+    _run(tmp_path / "o", 8 * 2, DistillConfig(buffer_steps=4, epochs=1, minibatches=2), log=kept, stds=(0.2, 0.4))
+    assert policy_std(kept[0].actor) == pytest.approx(0.8)  # make_actor_critic's init_std
+    with pytest.raises(ValueError, match="student_std"):
+        DistillConfig(student_std="mean")
 
 
 def test_behaviour_cloning_collects_with_the_teachers_and_learns_the_same_labels(tmp_path):

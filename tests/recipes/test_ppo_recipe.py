@@ -530,6 +530,11 @@ def test_vision_recipe_distils_a_state_teacher_and_reports_both(tmp_path, monkey
     second = json.loads((again / "result.json").read_text())
     assert second["start"] == str(run / "policy.pt") and second["start_meta"]["frames"] == 16
     assert second["evals"] == [] and not (again / "checkpoint.pt").exists()  # VG_1 was not distilled again
+    from torchrl_dexgrasp.algorithms.ppo import policy_std  # its distillation gave it its teacher's std
+
+    teacher_std = policy_std(load_policy(sg1).actor)
+    assert policy_std(student.actor) == pytest.approx(teacher_std) != pytest.approx(0.5)  # not the init std
+    assert second["start_meta"]["std"] == pytest.approx({"saved": teacher_std, "teachers": teacher_std})
     assert second["eval"]["student"] == result["eval"]["student"]  # the same VG_1, evaluated the same
     first_loop, second_loop = load_policy(run / "loop" / "policy.pt"), load_policy(again / "loop" / "policy.pt")
     for name, module in first_loop.modules.items():

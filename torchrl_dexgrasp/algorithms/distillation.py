@@ -16,7 +16,7 @@ from collections.abc import Callable
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
+from tensordict.nn import AddStateIndependentNormalScale, TensorDictModuleBase
 from torch import nn
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers import SamplerWithoutReplacement
@@ -30,6 +30,27 @@ from torchrl_dexgrasp.modules.ensemble import StackedModules
 from torchrl_dexgrasp.modules.mlp import find_norm, norm_key
 from torchrl_dexgrasp.modules.specs import PolicySpec
 from torchrl_dexgrasp.objectives import DAggerValueLoss
+
+
+@torch.no_grad()
+def set_state_independent_std(actor: nn.Module, std: torch.Tensor) -> None:
+    """Set the std of ``actor``'s state-independent Gaussian (its ``AddStateIndependentNormalScale``,
+    exp-mapped) to ``std`` (a scalar or one per action dimension); refused for other actors."""
+    scale = next((m for m in actor.modules() if isinstance(m, AddStateIndependentNormalScale)), None)
+    if scale is None or scale.scale_mapping != "exp":
+        raise ValueError("distill.student_std='teachers' needs a student with a state-independent, exp-mapped std "
+                         "(AddStateIndependentNormalScale)")  # fmt: skip
+    param = scale.state_independent_scale
+    param.copy_(torch.as_tensor(std, dtype=torch.float64).log().to(param).expand_as(param))
+
+
+def routed_teacher_std(teachers: StackedModules, route: Callable[[TensorDictBase], torch.Tensor],
+                       flat: TensorDictBase, obs_key="observation") -> torch.Tensor:  # fmt: skip
+    """``[A]`` the root mean square over the samples of a flat batch of the std its routed teachers act
+    with (what ``distill.student_std="teachers"`` gives a student, here from one batch)."""
+    with torch.no_grad():
+        _, scale = teachers.routed(teacher_inputs(flat, obs_key), route(flat))
+    return scale.double().square().mean(0).sqrt()
 
 
 class MeanActor(TensorDictModuleBase):
@@ -109,6 +130,8 @@ class Distillation(Algorithm):
         self.autocast = update_autocast(c.precision, self.device.type)
         self.buffer: ReplayBuffer | None = None  # sized at the first batch (buffer_steps x envs)
         self.capacity = 0
+        # student_std="teachers": the mean variance of the routed teachers' actions over the samples labelled
+        self.teacher_var, self.labelled = torch.zeros((), dtype=torch.float64), 0
 
     @property
     def eval_policy(self) -> TensorDictModuleBase:
@@ -117,9 +140,18 @@ class Distillation(Algorithm):
 
     @torch.no_grad()
     def label(self, flat: TensorDictBase) -> torch.Tensor:
-        """``[B, A]`` the routed teacher's mean action for every sample of a flat batch."""
-        loc, _ = self.teachers.routed(teacher_inputs(flat, self.obs_key), self.route(flat))
+        """``[B, A]`` the routed teacher's mean action for every sample of a flat batch (with
+        ``student_std="teachers"`` their variances are folded into :attr:`teacher_var`)."""
+        loc, scale = self.teachers.routed(teacher_inputs(flat, self.obs_key), self.route(flat))
+        if self.cfg.student_std == "teachers":
+            var, n = scale.double().square().sum(0), scale.shape[0]
+            self.teacher_var = (self.teacher_var * self.labelled + var) / (self.labelled + n)
+            self.labelled += n
         return loc
+
+    def _student_std_from_teachers(self) -> None:
+        """The student's state-independent std := sqrt(teacher_var), the routed teachers' RMS std."""
+        set_state_independent_std(self.actor, self.teacher_var.sqrt())
 
     def update(self, data: TensorDictBase) -> dict[str, float]:
         c = self.cfg
@@ -142,6 +174,8 @@ class Distillation(Algorithm):
             critic_losses += self._epoch(self.loss_fn.forward_critic, self.optim_critic, flat)
         if self.norm is not None:  # after the epochs, as PPO: the losses saw the collecting normalisation
             self.norm.update(flat[norm_key(self.actor)])
+        if c.student_std == "teachers":
+            self._student_std_from_teachers()
         return {"train/loss_actor": actor_losses[-1], "train/loss_actor_mean": sum(actor_losses) / len(actor_losses),
                 "train/loss_critic": critic_losses[-1], "train/buffer": len(self.buffer),
                 "train/actor_samples": len(stored)}  # fmt: skip
@@ -160,7 +194,8 @@ class Distillation(Algorithm):
 
     def state_dict(self) -> dict:
         return {"optim_actor": self.optim_actor.state_dict(), "optim_critic": self.optim_critic.state_dict(),
-                "buffer": None if self.buffer is None else self.buffer.state_dict(), "capacity": self.capacity}
+                "buffer": None if self.buffer is None else self.buffer.state_dict(), "capacity": self.capacity,
+                "teacher_var": self.teacher_var.clone(), "labelled": self.labelled}  # fmt: skip
 
     def load_state_dict(self, state: dict) -> None:
         self.optim_actor.load_state_dict(state["optim_actor"])
@@ -168,6 +203,8 @@ class Distillation(Algorithm):
         if state.get("buffer") is not None:
             self._make_buffer(state["capacity"])
             self.buffer.load_state_dict(state["buffer"])
+        if "teacher_var" in state:  # checkpoints from before student_std have none (and used "own")
+            self.teacher_var, self.labelled = state["teacher_var"].clone(), int(state["labelled"])
 
     def _make_buffer(self, capacity: int) -> None:
         self.capacity = int(capacity)

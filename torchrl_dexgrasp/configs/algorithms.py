@@ -109,8 +109,15 @@ class DistillConfig:
     # fp32); no faster at the vision CPU preset on an AMX Xeon (docs/vision.md), for wider students
     precision: str = "fp32"
     adam: str = "default"  # the actor's and critic's Adam: "foreach" / "fused" are faster and round differently
+    # the student's (state-independent) std, which the DAgger loss (on means) never trains: "own" keeps
+    # the one it was built or cloned with; "teachers" sets it after every update to the root mean square
+    # of the routed teachers' std over every sample labelled so far, so that a PPO fine-tuning of the
+    # student (the loop's next specialists) explores as its teachers did
+    student_std: str = "own"
 
     def __post_init__(self):
+        if self.student_std not in ("own", "teachers"):
+            raise ValueError(f"distill.student_std must be 'own' or 'teachers', got {self.student_std!r}")
         if self.adam not in ADAM_IMPLS:
             raise ValueError(f"distill.adam must be 'default', 'foreach' or 'fused', got {self.adam!r}")
         if self.precision not in ("fp32", "bf16"):

@@ -327,7 +327,9 @@ class VisionRecipeConfig(TrainRecipeConfig):
     cloud: CloudConfig = dataclasses.field(default_factory=CloudConfig)
     model: VisionModelConfig = dataclasses.field(default_factory=VisionModelConfig)
     collector: CollectorConfig = dataclasses.field(default_factory=lambda: CollectorConfig(2_000_000, 1))
-    distill: DistillConfig = dataclasses.field(default_factory=DistillConfig)
+    # the student takes its teachers' std (its mean actions, and so every evaluation, are unchanged): the
+    # loop's vision specialists fine-tune it with PPO, and at its init std (0.5, teachers ~0.35) they collapsed
+    distill: DistillConfig = dataclasses.field(default_factory=lambda: DistillConfig(student_std="teachers"))
     checkpoint: CheckpointConfig = dataclasses.field(default_factory=CheckpointConfig)
     loop: bool = False  # after VG_1, the vision loop (igsl group; the specialists' PPO: loss, optim)
     # VG_1 is this saved vision student (a run directory or policy.pt; loop=true): its distillation is

@@ -515,6 +515,8 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
     config = OmegaConf.to_container(raw, resolve=True)
     if saved is not None:  # VG_1 is a saved student: no distillation, the loop starts from it
         (actor, critic, start_meta), metrics, evals = saved, {}, []
+        if cfg.distill.student_std == "teachers":  # as its distillation would have left it (older ones kept 0.5)
+            start_meta["std"] = _std_from_teachers(student, teachers, route, actor)
     else:
         log = make_logger(cfg.logger.backend, out, cfg.logger.exp_name, cfg.logger.project, config)
         runner = Runner(student.make_env, make, out, collector=cfg.collector, checkpoint=cfg.checkpoint,
@@ -567,6 +569,22 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
     atomic_write_json(record, out / "result.json")
     print(f"run directory: {out}")
     return record
+
+
+def _std_from_teachers(student: RecipeSetup, teachers, route, actor) -> dict:
+    """Set ``actor``'s std to the RMS std of the routed teachers over the first frames of the student's
+    env (``distill.student_std="teachers"`` for a saved VG_1); returns the std before and after."""
+    from torchrl_dexgrasp.algorithms.distillation import routed_teacher_std, set_state_independent_std
+    from torchrl_dexgrasp.algorithms.ppo import policy_std
+
+    before = policy_std(actor)
+    env = student.make_env()
+    try:
+        std = routed_teacher_std(teachers, route, env.reset().reshape(-1))
+    finally:
+        env.close()
+    set_state_independent_std(actor, std)
+    return {"saved": before, "teachers": policy_std(actor)}
 
 
 def _saved_student(path: str | Path, spec, scene, prog: str):
