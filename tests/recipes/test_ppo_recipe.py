@@ -71,6 +71,8 @@ def _other_value(path: str, default, kind):
                "gail.demo_actions": "sample"}  # fmt: skip
     if path in choices:
         return choices[path]
+    if path == "distill.student_std":  # the igsl recipe's default is "own", the vision recipe's "teachers"
+        return "teachers" if default == "own" else "own"
     if path.split(".")[-1] in ("substeps", "max_parts"):
         return 3
     if isinstance(default, bool):

@@ -337,7 +337,10 @@ class VisionRecipeConfig(TrainRecipeConfig):
     start: str | None = None
     igsl: IGSLConfig = dataclasses.field(default_factory=lambda: IGSLConfig(criterion="generalist"))
     loss: PPOLossConfig = dataclasses.field(default_factory=PPOLossConfig)
-    optim: PPOOptimConfig = dataclasses.field(default_factory=PPOOptimConfig)
+    # the vision specialists' critic comes from a distillation (never from PPO): at the shared KL-adapted
+    # lr (1e-7..1e-5 at a small KL target) it cannot follow the sampled policy's returns and the
+    # specialists collapse, as in the state loop (docs/distillation.md): it gets its own constant lr
+    optim: PPOOptimConfig = dataclasses.field(default_factory=lambda: PPOOptimConfig(critic_lr=3e-4))
 
     def __post_init__(self):
         _check_batch(self)
