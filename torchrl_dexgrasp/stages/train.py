@@ -220,7 +220,6 @@ def igsl_inputs(cfg, prog: str = "igsl") -> IGSLInputs:
     """The iGSL recipe's inputs from its config (errors as one-line SystemExit): shared by
     ``recipes/igsl.py`` and the benchmarks that probe one of its parts (``specialist_sweep.py``)."""
     from torchrl_dexgrasp.curriculum import build_bank
-    from torchrl_dexgrasp.modules.specs import load_policy
     from torchrl_dexgrasp.stages.evaluate import evaluate_entries
 
     try:
@@ -228,14 +227,14 @@ def igsl_inputs(cfg, prog: str = "igsl") -> IGSLInputs:
     except ValueError as err:
         raise SystemExit(f"{prog}: {err}") from None
     setup = recipe_setup(cfg, prog)
-    try:
-        start = load_policy(cfg.start)
-    except (OSError, ValueError, KeyError, CheckpointError) as err:
-        raise SystemExit(f"{prog}: start={cfg.start!r}: {err}") from None
-    if not _same(start.spec.observation, setup.observation) or "critic" not in start.modules:
-        raise SystemExit(f"{prog}: start={cfg.start!r} is not an actor-critic on this recipe's observation "
-                         f"(env.latent and env.latent_size must be the ones it was trained with)")  # fmt: skip
-    refuse_other_scene(start.meta.get("scene"), setup.scene, f"{prog}: start={cfg.start!r} was")
+
+    def fits(start) -> str | None:
+        if not _same(start.spec.observation, setup.observation) or "critic" not in start.modules:
+            return ("is not an actor-critic on this recipe's observation (env.latent and env.latent_size must be "
+                    "the ones it was trained with)")  # fmt: skip
+        return None
+
+    start = load_start(cfg.start, fits, setup.scene, prog)
     encoder = load_encoder(cfg.env.latent)
     ic = cfg.igsl
     if ic.specialist_lr is None:  # the start run's last lr, recorded in the result's igsl config
@@ -587,23 +586,38 @@ def _std_from_teachers(student: RecipeSetup, teachers, route, actor) -> dict:
     return {"saved": before, "teachers": policy_std(actor)}
 
 
-def _saved_student(path: str | Path, spec, scene, prog: str):
-    """``(actor, critic, meta)`` of the saved vision student ``path``, refused in one line unless it is the
-    student this recipe's settings build (same builder, widths and observation stack) in this scene."""
+def load_start(path: str | Path, fits: Callable, scene, prog: str):
+    """The saved policy ``start=path`` (a :class:`~torchrl_dexgrasp.modules.specs.LoadedPolicy`), refused in
+    one line when it cannot be read, when ``fits(loaded)`` says what is wrong with it, or when it was
+    trained in another scene than ``scene``."""
     from torchrl_dexgrasp.modules.specs import load_policy
 
     try:
         loaded = load_policy(path)
     except (OSError, ValueError, KeyError, CheckpointError) as err:
         raise SystemExit(f"{prog}: start={str(path)!r}: {err}") from None
-    got = loaded.spec
-    built_alike = _same(got.kwargs, spec.kwargs) and _same(got.observation, spec.observation)
-    if got.builder != spec.builder or not built_alike:
-        raise SystemExit(f"{prog}: start={str(path)!r} is not the student these settings build (model.*, cloud.*, "
-                         f"the teachers' observation): set them as it was trained")  # fmt: skip
-    if "critic" not in loaded.modules:
-        raise SystemExit(f"{prog}: start={str(path)!r} has no critic: the vision specialists' PPO needs one")
+    why = fits(loaded)
+    if why:
+        raise SystemExit(f"{prog}: start={str(path)!r} {why}")
     refuse_other_scene(loaded.meta.get("scene"), scene, f"{prog}: start={str(path)!r} was")
+    return loaded
+
+
+def _saved_student(path: str | Path, spec, scene, prog: str):
+    """``(actor, critic, meta)`` of the saved vision student ``path``, refused in one line unless it is the
+    student this recipe's settings build (same builder, widths and observation stack) in this scene."""
+
+    def fits(loaded) -> str | None:
+        got = loaded.spec
+        built_alike = _same(got.kwargs, spec.kwargs) and _same(got.observation, spec.observation)
+        if got.builder != spec.builder or not built_alike:
+            return ("is not the student these settings build (model.*, cloud.*, the teachers' observation): set "
+                    "them as it was trained")  # fmt: skip
+        if "critic" not in loaded.modules:
+            return "has no critic: the vision specialists' PPO needs one"
+        return None
+
+    loaded = load_start(path, fits, scene, prog)
     meta = {k: v for k, v in loaded.meta.items() if k in ("frames", "updates", "commit", "cpu_model")}
     return loaded.modules["actor"], loaded.modules["critic"], meta
 
