@@ -53,3 +53,35 @@ def test_a_kept_result_is_read_back_only_under_the_same_key(tmp_path):
     assert cached_json(path, key, compute) == {"held": 0.5} and len(calls) == 1  # read back (tuples as lists)
     assert cached_json(path, {**key, "episodes": 4}, compute) == {"held": 1.0} and len(calls) == 2  # another key
     assert cached_json(path, {**key, "episodes": 4}, compute) == {"held": 1.0} and len(calls) == 2
+
+
+def test_a_start_policy_is_refused_in_one_line_unreadable_unfit_or_from_another_scene(tmp_path):
+    """``start=`` of the igsl and vision recipes: ``load_start`` reads the policy, asks the recipe's ``fits``
+    what is wrong with it, and checks its scene; every refusal is one line naming the setting."""
+    import pytest
+
+    from torchrl_dexgrasp.modules.specs import mlp_policy_spec, save_policy
+    from torchrl_dexgrasp.sim.scene import SceneConfig
+
+    spec = mlp_policy_spec(8, 2, hidden=(4,))
+    path = tmp_path / "policy.pt"
+    modules = spec.build()
+    scene = SceneConfig.from_overrides({})
+    save_policy(path, spec, {"actor": modules["actor"]}, {"scene": train_stage.dataclasses.asdict(scene)})
+
+    def no_critic(loaded):
+        return None if "critic" in loaded.modules else "has no critic: the specialists' PPO needs one"
+
+    def refusal(*args) -> str:
+        with pytest.raises(SystemExit) as err:
+            train_stage.load_start(*args)
+        assert "\n" not in str(err.value)
+        return str(err.value)
+
+    loaded = train_stage.load_start(path, lambda p: None, scene, "x")
+    assert set(loaded.modules) == {"actor"}
+    told = refusal(path, no_critic, scene, "x")  # the file holds no critic: none is made up with fresh weights
+    assert told == f"x: start={str(path)!r} has no critic: the specialists' PPO needs one"
+    assert refusal(tmp_path / "none.pt", no_critic, scene, "x").startswith(f"x: start={str(tmp_path / 'none.pt')!r}: ")
+    other = SceneConfig.from_overrides({"root_force": 300.0})
+    assert "trained in another scene (root_force=" in refusal(path, lambda p: None, other, "x")

@@ -192,7 +192,8 @@ def export_policy(src: str | Path, dest: str | Path, allow_pickle: bool = False)
 
 def load_policy(path: str | Path) -> LoadedPolicy:
     """The policy saved at ``path`` (a ``policy.pt``, a run directory, or a training checkpoint),
-    rebuilt on CPU from its spec with its weights.
+    rebuilt on CPU from its spec with its weights: the modules the file holds, and only those (a
+    module its builder makes but the file lacks, e.g. a critic, is not made up with fresh weights).
 
     Examples:
         >>> import tempfile, os
@@ -206,11 +207,12 @@ def load_policy(path: str | Path) -> LoadedPolicy:
     if record.get("spec") is None:
         raise ValueError(f"{path}: the policy was saved without a spec and cannot be rebuilt")
     spec = PolicySpec.from_dict(record["spec"])
-    modules = spec.build()
+    built, modules = spec.build(), {}
     for name, state in record["modules"].items():
-        if name not in modules:
+        if name not in built:
             raise ValueError(f"{path}: the spec's builder makes no module {name!r}")
-        modules[name].load_state_dict(state)
+        built[name].load_state_dict(state)
+        modules[name] = built[name]
     return LoadedPolicy(spec, modules, dict(record.get("meta", {})))
 
 
