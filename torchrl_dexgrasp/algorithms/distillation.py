@@ -139,26 +139,24 @@ class Distillation(Algorithm):
         return self._student
 
     @torch.no_grad()
-    def label(self, flat: TensorDictBase) -> torch.Tensor:
-        """``[B, A]`` the routed teacher's mean action for every sample of a flat batch (with
-        ``student_std="teachers"`` their variances are folded into :attr:`teacher_var`)."""
-        loc, scale = self.teachers.routed(teacher_inputs(flat, self.obs_key), self.route(flat))
-        if self.cfg.student_std == "teachers":
-            var, n = scale.double().square().sum(0), scale.shape[0]
-            self.teacher_var = (self.teacher_var * self.labelled + var) / (self.labelled + n)
-            self.labelled += n
-        return loc
+    def _routed(self, flat: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """``([B, A], [B, A])`` the routed teacher's mean and std for every sample of a flat batch."""
+        return self.teachers.routed(teacher_inputs(flat, self.obs_key), self.route(flat))
 
-    def _student_std_from_teachers(self) -> None:
-        """The student's state-independent std := sqrt(teacher_var), the routed teachers' RMS std."""
-        set_state_independent_std(self.actor, self.teacher_var.sqrt())
+    def label(self, flat: TensorDictBase) -> torch.Tensor:
+        """``[B, A]`` the routed teacher's mean action for every sample of a flat batch."""
+        return self._routed(flat)[0]
 
     def update(self, data: TensorDictBase) -> dict[str, float]:
         c = self.cfg
         with torch.no_grad():
             self.gae(data)  # value targets of the student's own states (and the value at collection)
         flat = data.reshape(-1)
-        flat["teacher_action"] = self.label(flat)
+        flat["teacher_action"], scale = self._routed(flat)
+        if c.student_std == "teachers":  # fold this batch's teacher variances into the running mean
+            var, n = scale.double().square().sum(0), scale.shape[0]
+            self.teacher_var = (self.teacher_var * self.labelled + var) / (self.labelled + n)
+            self.labelled += n
         flat["old_state_value"] = flat["state_value"]
         if self.buffer is None:
             self._make_buffer(c.buffer_steps * data.batch_size[:-1].numel())
@@ -174,8 +172,8 @@ class Distillation(Algorithm):
             critic_losses += self._epoch(self.loss_fn.forward_critic, self.optim_critic, flat)
         if self.norm is not None:  # after the epochs, as PPO: the losses saw the collecting normalisation
             self.norm.update(flat[norm_key(self.actor)])
-        if c.student_std == "teachers":
-            self._student_std_from_teachers()
+        if c.student_std == "teachers":  # the student's std := the routed teachers' RMS std so far
+            set_state_independent_std(self.actor, self.teacher_var.sqrt())
         return {"train/loss_actor": actor_losses[-1], "train/loss_actor_mean": sum(actor_losses) / len(actor_losses),
                 "train/loss_critic": critic_losses[-1], "train/buffer": len(self.buffer),
                 "train/actor_samples": len(stored)}  # fmt: skip
