@@ -314,7 +314,8 @@ class Runner:
                 if algo.update_in_train_mode:  # dropout regularises a supervised update
                     modes.restore()
                 algo_metrics = algo.update(data)
-                modes.eval()
+                if algo.update_in_train_mode:  # (about 0.4 ms for the CPU preset's 41 submodules: only if switched)
+                    modes.eval()
                 if workers > 1:  # the workers act with the new weights (and normaliser statistics) next
                     collector.update_policy_weights_()
                 update_time += time.perf_counter() - t_update
