@@ -217,6 +217,91 @@ def test_vision_specialists_train_their_head_with_the_backbone_frozen(tmp_path, 
         freeze_backbone(make_actor_critic(218, 24, hidden=(8,))[0])
 
 
+def _ppo_batch(actor, critic, n=8, t=4, points=40, seed=0):
+    """A [n, t] rollout-like batch of the student's and the critic's observations, acted on by ``actor``."""
+    g = torch.Generator().manual_seed(seed)
+    label = torch.randint(0, 3, (n, t, points), generator=g)
+    td = TensorDict({("pointcloud", "points"): torch.randn(n, t, points, 3, generator=g),
+                     ("pointcloud", "mask"): torch.stack([label == 1, label == 2], -1).float(),
+                     "robot_state": torch.randn(n, t, 197, generator=g),
+                     critic.in_keys[0]: torch.randn(n, t, 218, generator=g)}, [n, t])  # fmt: skip
+    with torch.no_grad():
+        actor(td)
+    td["next"] = TensorDict({critic.in_keys[0]: torch.randn(n, t, 218, generator=g),
+                             "reward": torch.randn(n, t, 1, generator=g),
+                             "done": torch.zeros(n, t, 1, dtype=torch.bool),
+                             "terminated": torch.zeros(n, t, 1, dtype=torch.bool)}, [n, t])  # fmt: skip
+    td.names = [None, "time"]
+    return td
+
+
+@pytest.mark.parametrize("kind", ["pn", "transpn"])
+def test_ppo_computes_a_frozen_backbone_once_per_update_with_the_same_result(kind, monkeypatch):
+    """A vision specialist's PPO update (backbone frozen) reads each sample's feature from one
+    backbone pass per update instead of two per minibatch (the loss and the KL after the step), and
+    ends at the same parameters and KL as without the cache."""
+    from torchrl_dexgrasp.algorithms import PPO
+    from torchrl_dexgrasp.configs.algorithms import PPOLossConfig
+    from torchrl_dexgrasp.modules.vision import FrozenFeatures, freeze_backbone
+
+    torch.manual_seed(0)
+    spec = vision_policy_spec(kind, critic_dim=218, hidden=(16,), critic_hidden=(16,), observation=_stack(),
+                              backbone_kwargs=SMALL[kind])  # fmt: skip
+    m = spec.build()
+    freeze_backbone(m["actor"])
+    m["actor"].eval()
+    data = _ppo_batch(m["actor"], m["critic"])
+    runs = {}
+    for cached in (True, False):
+        actor, critic = copy.deepcopy(m["actor"]), copy.deepcopy(m["critic"])
+        if not cached:
+            monkeypatch.setattr(FrozenFeatures, "of", classmethod(lambda cls, *a, **k: None))
+        calls = []
+        actor.module[0].module.backbone.register_forward_hook(lambda *a, calls=calls: calls.append(1))
+        algo = PPO(actor, critic, loss=PPOLossConfig(epochs=3, minibatches=4),
+                   generator=torch.Generator().manual_seed(1))  # fmt: skip
+        metrics = algo.update(data.clone())
+        runs[cached] = (actor, metrics, len(calls))
+        monkeypatch.undo()
+    (a1, m1, calls1), (a0, m0, calls0) = runs[True], runs[False]
+    assert calls0 == 3 * 4 * 2 and calls1 == 4  # (the loss + the KL) per minibatch; 32 samples in chunks of 8
+    assert m1["train/kl"] == pytest.approx(m0["train/kl"], rel=1e-5, abs=1e-9)
+    for p, q in zip(a1.parameters(), a0.parameters(), strict=True):
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
+    assert any(not torch.equal(p, q) for p, q in zip(a1.parameters(), m["actor"].parameters()))  # it trained
+
+
+def test_frozen_features_are_only_for_a_frozen_backbone_and_only_for_their_minibatch():
+    from torchrl_dexgrasp.modules.vision import FrozenFeatures, freeze_backbone
+
+    torch.manual_seed(0)
+    spec = vision_policy_spec("pn", critic_dim=218, hidden=(16,), critic_hidden=(16,), observation=_stack(),
+                              backbone_kwargs=SMALL["pn"])  # fmt: skip
+    m = spec.build()
+    actor = m["actor"].eval()
+    flat = _ppo_batch(actor, m["critic"]).reshape(-1)
+    assert FrozenFeatures.of(actor, flat) is None  # the backbone trains (distillation): nothing to reuse
+    freeze_backbone(actor)
+    assert FrozenFeatures.of(actor.train(), flat) is None  # train mode: dropout would vary per pass
+    assert FrozenFeatures.of(make_actor_critic(218, 24, hidden=(8,))[0], flat) is None  # not a vision actor
+    cache = FrozenFeatures.of(actor.eval(), flat, chunk=5)
+    net = actor.module[0].module
+    keys = actor.module[0].in_keys
+    idx = torch.tensor([3, 0, 7])
+    batch, other = flat[idx], flat[torch.tensor([1, 2, 4])]
+    with torch.no_grad():
+        direct, direct_other = (net(*(b.get(k) for k in keys))[0] for b in (batch, other))
+        torch.testing.assert_close(cache.features[idx], net.feature(*(batch.get(k) for k in keys)))
+        saved = cache.features.clone()
+        cache.features.fill_(100.0)  # the cached values are what the net reads inside the block ...
+        with cache.minibatch(idx, batch):
+            assert not torch.allclose(net(*(batch.get(k) for k in keys))[0], direct)
+            # ... for that minibatch's points only
+            torch.testing.assert_close(net(*(other.get(k) for k in keys))[0], direct_other)
+        cache.features.copy_(saved)
+        torch.testing.assert_close(net(*(batch.get(k) for k in keys))[0], direct)  # and outside it, none
+
+
 def test_each_episode_carries_the_backbone_feature_of_its_first_frame():
     import numpy as np
 

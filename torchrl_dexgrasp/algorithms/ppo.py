@@ -17,6 +17,7 @@ from torchrl_dexgrasp.algorithms.base import Algorithm
 from torchrl_dexgrasp.configs.algorithms import PPOLossConfig, PPOOptimConfig, check_minibatches
 from torchrl_dexgrasp.modules.mlp import find_norm, norm_key
 from torchrl_dexgrasp.modules.specs import PolicySpec
+from torchrl_dexgrasp.modules.vision import FrozenFeatures
 
 #: The widest layer from which bf16 pays on a CPU with native bf16 matmul (AMX / AVX512-BF16):
 #: measured 2.39x at the paper's 1024-wide MLPs and 0.95x at the CPU preset's 256 on a Xeon with AMX
@@ -215,6 +216,9 @@ class PPO(Algorithm):
             self.schedule.step(kl)
             kls.append(float(kl))
 
+        # a vision actor with a frozen backbone: its features computed once, not in every pass
+        # (not through a compiled loss, which would trace the cache's check)
+        features = None if oc.compile else FrozenFeatures.of(self.actor, train, chunk=minibatch)
         with head if reuse else contextlib.nullcontext():
             for _ in range(lc.epochs):
                 # CPU draws, the same on any device
@@ -222,14 +226,15 @@ class PPO(Algorithm):
                     batch = train[idx]
                     lr = self.optim.param_groups[0]["lr"]
                     before_step = functools.partial(adapt, batch) if before else None
-                    loss = minibatch_step(self.step_loss, self.optim, batch, oc.max_grad_norm, self.autocast,
-                                          self.auxiliary_loss, before_step)  # fmt: skip
-                    if before:
-                        lr = self.optim.param_groups[0]["lr"]  # adapted before this step
-                    else:
-                        kl = self.gaussian_kl(batch) if oc.kl == "analytic" else loss["kl_approx"].detach()
-                        self.schedule.step(kl)
-                        kls.append(float(kl))
+                    with features.minibatch(idx, batch) if features is not None else contextlib.nullcontext():
+                        loss = minibatch_step(self.step_loss, self.optim, batch, oc.max_grad_norm, self.autocast,
+                                              self.auxiliary_loss, before_step)  # fmt: skip
+                        if before:
+                            lr = self.optim.param_groups[0]["lr"]  # adapted before this step
+                        else:
+                            kl = self.gaussian_kl(batch) if oc.kl == "analytic" else loss["kl_approx"].detach()
+                            self.schedule.step(kl)
+                            kls.append(float(kl))
                     lrs.append(lr)  # the lr this minibatch's step used
         if self.norm is not None:  # after the epochs: the loss saw the collecting policy's normalisation
             self.norm.update(flat[norm_key(self.actor)])
@@ -250,7 +255,7 @@ class PPO(Algorithm):
         """Mean KL(old || new) between the diagonal Gaussians stored at collection (``loc``, ``scale``)
         and the current policy's on ``batch``: what the reference's adaptive lr reads."""
         head = self.actor.module[0]
-        new = head(batch.select(*head.in_keys).clone())
+        new = head(batch.select(*head.in_keys))  # a new tensordict of the same tensors: batch gets no keys
         return gaussian_kl(batch["loc"], batch["scale"], new["loc"], new["scale"])
 
     def state_dict(self) -> dict:

@@ -16,8 +16,9 @@ where the reference also has rgb.
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 import torch
 from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
@@ -156,6 +157,7 @@ class VisionPolicyNet(nn.Module):
         self.norm = RunningNorm(state_dim) if obs_norm else nn.Identity()
         self.body = mlp(backbone.out_dim + state_dim, action_dim, hidden, out_gain=0.01)
         self.scale = AddStateIndependentNormalScale(action_dim, scale_mapping="exp", init_value=math.log(init_std))
+        self._cached: tuple[int, torch.Size, torch.Tensor] | None = None  # FrozenFeatures.minibatch's
 
     def feature(self, points: torch.Tensor, mask: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         """The backbone's feature f = B(P, s) (s normalised): what the vision stage clusters on."""
@@ -163,7 +165,65 @@ class VisionPolicyNet(nn.Module):
 
     def forward(self, points: torch.Tensor, mask: torch.Tensor, state: torch.Tensor):
         s = self.norm(state)
-        return self.scale(self.body(torch.cat([self.backbone(points, mask, s), s], -1)))
+        cached = self._cached
+        if cached is not None and points.data_ptr() == cached[0] and points.shape == cached[1]:
+            f = cached[2]  # this very minibatch's feature, computed once for the update (FrozenFeatures)
+        else:
+            f = self.backbone(points, mask, s)
+        return self.scale(self.body(torch.cat([f, s], -1)))
+
+    @property
+    def backbone_frozen(self) -> bool:
+        """Whether the backbone's output is fixed: no parameter of it trains and it is in eval mode."""
+        return not self.backbone.training and not any(p.requires_grad for p in self.backbone.parameters())
+
+
+class FrozenFeatures:
+    """A frozen backbone's feature of every sample of an update's batch, computed once for the
+    update's many passes over its minibatches (PPO's epochs, and the KL after each step).
+
+    With the backbone frozen (:func:`freeze_backbone`, in eval mode) and the state normalisation
+    folded in only after the epochs (as PPO does), every pass of an update would compute the same
+    feature of a sample again: 2 x ``epochs`` backbone forwards per sample (10 at Table B's 5 epochs),
+    about 90 % of a vision specialist's update at the CPU preset (docs/vision.md, "Cost"). Inside
+    :meth:`minibatch` the net reads the cached feature instead, for that minibatch's points tensor
+    only (matched by storage and shape: any other input, e.g. DAPG's demonstrations, is computed as
+    usual). The values are the backbone's on a batch of another size, so equal to float rounding.
+
+    Args:
+        net: the actor's :class:`VisionPolicyNet`.
+        batch: the update's flat batch (its points, mask and robot state under the net's in-keys).
+        keys: the net's in-keys (points, mask, state).
+        chunk: samples per backbone call (bounds the memory of the point features).
+    """
+
+    def __init__(self, net: VisionPolicyNet, batch, keys: Sequence, chunk: int = 512):
+        self.net, self.points_key = net, keys[0]
+        points, mask, state = (batch.get(k) for k in keys)
+        with torch.no_grad():
+            self.features = torch.cat([net.feature(p, m, s) for p, m, s in
+                                       zip(points.split(chunk), mask.split(chunk), state.split(chunk), strict=True)])
+
+    @classmethod
+    def of(cls, actor: nn.Module, batch, chunk: int = 512) -> FrozenFeatures | None:
+        """The cache for ``actor``'s update on ``batch``, or None where the actor is not a vision
+        actor with a frozen backbone (its features change with every step: nothing to reuse)."""
+        head = actor.module[0]  # a ProbabilisticActor's TensorDictModule (make_vision_actor's)
+        net = head.module
+        if not isinstance(net, VisionPolicyNet) or not net.backbone_frozen:
+            return None
+        return cls(net, batch, head.in_keys, chunk)
+
+    @contextlib.contextmanager
+    def minibatch(self, idx: torch.Tensor, batch) -> Iterator[None]:
+        """Within the block the net reads ``features[idx]`` for ``batch``'s points (``batch`` the
+        minibatch ``flat[idx]`` the loss and the KL are given)."""
+        points = batch.get(self.points_key)
+        self.net._cached = (points.data_ptr(), points.shape, self.features[idx])
+        try:
+            yield
+        finally:
+            self.net._cached = None
 
 
 def freeze_backbone(actor: nn.Module) -> list[str]:
