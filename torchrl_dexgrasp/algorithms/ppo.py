@@ -216,9 +216,10 @@ class PPO(Algorithm):
             self.schedule.step(kl)
             kls.append(float(kl))
 
-        # a vision actor with a frozen backbone: its features computed once, not in every pass
-        # (not through a compiled loss, which would trace the cache's check)
-        features = None if oc.compile else FrozenFeatures.of(self.actor, train, chunk=minibatch)
+        # a vision actor with a frozen backbone: its features computed once (in the loss's precision),
+        # not in every pass; not through a compiled loss, which would trace the cache's check
+        with self.autocast:
+            features = None if oc.compile else FrozenFeatures.of(self.actor, train, chunk=minibatch)
         with head if reuse else contextlib.nullcontext():
             for _ in range(lc.epochs):
                 # CPU draws, the same on any device
