@@ -7,7 +7,15 @@ trains: does PPO on a cluster improve the generalist there, and with which lr / 
 Everything is the iGSL recipe's (its config, its cpu preset, overrides as on its command line before
 the options): the same bank, GeoClusters and evaluation entries as ``recipes/igsl.py``'s loop
 (``stages.igsl.cluster_probe``), the specialist's seed as iteration 0's, so the ``base`` variant
-retraces the loop's first specialist of that cluster. Each variant's own-cluster held success
+retraces the loop's first specialist of that cluster. ``--recipe vision`` probes the vision loop's
+specialists instead (the vision recipe's config with ``teachers=`` and ``start=<VG_1>``: clusters on
+VG_1's backbone feature, the backbone frozen), e.g.
+
+    python benchmarks/specialist_sweep.py --recipe vision \
+        teachers=benchmarks/results/policies/igsl_kl4_specialists_it0.pt \
+        start=benchmarks/results/policies/vision_pn_ss_2M.pt loop=true igsl.specialist_lr=1e-5 \
+        optim.desired_kl=0.004 optim.min_lr=1e-7 --cluster 2 --frames 250000 --eval-every 50000 \
+        --variant base= --variant warmup=optim.critic_warmup_frames=50000 Each variant's own-cluster held success
 (one deterministic episode per entry, the loop's ``igsl.eval_entries``) is measured at the start
 and every ``--eval-every`` frames, with the policy's mean actions (the loop's measure) and with
 sampled actions (as it acts while it trains). Runs live in ``--out/<variant>`` and resume where they stopped.
@@ -30,17 +38,17 @@ from torchrl_dexgrasp.runners import CollectorConfig
 from torchrl_dexgrasp.stages import configs
 from torchrl_dexgrasp.stages.igsl import IGSLInputError, StateStage, cluster_probe, specialists_optim
 from torchrl_dexgrasp.stages.specialists import train_specialists
-from torchrl_dexgrasp.stages.train import igsl_inputs
+from torchrl_dexgrasp.stages.train import igsl_inputs, vision_loop_inputs
 
 ROOT = Path(__file__).resolve().parents[1]
 FIGURES = ROOT / "docs" / "figures"
 configs.register()
 
 
-def igsl_config(overrides: list[str]):
-    with initialize_config_dir(str(ROOT / "recipes" / "config" / "igsl"), version_base=None):
-        raw = compose("igsl", overrides=overrides)
-    return configs.to_object(raw, "igsl")
+def recipe_config(recipe: str, overrides: list[str]):
+    with initialize_config_dir(str(ROOT / "recipes" / "config" / recipe), version_base=None):
+        raw = compose(recipe, overrides=overrides)
+    return configs.to_object(raw, recipe)
 
 
 def parse_variant(text: str) -> tuple[str, list[str]]:
@@ -50,13 +58,14 @@ def parse_variant(text: str) -> tuple[str, list[str]]:
     return name, [o for o in rest.split(",") if o]
 
 
-def run_variant(overrides: list[str], cluster: int, frames: int, eval_every: int, out: Path) -> dict:
-    cfg = igsl_config(overrides)
-    inputs = igsl_inputs(cfg, "specialist_sweep")
+def run_variant(recipe: str, overrides: list[str], cluster: int, frames: int, eval_every: int, out: Path) -> dict:
+    cfg = recipe_config(recipe, overrides)
+    inputs = (igsl_inputs if recipe == "igsl" else vision_loop_inputs)(cfg, "specialist_sweep")
     ic = inputs.igsl
     if not 0 <= cluster < ic.clusters:
         sys.exit(f"specialist_sweep: --cluster {cluster}: igsl.clusters is {ic.clusters}")
-    _, labels = StateStage(inputs.bank, ic.clustering).cluster(None, ic.clusters, ic.seed)
+    stage = inputs.stage or StateStage(inputs.bank, ic.clustering)
+    _, labels = stage.cluster(inputs.start.modules["actor"], ic.clusters, ic.seed)
     _, probe = cluster_probe(labels, ic)
     entries = probe[cluster]
 
@@ -76,7 +85,7 @@ def run_variant(overrides: list[str], cluster: int, frames: int, eval_every: int
     res = train_specialists(inputs.setup.make_env, out, actor=start["actor"], critic=start["critic"],
                             spec=inputs.start.spec, bank=inputs.bank, labels=labels, clusters=[cluster],
                             collector=CollectorConfig(frames, ic.rollout_steps), loss=cfg.loss, optim=optim,
-                            checkpoint=cfg.checkpoint, seed=ic.seed, device=cfg.device,
+                            checkpoint=cfg.checkpoint, seed=ic.run_seed, device=cfg.device, prepare=stage.prepare,
                             resume=(out / f"specialist_{cluster}" / CHECKPOINT_FILE).exists(),
                             evaluator=own, eval_every=eval_every)  # fmt: skip
     run = res.results[f"specialist_{cluster}"]
@@ -116,7 +125,9 @@ def plot(rows: dict, cluster: int, path: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("overrides", nargs="*", help="the iGSL recipe's overrides (start=... required)")
+    parser.add_argument("overrides", nargs="*", help="the recipe's overrides (start=... required)")
+    parser.add_argument("--recipe", choices=("igsl", "vision"), default="igsl",
+                        help="whose specialists: the state loop's (recipes/igsl.py) or the vision loop's")
     parser.add_argument("--cluster", type=int, default=0)
     parser.add_argument("--frames", type=int, default=1_000_000, help="per variant")
     parser.add_argument("--eval-every", type=int, default=250_000)
@@ -125,15 +136,16 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("outputs/specialist_sweep"))
     parser.add_argument("--name", default="specialist_sweep")
     args = parser.parse_args()
-    cfg = igsl_config(args.overrides)
+    cfg = recipe_config(args.recipe, args.overrides)
     torch.set_num_threads(cfg.threads or os.cpu_count())
     rows = {}
     for name, extra in args.variant:
-        rows[name] = run_variant([*args.overrides, *extra], args.cluster, args.frames, args.eval_every,
+        rows[name] = run_variant(args.recipe, [*args.overrides, *extra], args.cluster, args.frames, args.eval_every,
                                  args.out / name)  # fmt: skip
         print(name, [(f, round(h, 3), round(p, 3)) for f, h, p in rows[name]["curve"]])
     out = {"benchmark": "specialist_sweep", **run_metadata(cfg.seed, cfg.preset_name),
-           "overrides": args.overrides, "cluster": args.cluster, "frames": args.frames, "variants": rows}  # fmt: skip
+           "recipe": args.recipe, "overrides": args.overrides, "cluster": args.cluster, "frames": args.frames,
+           "variants": rows}  # fmt: skip
     write_result(args.name, out)
     plot(rows, args.cluster, FIGURES / f"{args.name}.png")
 

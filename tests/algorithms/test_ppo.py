@@ -225,3 +225,29 @@ def test_critic_lr_keeps_the_critic_off_the_adaptive_lr():
     assert len(shared.optim.param_groups) == 1
     with pytest.raises(ValueError, match="optim.critic_lr must be > 0"):
         PPOOptimConfig(critic_lr=0.0)
+
+
+def test_critic_warmup_trains_the_critic_alone_for_its_frames_then_ppo_and_resumes():
+    """optim.critic_warmup_frames: the first updates (by frames, counted across resumes) change the
+    critic only: the actor's parameters, its observation statistics and the adaptive lr stay; then
+    the usual PPO update."""
+    actor, critic, data = _random_batch()  # 32 frames per update
+    assert find_norm(actor) is not None  # its statistics are in the actor's state dict
+    ppo = PPO(actor, critic, PPOLossConfig(epochs=2, minibatches=2),
+              optim=PPOOptimConfig(critic_lr=1e-3, critic_warmup_frames=40))  # fmt: skip
+    actor_before = {k: v.clone() for k, v in actor.state_dict().items()}
+    critic_before = [p.detach().clone() for p in critic.parameters()]
+    for _ in range(2):  # 0 and 32 frames seen: both under 40, both warm-up
+        metrics = ppo.update(data.clone())
+        assert metrics["train/critic_warmup"] == 1.0 and metrics["train/lr"] == 3e-4
+    assert all(torch.equal(v, actor.state_dict()[k]) for k, v in actor_before.items())  # statistics included
+    assert any(not torch.equal(a, b) for a, b in zip(critic_before, critic.parameters(), strict=True))
+    resumed = PPO(actor, critic, PPOLossConfig(epochs=2, minibatches=2),
+                  optim=PPOOptimConfig(critic_lr=1e-3, critic_warmup_frames=40))  # fmt: skip
+    resumed.load_state_dict(ppo.state_dict())
+    assert resumed.frames == 64
+    metrics = resumed.update(data.clone())  # 64 >= 40: PPO
+    assert metrics["train/critic_warmup"] == 0.0 and "train/kl" in metrics
+    assert any(not torch.equal(v, actor.state_dict()[k]) for k, v in actor_before.items())
+    with pytest.raises(ValueError, match="critic_warmup_frames must be an integer >= 0"):
+        PPOOptimConfig(critic_warmup_frames=-1)

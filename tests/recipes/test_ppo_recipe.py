@@ -551,9 +551,21 @@ def test_vision_recipe_distils_a_state_teacher_and_reports_both(tmp_path, monkey
     assert (again / "eval_vg1.json").stat().st_mtime_ns == kept
     resumed = json.loads((again / "result.json").read_text())
     assert resumed["eval"] == second["eval"] and resumed["loop"]["iterations"] == second["loop"]["iterations"]
-    from torchrl_dexgrasp.stages.train import run_vision_recipe  # its refusals before any work, in-process
+    from torchrl_dexgrasp.stages.igsl import cluster_probe
+    from torchrl_dexgrasp.stages.train import run_vision_recipe, vision_loop_inputs
 
     monkeypatch.setenv("TORCHRL_DEXGRASP_CACHE", cache["TORCHRL_DEXGRASP_CACHE"])
+    # the loop's inputs, as specialist_sweep.py --recipe vision reads them: the same VG_1, clusters and rates
+    loop_cfg = [a for a in proc.args[2:] if not a.startswith(("hydra.run.dir", "resume"))]
+    configs.register()
+    with initialize_config_dir(str(ROOT / "recipes" / "config" / "vision"), version_base=None):
+        inputs = vision_loop_inputs(configs.to_object(compose("vision", overrides=loop_cfg), "vision"))
+    assert policy_std(inputs.start.actor) == pytest.approx(teacher_std) and inputs.stage.prepare is not None
+    _, labels = inputs.stage.cluster(inputs.start.actor, inputs.igsl.clusters, inputs.igsl.seed)
+    assert [int((labels == k).sum()) for k in range(2)] == second["loop"]["cluster_sizes"]
+    rates = [inputs.on_entries(inputs.start.actor, p)["success_held"] for p in cluster_probe(labels, inputs.igsl)[1]]
+    assert rates == second["loop"]["initial"]["per_cluster_held"]
+    # its refusals before any work, in-process
     other = [f"teachers={sg1}", *tasks[:-1]]  # the default root force
     narrower = [f"teachers={sg1}", *tasks, "cloud.resolution=8", "cloud.num_points=32", "model.hidden=[8]", "loop=true",
                 f"start={run}"]  # fmt: skip

@@ -78,9 +78,9 @@ class DAPG(PPO):
     def update(self, data: TensorDictBase) -> dict[str, float]:
         self.bc_losses = []
         metrics = super().update(data)
-        metrics.update({"train/bc_coeff": self.coefficient(), "train/bc_nll": sum(self.bc_losses) / len(self.bc_losses),
-                        "train/demos": len(self.demos)})  # fmt: skip
-        self.updates += 1
+        nll = sum(self.bc_losses) / len(self.bc_losses) if self.bc_losses else float("nan")  # none in a critic warm-up
+        metrics.update({"train/bc_coeff": self.coefficient(), "train/bc_nll": nll, "train/demos": len(self.demos)})
+        self.updates += bool(self.bc_losses)  # the coefficient decays over the actor's updates
         return metrics
 
     def state_dict(self) -> dict:

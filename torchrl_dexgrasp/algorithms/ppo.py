@@ -154,7 +154,7 @@ class PPO(Algorithm):
         >>> spec = mlp_policy_spec(218, 24, hidden=(32, 32))
         >>> algo = PPO(**spec.build(), spec=spec)
         >>> sorted(algo.modules), sorted(algo.state_dict())
-        (['actor', 'critic'], ['optim', 'schedule'])
+        (['actor', 'critic'], ['frames', 'optim', 'schedule'])
     """
 
     update_in_train_mode = False  # the ratio's log-probs from the forward pass that acted (no dropout)
@@ -186,6 +186,7 @@ class PPO(Algorithm):
         self.schedule = KLAdaptiveLR(adapted, target_kl=oc.desired_kl, min_lr=oc.min_lr, max_lr=oc.max_lr)
         self.gae = GAE(gamma=lc.gamma, lmbda=lc.gae_lambda, value_network=critic, average_gae=True)
         self.norm = find_norm(actor)
+        self.frames = 0  #: frames this algorithm has updated on (the critic's warm-up counts them)
         #: the update's precision, ``optim.precision`` with "auto" resolved (:func:`auto_precision`)
         self.precision = update_precision(oc.precision, (actor, critic), self.device.type)
         self.autocast = update_autocast(self.precision, self.device.type)
@@ -200,6 +201,10 @@ class PPO(Algorithm):
             self.gae(data)
         flat = data.reshape(-1)
         check_minibatches(len(flat), lc.minibatches)
+        warmup = self.frames < oc.critic_warmup_frames
+        self.frames += len(flat)
+        if warmup:
+            return self._critic_update(flat)
         adv = flat["advantage"]
         flat["advantage"] = (adv - adv.mean()) / adv.std().clamp_min(1e-8)  # over the whole batch, as the reference
         minibatch = len(flat) // lc.minibatches
@@ -243,7 +248,26 @@ class PPO(Algorithm):
                 "train/kl": sum(kls) / len(kls), "train/kl_last": kls[-1], "train/lr": self.optim.param_groups[0]["lr"],
                 "train/lr_mean": sum(lrs) / len(lrs), "train/std": policy_std(self.actor),
                 "train/loc_abs": flat["loc"].abs().mean().item(),
-                "train/bf16": float(self.precision == "bf16")}  # fmt: skip
+                "train/critic_warmup": 0.0, "train/bf16": float(self.precision == "bf16")}  # fmt: skip
+
+    def _critic_update(self, flat: TensorDictBase) -> dict[str, float]:
+        """``optim.critic_warmup_frames``: the epochs and minibatches of an update with the critic's
+        loss only; the actor, its observation statistics and the adaptive lr are not touched."""
+        lc, oc = self.cfg_loss, self.cfg_optim
+        train = flat.select(*dict.fromkeys([*self.critic.in_keys, "value_target"]))
+        minibatch = len(flat) // lc.minibatches
+        params = list(self.critic.parameters())
+        for _ in range(lc.epochs):
+            for idx in torch.randperm(len(flat), generator=self.generator).to(self.device).split(minibatch):
+                with self.autocast:
+                    loss = self.loss_fn.loss_critic(train[idx])[0].mean()
+                self.optim.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(params, oc.max_grad_norm)
+                self.optim.step()  # the actor's parameters have no gradient: Adam leaves them
+        return {"train/loss_critic": loss.item(), "train/lr": self.optim.param_groups[0]["lr"],
+                "train/std": policy_std(self.actor), "train/loc_abs": flat["loc"].abs().mean().item(),
+                "train/critic_warmup": 1.0, "train/bf16": float(self.precision == "bf16")}  # fmt: skip
 
     #: a callable adding a term to every minibatch's loss (None for PPO; DAPG's behaviour cloning)
     auxiliary_loss = None
@@ -260,7 +284,7 @@ class PPO(Algorithm):
         return gaussian_kl(batch["loc"], batch["scale"], new["loc"], new["scale"])
 
     def state_dict(self) -> dict:
-        out = {"optim": self.optim.state_dict(), "schedule": self.schedule.state_dict()}
+        out = {"optim": self.optim.state_dict(), "schedule": self.schedule.state_dict(), "frames": self.frames}
         if self.generator is not None:
             out["generator"] = self.generator.get_state()
         return out
@@ -268,6 +292,7 @@ class PPO(Algorithm):
     def load_state_dict(self, state: dict) -> None:
         self.optim.load_state_dict(state["optim"])
         self.schedule.load_state_dict(state["schedule"])
+        self.frames = int(state.get("frames", 0))  # older checkpoints: the warm-up (if any) starts again
         if self.generator is not None and "generator" in state:
             self.generator.set_state(state["generator"])
 

@@ -86,6 +86,9 @@ class StackedPPO(Algorithm):
         if oc.critic_lr is not None:
             raise ValueError("the stacked specialists share one adaptive lr per member: use igsl.mode=sequential "
                              "with optim.critic_lr")  # fmt: skip
+        if oc.critic_warmup_frames:
+            raise ValueError("the stacked specialists have no critic warm-up: use igsl.mode=sequential with "
+                             "optim.critic_warmup_frames")  # fmt: skip
         if len(actors) != len(critics) or not actors:
             raise ValueError(f"one critic per actor: got {len(actors)} actors and {len(critics)} critics")
         if generators is not None and len(generators) != len(actors):

@@ -58,8 +58,14 @@ class PPOOptimConfig:
     # reference's one adaptive lr for actor and critic, which at a small KL target leaves a warm-started
     # critic (a distilled generalist's) almost frozen (docs/distillation.md)
     critic_lr: float | None = None
+    # the run's first frames in which only the critic learns (the actor, its observation statistics
+    # and the adaptive lr left as they are): a warm-started actor's critic fitted to the returns of
+    # the actor's own sampled actions before the actor moves (with critic_lr, the critic's own lr)
+    critic_warmup_frames: int = 0
 
     def __post_init__(self):
+        if int(self.critic_warmup_frames) != self.critic_warmup_frames or self.critic_warmup_frames < 0:
+            raise ValueError(f"optim.critic_warmup_frames must be an integer >= 0, got {self.critic_warmup_frames}")
         for name in ("lr", "desired_kl", "max_grad_norm", "min_lr", "max_lr"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"optim.{name} must be > 0, got {getattr(self, name)}")

@@ -206,7 +206,8 @@ class IGSLInputs:
     """What the iGSL recipe reads before its loop (:func:`igsl_inputs`): the recipe's setup, the
     start generalist, the loop's settings (``specialist_lr`` resolved), the task bank and the two
     evaluations (``on_entries(policy, entries, deterministic=True)`` on bank entries,
-    ``on_splits(policy)`` per split)."""
+    ``on_splits(policy)`` per split); ``stage`` the loop's stage (None: the state stage;
+    :func:`vision_loop_inputs`: a :class:`~torchrl_dexgrasp.stages.igsl.VisionStage`)."""
 
     setup: RecipeSetup
     start: object
@@ -214,6 +215,7 @@ class IGSLInputs:
     bank: object
     on_entries: Callable
     on_splits: Callable
+    stage: object = None
 
 
 def igsl_inputs(cfg, prog: str = "igsl") -> IGSLInputs:
@@ -486,6 +488,17 @@ def vision_student(cfg, setup: RecipeSetup, teacher_spec) -> tuple[RecipeSetup, 
     return dataclasses.replace(setup, observation=stack), spec
 
 
+def _vision_parts(cfg, prog: str) -> tuple:
+    """The vision recipe's setup, its teachers (``(teachers, route, spec, described)``, in eval mode;
+    refused in one line if trained in another scene), and the student's setup and spec."""
+    setup = recipe_setup(cfg, prog)
+    teachers, route, teacher_spec, described, scene = load_teachers(cfg.teachers, prog, cfg.teachers_iteration)
+    refuse_other_scene(scene, setup.scene, f"{prog}: teachers={str(cfg.teachers)!r} were")
+    teachers.eval()
+    student, spec = vision_student(cfg, setup, teacher_spec)
+    return setup, (teachers, route, teacher_spec, described), student, spec
+
+
 def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> dict:
     """``recipes/vision.py``: distil the state ``teachers`` into a vision student (DAgger + value);
     evaluate the student and the routed teachers on the same splits; write ``result.json``."""
@@ -497,11 +510,7 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
     kept = out / "loop" if cfg.start else out / "checkpoint.pt"  # a run from a saved VG_1 keeps only its loop
     if cfg.resume and not kept.exists():
         raise SystemExit(f"{prog}: resume=true needs hydra.run.dir=<the run to continue> (no {kept.name} in {out})")
-    setup = recipe_setup(cfg, prog)
-    teachers, route, teacher_spec, described, scene = load_teachers(cfg.teachers, prog, cfg.teachers_iteration)
-    refuse_other_scene(scene, setup.scene, f"{prog}: teachers={str(cfg.teachers)!r} were")
-    teachers.eval()
-    student, spec = vision_student(cfg, setup, teacher_spec)
+    setup, (teachers, route, teacher_spec, described), student, spec = _vision_parts(cfg, prog)
     saved = _saved_student(cfg.start, spec, setup.scene, prog) if cfg.start else None  # refused before any work
 
     def make(env, dev):
@@ -622,17 +631,15 @@ def _saved_student(path: str | Path, spec, scene, prog: str):
     return loaded.modules["actor"], loaded.modules["critic"], meta
 
 
-def _vision_loop(cfg, setup: RecipeSetup, student: RecipeSetup, spec, actor, critic, meta: dict, config: dict,
-                 loop_dir: Path) -> dict:  # fmt: skip
-    """The vision loop from VG_1 (``actor``, ``critic``; in ``out/loop``): a bank of pose-level entries
-    (no latent: the stage clusters on the backbone's feature), their first frames, and ``igsl_loop``
-    with the vision stage; writes ``out/loop/policy.pt`` (the last generalist) and returns the loop's
-    record."""
+def _vision_bank(cfg, setup: RecipeSetup, student: RecipeSetup) -> tuple:
+    """The vision loop's settings (``specialist_lr`` resolved), its bank of pose-level entries (no
+    latent: the stage clusters on the backbone's feature), their first frames, and its two
+    evaluations (``on_entries(policy, entries, deterministic=True)``, ``on_splits(policy)``)."""
     import numpy as np
 
     from torchrl_dexgrasp.curriculum import TaskBank, draw_entries
     from torchrl_dexgrasp.stages.evaluate import entry_observations, evaluate_entries
-    from torchrl_dexgrasp.stages.igsl import VisionStage, igsl_loop
+    from torchrl_dexgrasp.stages.igsl import VisionStage
 
     ic, tasks = cfg.igsl, setup.tasks
     if ic.specialist_lr is None:  # the state loop's, or the teachers' PPO run's last lr
@@ -647,18 +654,48 @@ def _vision_loop(cfg, setup: RecipeSetup, student: RecipeSetup, spec, actor, cri
                                num_envs=cfg.env.num_envs, env_transform=student.transform, seed=cfg.seed + 2,
                                scene_config=setup.scene, nthread=cfg.env.nthread)  # fmt: skip
 
-    def on_entries(policy, entries) -> dict:
+    def on_entries(policy, entries, deterministic: bool = True) -> dict:
         return evaluate_entries(policy, tasks, bank, entries, num_envs=cfg.env.num_envs,
-                                env_transform=student.transform, seed=cfg.seed + 1, **student.env_kwargs)  # fmt: skip
+                                env_transform=student.transform, seed=cfg.seed + 1, deterministic=deterministic,
+                                **student.env_kwargs)  # fmt: skip
 
     def on_splits(policy) -> dict:
         return {split: {m: s[m] for m in ("tasks", "success", "success_held", "per_scale")}
                 for split, s in student.evaluate(policy).summary().items()}  # fmt: skip
 
+    return ic, bank, VisionStage(bank, first), on_entries, on_splits
+
+
+def vision_loop_inputs(cfg, prog: str = "vision") -> IGSLInputs:
+    """The vision loop's inputs from the vision recipe's config with a saved VG_1 (``start=``,
+    ``loop=true``; errors as one-line SystemExit): the student's setup, VG_1 (its std the routed
+    teachers' with ``distill.student_std=teachers``, as the recipe sets it), the loop's bank, stage and
+    evaluations; for the benchmarks that probe one part of the loop (``specialist_sweep.py --recipe vision``)."""
+    from torchrl_dexgrasp.modules.specs import LoadedPolicy
+
+    if not (cfg.teachers and cfg.start):
+        raise SystemExit(f"{prog}: the vision loop's inputs need teachers=<state specialists> and start=<VG_1>")
+    setup, (teachers, route, _, _), student, spec = _vision_parts(cfg, prog)
+    actor, critic, meta = _saved_student(cfg.start, spec, setup.scene, prog)
+    if cfg.distill.student_std == "teachers":
+        meta["std"] = _std_from_teachers(student, teachers, route, actor)
+    ic, bank, stage, on_entries, on_splits = _vision_bank(cfg, setup, student)
+    start = LoadedPolicy(spec, {"actor": actor, "critic": critic}, meta)
+    return IGSLInputs(student, start, ic, bank, on_entries, on_splits, stage)
+
+
+def _vision_loop(cfg, setup: RecipeSetup, student: RecipeSetup, spec, actor, critic, meta: dict, config: dict,
+                 loop_dir: Path) -> dict:  # fmt: skip
+    """The vision loop from VG_1 (``actor``, ``critic``; in ``out/loop``): ``igsl_loop`` with the vision
+    stage on :func:`_vision_bank`'s bank; writes ``out/loop/policy.pt`` (the last generalist) and
+    returns the loop's record."""
+    from torchrl_dexgrasp.stages.igsl import igsl_loop
+
+    ic, bank, stage, on_entries, on_splits = _vision_bank(cfg, setup, student)
     record = igsl_loop(student.make_env, loop_dir, actor=actor, critic=critic, spec=spec,
                        bank=bank, evaluate=on_entries, splits=on_splits if cfg.eval.episodes_per_task > 0 else None,
                        config=ic, loss=cfg.loss, optim=cfg.optim, distill=cfg.distill, checkpoint=cfg.checkpoint,
-                       device=cfg.device, resume=cfg.resume, stage=VisionStage(bank, first),
+                       device=cfg.device, resume=cfg.resume, stage=stage,
                        logs=RunLogs.from_config(cfg.logger, config))  # fmt: skip
     save_loop_policy(loop_dir / "policy.pt", record, spec, meta, student.scene, config)
     return record
