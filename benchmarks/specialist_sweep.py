@@ -107,7 +107,7 @@ def plot(rows: dict, cluster: int, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = plt.subplots(figsize=(7, 4.5))
     for i, (name, row) in enumerate(rows.items()):
         f, h, sampled = zip(*row["curve"], strict=True)
         x = [v / 1e6 for v in f]
@@ -116,7 +116,7 @@ def plot(rows: dict, cluster: int, path: Path) -> None:
     ax.set_xlabel("specialist frames (M)")
     ax.set_ylabel(f"held success, cluster {cluster}'s entries")
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=7, ncol=2 if len(rows) > 3 else 1)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
