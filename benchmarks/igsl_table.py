@@ -14,7 +14,8 @@ generalists' held success per split against total frames.
 A loop's frames count its start policy's (from ``start_meta`` or the start run's ``result.json``
 where found) plus every iteration's specialists and distillation (not the specialists' for a DAPG
 arm with ``dapg.bc_coeff=0``, which learns nothing from them: PPO from the start on the same frames,
-``ppo_sg1=...`` below). A loop still running is read as far as its ``igsl.json`` got.
+``ppo_sg1=...`` below). A loop still running is read as far as its ``igsl.json`` got (an iteration
+whose specialists are evaluated and not yet distilled: a row with ``"pending": true`` and no generalist).
 """
 
 from __future__ import annotations
@@ -87,6 +88,13 @@ def loop(run: Path) -> dict:
                      "own_cluster": it["specialists"]["own_cluster_held"], "generalist": g and g["mean_held"],
                      "generalist_over_specialists": it.get("generalist_over_specialists"), "gain": it["gain"],
                      "splits": _splits(g or {}), "seconds": it.get("seconds")})  # fmt: skip
+    pending = record.get("pending")  # specialists evaluated, the loop stopped while distilling them
+    if pending and pending["iteration"] >= len(record["iterations"]):
+        frames += pending["specialist_frames"] if teach else 0
+        spec = pending["specialists"]
+        rows.append({"iteration": pending["iteration"], "frames": frames, "specialists": spec["mean_held"],
+                     "own_cluster": spec["own_cluster_held"], "generalist": None,
+                     "generalist_over_specialists": None, "gain": None, "splits": {}, "pending": True})  # fmt: skip
     return {"run": repo_path(run), "stage": record.get("stage", "StateStage"), "clusters": record["clusters"],
             "distiller": record["config"].get("distiller", "dagger"), "teachers_teach": teach,
             "rows": rows}  # fmt: skip

@@ -22,6 +22,14 @@ def test_a_loop_that_stopped_on_its_specialists_has_no_generalist_row(tmp_path):
     assert [r["frames"] for r in rows] == [0, 12, 20]  # no start result.json: frames from the loop's start
     assert rows[1]["generalist"] == 0.7 and rows[1]["splits"]["train"]["held"] == 0.8
     assert rows[2]["generalist"] is None and rows[2]["splits"] == {} and rows[2]["specialists"] == 0.74
+    # stopped while distilling iteration 1's specialists: they were evaluated ("pending"), no generalist yet
+    pending = {**its[1], "iteration": 1, "generalist": None}
+    (tmp_path / "igsl.json").write_text(json.dumps({"clusters": 2, "config": {}, "iterations": its[:1],
+                                                    "pending": pending,
+                                                    "initial": {"mean_held": 0.6, "splits": split}}))  # fmt: skip
+    rows = igsl_table.loop(tmp_path)["rows"]
+    assert [r["frames"] for r in rows] == [0, 12, 20] and rows[2]["pending"] and rows[2]["generalist"] is None
+    assert rows[2]["own_cluster"] == [0.7, 0.78] and "pending" not in rows[1]
 
 
 def test_a_loop_from_a_policy_file_counts_that_policys_frames(tmp_path):
