@@ -24,6 +24,10 @@ distill:
 collector:
   total_frames: 2000000
   rollout_steps: 1
+igsl:
+  # the vision specialists' PPO batch: 64 envs x 32 steps = 2048 frames per update, as the state
+  # specialists' 256 x 8; at 64 x 8 they got worse on their own clusters (docs/vision.md, "PPO's batch")
+  rollout_steps: 32
 eval:
   episodes_per_task: 4
   max_tasks: 16
