@@ -38,13 +38,16 @@ ROOT = Path(__file__).resolve().parents[1]
 def _start_frames(run: Path) -> int:
     """The frames of the loop's start policy: as its result file records them (``start_meta``), else
     from the start run's ``result.json`` where its result file (or, for a loop still running, its hydra
-    config) names the start run (else 0)."""
+    config) names the start run, else a vision run's own VG_1 distillation (else 0). A vision loop is
+    read from its run directory (``outputs/<run>``, not ``<run>/loop``) for its start to be found."""
     result, config = run / "result.json", run / ".hydra" / "config.yaml"
     if result.is_file():
         record = json.loads(result.read_text())
-        if "frames" in record.get("start_meta", {}):
+        if "frames" in (record.get("start_meta") or {}):
             return int(record["start_meta"]["frames"])
         start = record.get("start")
+        if not start and "loop" in record:  # a vision run that distilled its VG_1 itself: that distillation's
+            return int((record.get("final") or {}).get("frames", 0))
     elif config.is_file():
         import yaml
 

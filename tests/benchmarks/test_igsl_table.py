@@ -89,3 +89,17 @@ def test_one_iteration_arms_become_bars_with_the_start_where_they_share_it(tmp_p
     assert values["k2"] == [0.9] * 4 and values["k4"] == [0.004] * 4  # a collapsed arm keeps its value
     igsl_table.bars({"k2": arm("k2b", 0.85, 0.9)}, tmp_path / "bars.png")
     assert (tmp_path / "bars.png").stat().st_size > 0
+
+
+def test_a_vision_loop_counts_its_start_students_frames(tmp_path):
+    its = [{"iteration": 0, "specialists": {"mean_held": 0.75, "own_cluster_held": [0.75]}, "generalist": None,
+            "specialist_frames": 8, "distill_frames": 0, "gain": None}]  # fmt: skip
+    (tmp_path / "loop").mkdir()
+    (tmp_path / "loop" / "igsl.json").write_text(json.dumps({"clusters": 1, "config": {}, "iterations": its,
+                                                             "initial": {"mean_held": 0.6, "splits": {}}}))  # fmt: skip
+    # VG_1 a saved student (start=): its frames as the run's start_meta records them
+    (tmp_path / "result.json").write_text(json.dumps({"start": "vg1.pt", "start_meta": {"frames": 30}, "loop": {}}))
+    assert [r["frames"] for r in igsl_table.loop(tmp_path)["rows"]] == [30, 38]
+    # VG_1 distilled by the run itself: that distillation's frames
+    (tmp_path / "result.json").write_text(json.dumps({"final": {"frames": 40}, "loop": {}}))
+    assert [r["frames"] for r in igsl_table.loop(tmp_path)["rows"]] == [40, 48]
