@@ -46,7 +46,7 @@ def _start_frames(run: Path) -> int:
         if "frames" in (record.get("start_meta") or {}):
             return int(record["start_meta"]["frames"])
         start = record.get("start")
-        if not start and "loop" in record:  # a vision run that distilled its VG_1 itself: that distillation's
+        if not start and "loop" in record:  # a vision run that distilled its VG_1 itself: that run's frames
             return int((record.get("final") or {}).get("frames", 0))
     elif config.is_file():
         import yaml
