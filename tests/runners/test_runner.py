@@ -123,6 +123,37 @@ def test_hooks_see_every_batch_and_their_state_resumes(tmp_path):
     assert again.batches == 5  # restored to 3, then two more batches
 
 
+def test_the_policy_collects_on_policy_threads_and_the_update_runs_on_the_learners(tmp_path, monkeypatch):
+    """collector.policy_threads=1 (the default): torch's threads are 1 while the collector runs the
+    policy, the learner's during the update and the hooks, and the learner's again after the run; with
+    0 they never change."""
+    seen = {"policy": set(), "update": set()}
+    make = _make_ppo()
+
+    def make_recording(env, device):
+        algo = make(env, device)
+        algo.policy.register_forward_pre_hook(lambda *a: seen["policy"].add(torch.get_num_threads()))
+        update = algo.update
+        algo.update = lambda data: (seen["update"].add(torch.get_num_threads()), update(data))[1]
+        return algo
+
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 3)  # the learner's, as the runner reads them
+    calls = []
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: (calls.append(n), monkeypatch.setattr(
+        torch, "get_num_threads", lambda: n)))  # fmt: skip
+    _run(tmp_path / "one", 8 * 4 * 3, make=make_recording)
+    assert seen == {"policy": {1}, "update": {3}} and calls[-1] == 3
+    seen = {"policy": set(), "update": set()}
+    calls.clear()
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 3)
+    runner = Runner(_env, make_recording, tmp_path / "zero", collector=CollectorConfig(8 * 4 * 2, 4, policy_threads=0),
+                    checkpoint=CheckpointConfig(100), progress=False)  # fmt: skip
+    runner.run()
+    assert seen == {"policy": {3}, "update": {3}} and set(calls) == {3}
+    with pytest.raises(ValueError, match="collector.policy_threads must be an integer >= 0"):
+        CollectorConfig(policy_threads=-1)
+
+
 def test_periodic_evaluation_is_logged_and_leaves_training_unchanged(tmp_path):
     calls = []
 

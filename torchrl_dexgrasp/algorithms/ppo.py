@@ -18,6 +18,7 @@ from torchrl_dexgrasp.configs.algorithms import PPOLossConfig, PPOOptimConfig, c
 from torchrl_dexgrasp.modules.mlp import find_norm, norm_key
 from torchrl_dexgrasp.modules.specs import PolicySpec
 from torchrl_dexgrasp.modules.vision import FrozenFeatures
+from torchrl_dexgrasp.objectives.gaussian_ppo import GaussianPPOLoss
 
 #: The widest layer from which bf16 pays on a CPU with native bf16 matmul (AMX / AVX512-BF16):
 #: measured 2.39x at the paper's 1024-wide MLPs and 0.95x at the CPU preset's 256 on a Xeon with AMX
@@ -180,8 +181,13 @@ class PPO(Algorithm):
             self.optim = make_adam([{"params": list(actor.parameters())},
                                     {"params": list(critic.parameters()), "lr": oc.critic_lr}], oc.lr, oc.adam)
         # the loss each minibatch calls: the module, or with optim.compile its torch.compile'd
-        # forward (AOTAutograd compiles the backward too); same parameters, same optimiser
-        self.step_loss = torch.compile(self.loss_fn) if oc.compile else self.loss_fn
+        # forward (AOTAutograd compiles the backward too); with optim.fused_loss the same terms on
+        # tensors (GaussianPPOLoss, compiled whole with optim.compile); same parameters, same optimiser
+        if oc.fused_loss:
+            self.step_loss = GaussianPPOLoss(actor, critic, lc.clip_epsilon, lc.entropy_coeff, lc.value_coeff,
+                                             compile=oc.compile)  # fmt: skip
+        else:
+            self.step_loss = torch.compile(self.loss_fn) if oc.compile else self.loss_fn
         adapted = self.optim if oc.critic_lr is None else _ParamGroups(self.optim.param_groups[:1])
         self.schedule = KLAdaptiveLR(adapted, target_kl=oc.desired_kl, min_lr=oc.min_lr, max_lr=oc.max_lr)
         self.gae = GAE(gamma=lc.gamma, lmbda=lc.gae_lambda, value_network=critic, average_gae=True)
@@ -213,8 +219,9 @@ class PPO(Algorithm):
         before = oc.kl_timing == "before_step"
         # before the step, the KL of the loss's own forward pass (its head's output), as the reference
         # computes it; not through a compiled loss or bf16 autocast, where a second forward reads it
-        head = _HeadOutput(self.actor.module[0])
-        reuse = before and self.kl_from_loss_forward and not oc.compile and self.precision == "fp32"
+        # (the fused loss hands its forward's loc/scale over itself, compiled or not)
+        head = self.step_loss if oc.fused_loss else _HeadOutput(self.actor.module[0])
+        reuse = before and self.kl_from_loss_forward and self.precision == "fp32" and (oc.fused_loss or not oc.compile)
 
         def adapt(batch):  # the reference: adapt on this minibatch's KL, then step with the new lr
             kl = gaussian_kl(batch["loc"], batch["scale"], *head.take()) if reuse else self.gaussian_kl(batch)
@@ -225,7 +232,7 @@ class PPO(Algorithm):
         # not in every pass; not through a compiled loss, which would trace the cache's check
         with self.autocast:
             features = None if oc.compile else FrozenFeatures.of(self.actor, train, chunk=minibatch)
-        with head if reuse else contextlib.nullcontext():
+        with head if reuse and not oc.fused_loss else contextlib.nullcontext():
             for _ in range(lc.epochs):
                 # CPU draws, the same on any device
                 for idx in torch.randperm(len(flat), generator=self.generator).to(self.device).split(minibatch):

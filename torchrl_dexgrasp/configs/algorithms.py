@@ -54,6 +54,9 @@ class PPOOptimConfig:
     precision: str = "fp32"  # "bf16": autocast the update's forward passes; "auto": bf16 where it pays (auto_precision)
     adam: str = "default"  # torch's Adam implementation: "default" (single-tensor on CPU), "foreach" or "fused"
     compile: bool = False  # torch.compile the loss (forward and backward); the first update compiles (about a minute)
+    # ClipPPOLoss's terms computed on the actor's and critic's tensors in one function (objectives/gaussian_ppo.py:
+    # no distribution objects or tensordicts per minibatch; equal to float rounding); with compile, that is compiled
+    fused_loss: bool = False
     # the critic's own constant lr (its own Adam parameter group, not adapted by the KL); None: the
     # reference's one adaptive lr for actor and critic, which at a small KL target leaves a warm-started
     # critic (a distilled generalist's) almost frozen (docs/distillation.md)

@@ -17,8 +17,14 @@ class CollectorConfig:
     workers: int = 1  # collection workers, each with its own env of env.num_envs envs (runners/collectors.py)
     backend: str = "process"  # where workers run: process (torchrl MultiSync/MultiAsyncCollector) | ray
     sync: bool = True  # every worker's rollout in every batch; false: one worker's batch at a time (process only)
+    # torch's threads while the collector runs (the policy's forward between physics steps), the learner's
+    # (`threads`) during the update; 0: the learner's throughout. One: a small policy gains little from two,
+    # and torch's idle threads would spin against MuJoCo's pool (docs/results.md, issue 15). One process only
+    policy_threads: int = 1
 
     def __post_init__(self):
+        if int(self.policy_threads) != self.policy_threads or self.policy_threads < 0:
+            raise ValueError(f"collector.policy_threads must be an integer >= 0, got {self.policy_threads}")
         for name in ("total_frames", "rollout_steps", "workers"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
                 raise ValueError(f"collector.{name} must be an integer >= 1, got {getattr(self, name)}")

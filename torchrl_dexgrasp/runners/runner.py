@@ -276,7 +276,12 @@ class Runner:
         # algorithm's mode (Algorithm.update_in_train_mode); every submodule's own mode is restored after
         modes = Modes(algo.policy, *algo.modules.values())
         modes.eval()
+        # torch's threads: collector.policy_threads while collecting, the learner's for the rest
+        learner_threads = torch.get_num_threads()
+        policy_threads = self.collector_cfg.policy_threads
+        collect_threads = policy_threads if policy_threads and workers == 1 else learner_threads
         try:
+            torch.set_num_threads(collect_threads)  # the collector's construction runs the policy too
             remaining = total - frames
             collector = None
             if remaining > 0 and workers > 1:
@@ -307,6 +312,7 @@ class Runner:
             t_collect = time.perf_counter()
             for data in collector if collector is not None else ():
                 collect_time += time.perf_counter() - t_collect
+                torch.set_num_threads(learner_threads)
                 t_update = time.perf_counter()
                 if workers > 1:
                     data = flatten_workers(data, env.batch_dims)
@@ -344,12 +350,15 @@ class Runner:
                 if (due and time.perf_counter() - last_save >= self.checkpoint_cfg.min_seconds) or frames >= total:
                     self._save(algo, env, collector, frames, updates, metrics, evals, collect_time, update_time, scene)
                     last_save = time.perf_counter()
+                torch.set_num_threads(collect_threads)
                 t_collect = time.perf_counter()
+            torch.set_num_threads(learner_threads)
             bar.close()
             if collector is not None:
                 collector.shutdown()
         finally:
             modes.restore()
+            torch.set_num_threads(learner_threads)
         atomic_write_json(metrics, self.out_dir / "metrics.json")
         return RunResult(algo, metrics, evals)
 
