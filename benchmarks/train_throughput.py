@@ -9,7 +9,8 @@ paper's sizes; plus the learner step in fp32 and bf16 and with 1 or all torch th
 For each size (envs, hidden widths) one round measures, back to back:
 
 * ``env``: DexGraspEnv stepped with random actions (no policy), the ceiling;
-* ``collect``: the torchrl Collector with the actor (env + policy inference);
+* ``collect``: the torchrl Collector with the actor (env + policy inference) on one torch thread,
+  as the runner collects by default (``collector.policy_threads=1``), and on all (``collect_fps_<n>t``);
 * ``train``: ``train_ppo`` for a few updates (collection + GAE + 5 epochs x 4 minibatches);
 * ``learner``: one PPO minibatch step (loss, backward, clip, Adam, KL) with 1 thread and with all
   threads, and fp32 vs bf16 autocast on a 256-sample minibatch.
@@ -79,13 +80,15 @@ def bench_collect(env, actor, batches: int) -> float:
 
 
 def bench_train(num_envs: int, hidden, updates: int, device: str = "cpu", optim: PPOOptimConfig | None = None,
-                warmup: int = 0) -> dict:  # fmt: skip
+                warmup: int = 0, policy_threads: int = 1) -> dict:  # fmt: skip
     """``train_ppo`` for ``warmup + updates`` updates; ``fps`` over the timed ones (after ``warmup``
     batches: a compiled loss compiles in the first), ``collect_s``/``update_s`` over all."""
     clock = BatchClock()
+    frames = num_envs * 8 * (updates + warmup)
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
-        res = train_ppo(lambda: make_env(num_envs), tmp, collector=CollectorConfig(num_envs * 8 * (updates + warmup)),
+        collector = CollectorConfig(frames, policy_threads=policy_threads)
+        res = train_ppo(lambda: make_env(num_envs), tmp, collector=collector,
                         model=MLPConfig(hidden=hidden), checkpoint=CheckpointConfig(10**9), device=device,
                         optim=optim, hooks=[clock], progress=False)  # fmt: skip
     m = res.metrics
@@ -119,10 +122,18 @@ def bench_learner(hidden, minibatch: int, precision: str, steps: int, device: st
 
 
 #: the optim settings ``--variants`` trains with besides the default (issue 15); "before": the
-#: reference's KL timing, read from the loss's own forward (one actor forward per minibatch fewer)
+#: reference's KL timing, read from the loss's own forward (one actor forward per minibatch fewer);
+#: "fused": torch's fused Adam; "floss": optim.fused_loss (objectives/gaussian_ppo.py); "policy_all":
+#: the default optim with collector.policy_threads=0 (the policy collects on all threads, as before it)
 VARIANTS = {"compile": {"compile": True}, "fused": {"adam": "fused"},
             "compile+fused": {"compile": True, "adam": "fused"}, "before": {"kl_timing": "before_step"},
-            "before+fused": {"kl_timing": "before_step", "adam": "fused"}}
+            "before+fused": {"kl_timing": "before_step", "adam": "fused"}, "floss": {"fused_loss": True},
+            "floss+fused": {"fused_loss": True, "adam": "fused"},
+            "floss+compile+fused": {"fused_loss": True, "compile": True, "adam": "fused"},
+            "floss+before+fused": {"fused_loss": True, "kl_timing": "before_step", "adam": "fused"},
+            "floss+compile+before+fused": {"fused_loss": True, "compile": True, "kl_timing": "before_step",
+                                           "adam": "fused"},
+            "policy_all": {"policy_threads": 0}}  # fmt: skip
 
 
 def bench_matmul(dtype: torch.dtype, threads: int, reps: int = 10) -> float:
@@ -172,14 +183,20 @@ def main() -> None:
             torch.set_num_threads(cores)
             env = make_env(num_envs)
             actor, _ = make_actor_critic(218, 24, hidden)
-            row = {"env_fps": bench_env(env, 20 if args.quick else 100),
-                   "collect_fps": bench_collect(env, actor, 2 if args.quick else 5)}  # fmt: skip
+            row = {"env_fps": bench_env(env, 20 if args.quick else 100)}
+            for threads in sorted({1, cores}):  # the runner's default collector.policy_threads=1, and all
+                torch.set_num_threads(threads)
+                row["collect_fps" if threads == 1 else f"collect_fps_{threads}t"] = bench_collect(
+                    env, actor, 2 if args.quick else 5)  # fmt: skip
+            torch.set_num_threads(cores)
             env.close()
             row["train"] = bench_train(num_envs, hidden, updates, args.device)
             for variant in args.variants:  # the same training with optim settings of issue 15
+                settings = dict(VARIANTS[variant])
+                threads = settings.pop("policy_threads", 1)
                 row[f"train_{variant}"] = bench_train(num_envs, hidden, updates, args.device,
-                                                      PPOOptimConfig(**VARIANTS[variant]),
-                                                      warmup=2)  # fmt: skip
+                                                      PPOOptimConfig(**settings), warmup=2,
+                                                      policy_threads=threads)  # fmt: skip
                 row[f"ratio_train_{variant}_env"] = row[f"train_{variant}"]["fps"] / row["env_fps"]
             row["ratio_train_env"] = row["train"]["fps"] / row["env_fps"]
             t_c, t_u = row["train"]["collect_s"], row["train"]["update_s"]
@@ -210,7 +227,8 @@ def main() -> None:
     out["learner_device"] = args.device
     if device.type == "cuda":
         out["gpu"] = torch.cuda.get_device_name(device)
-    out["note"] = ("env: DexGraspEnv with random actions; collect: Collector with the actor on CPU; train: train_ppo "
+    out["note"] = ("env: DexGraspEnv with random actions; collect: Collector with the actor on CPU, 1 torch thread "
+                   "(collect_fps_<n>t: n threads); train: train_ppo (collector.policy_threads=1) "
                    "(Table B: 8 steps/env per update, 5 epochs, 4 minibatches; learner on learner_device); "
                    "learner_step: one minibatch step, s; bf16_speedup_mb256: fp32 time / bf16 autocast time "
                    "of a 256-sample minibatch step; "

@@ -92,8 +92,8 @@ def test_compiled_fused_loss_updates_as_the_eager_one():
     from tests.algorithms.test_ppo import _random_batch
 
     actor, critic, data = _random_batch()
-    algos = [PPO(*copy.deepcopy((actor, critic)), PPOLossConfig(epochs=2, minibatches=2),
-                 optim=PPOOptimConfig(fused_loss=True, compile=c, kl_timing="before_step")) for c in (False, True)]  # fmt: skip
+    optims = [PPOOptimConfig(fused_loss=True, compile=c, kl_timing="before_step") for c in (False, True)]
+    algos = [PPO(*copy.deepcopy((actor, critic)), PPOLossConfig(epochs=2, minibatches=2), optim=o) for o in optims]
     assert algos[1].step_loss._fn is not algos[1].step_loss._losses
     out = []
     for algo in algos:

@@ -91,9 +91,10 @@ def _check_modules(actor: nn.Module, critic: nn.Module) -> tuple[TensorDictModul
     tanh_loc = head is not None and getattr(actor.module[1], "distribution_kwargs", {}).get("tanh_loc", False)
     if (not isinstance(head, TensorDictModule) or isinstance(head, TensorDictSequential)
             or list(head.out_keys) != ["loc", "scale"] or dist is not IndependentNormal or tanh_loc):  # fmt: skip
+        what = f"{dist.__name__ if dist else 'no'} distribution" + (" (tanh_loc)" if tanh_loc else "")
         raise ValueError("optim.fused_loss needs an actor of one TensorDictModule writing (loc, scale) and an "
                          f"IndependentNormal distribution (make_actor_critic's); got {type(actor).__name__} "
-                         f"with {dist.__name__ if dist else 'no'} distribution{' (tanh_loc)' if tanh_loc else ''}: use optim.fused_loss=false")  # fmt: skip
+                         f"with {what}: use optim.fused_loss=false")  # fmt: skip
     if (not isinstance(critic, TensorDictModule) or isinstance(critic, TensorDictSequential)
             or list(critic.out_keys) != ["state_value"]):  # fmt: skip
         raise ValueError("optim.fused_loss needs a critic of one TensorDictModule writing state_value; got "
