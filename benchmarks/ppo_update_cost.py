@@ -21,10 +21,10 @@ import time
 import torch
 from _meta import run_metadata, write_result
 from torchrl.collectors import Collector
+from train_throughput import make_env
 
 from torchrl_dexgrasp.algorithms.ppo import PPO, PPOLossConfig, PPOOptimConfig
 from torchrl_dexgrasp.modules.mlp import make_actor_critic
-from train_throughput import make_env
 
 VARIANTS = {
     "default": {},

@@ -8,7 +8,8 @@ paper's sizes; plus the learner step in fp32 and bf16 and with 1 or all torch th
 
 For each size (envs, hidden widths) one round measures, back to back:
 
-* ``env``: DexGraspEnv stepped with random actions (no policy), the ceiling;
+* ``env``: DexGraspEnv stepped with random actions (no policy), the ceiling: with one torch thread
+  (``env_fps``, the ratios' denominator) and with all (``env_fps_<n>t``);
 * ``collect``: the torchrl Collector with the actor (env + policy inference) on one torch thread,
   as the runner collects by default (``collector.policy_threads=1``), and on all (``collect_fps_<n>t``);
 * ``train``: ``train_ppo`` for a few updates (collection + GAE + 5 epochs x 4 minibatches);
@@ -183,11 +184,12 @@ def main() -> None:
             torch.set_num_threads(cores)
             env = make_env(num_envs)
             actor, _ = make_actor_critic(218, 24, hidden)
-            row = {"env_fps": bench_env(env, 20 if args.quick else 100)}
+            row = {}
             for threads in sorted({1, cores}):  # the runner's default collector.policy_threads=1, and all
                 torch.set_num_threads(threads)
-                row["collect_fps" if threads == 1 else f"collect_fps_{threads}t"] = bench_collect(
-                    env, actor, 2 if args.quick else 5)  # fmt: skip
+                suffix = "" if threads == 1 else f"_{threads}t"
+                row[f"env_fps{suffix}"] = bench_env(env, 20 if args.quick else 100)
+                row[f"collect_fps{suffix}"] = bench_collect(env, actor, 2 if args.quick else 5)
             torch.set_num_threads(cores)
             env.close()
             row["train"] = bench_train(num_envs, hidden, updates, args.device)
@@ -227,7 +229,8 @@ def main() -> None:
     out["learner_device"] = args.device
     if device.type == "cuda":
         out["gpu"] = torch.cuda.get_device_name(device)
-    out["note"] = ("env: DexGraspEnv with random actions; collect: Collector with the actor on CPU, 1 torch thread "
+    out["note"] = ("env: DexGraspEnv with random actions, 1 torch thread (env_fps_<n>t: n threads); "
+                   "collect: Collector with the actor on CPU, 1 torch thread "
                    "(collect_fps_<n>t: n threads); train: train_ppo (collector.policy_threads=1) "
                    "(Table B: 8 steps/env per update, 5 epochs, 4 minibatches; learner on learner_device); "
                    "learner_step: one minibatch step, s; bf16_speedup_mb256: fp32 time / bf16 autocast time "

@@ -71,7 +71,7 @@ def bench_env(cfg, steps: int) -> float:
 
 
 def bench_train(overrides: list[str], ratio: float, rollout_steps: int, updates: int, num_envs: int,
-                precision: str = "fp32", adam: str = "default") -> dict:  # fmt: skip
+                precision: str = "fp32", adam: str = "default", policy_threads: int = 1) -> dict:  # fmt: skip
     """The vision distillation of ``num_envs`` envs for ``updates`` updates of ``rollout_steps`` env
     steps at ``replay_ratio=ratio``, ``distill.precision=precision`` and ``distill.adam=adam``: the
     runner's timings."""
@@ -79,7 +79,8 @@ def bench_train(overrides: list[str], ratio: float, rollout_steps: int, updates:
         frames = num_envs * rollout_steps * updates
         cfg, raw = vision_config([*overrides, f"distill.replay_ratio={ratio}", f"collector.total_frames={frames}",
                                   f"collector.rollout_steps={rollout_steps}", f"distill.precision={precision}",
-                                  f"distill.adam={adam}", "eval.episodes_per_task=0", "eval.every=0",
+                                  f"distill.adam={adam}", f"collector.policy_threads={policy_threads}",
+                                  "eval.episodes_per_task=0", "eval.every=0",
                                   "logger.backend=none"])  # fmt: skip
         final = run_vision_recipe(cfg, raw, Path(tmp))["final"]
     return {"fps": final["time/fps"], "collect_s": final["time/collect_s"], "update_s": final["time/update_s"],
@@ -87,11 +88,14 @@ def bench_train(overrides: list[str], ratio: float, rollout_steps: int, updates:
             "gradient_samples_per_frame": cfg.distill.epochs * ratio}  # fmt: skip
 
 
-def variant(ratio: float, rollout_steps: int, precision: str = "fp32", adam: str = "default") -> str:
+def variant(ratio: float, rollout_steps: int, precision: str = "fp32", adam: str = "default",
+            policy_threads: int = 1) -> str:  # fmt: skip
     """A measurement's key: ``r{replay_ratio}`` plus ``_t{rollout_steps}`` where it is not 1,
-    ``_{precision}`` where it is not fp32 and ``_{adam}`` where it is not the default Adam."""
+    ``_{precision}`` where it is not fp32, ``_{adam}`` where it is not the default Adam and
+    ``_pt{policy_threads}`` where ``collector.policy_threads`` is not the default 1."""
     return (f"r{ratio:g}" + (f"_t{rollout_steps}" if rollout_steps != 1 else "")
-            + (f"_{precision}" if precision != "fp32" else "") + (f"_{adam}" if adam != "default" else ""))
+            + (f"_{precision}" if precision != "fp32" else "") + (f"_{adam}" if adam != "default" else "")
+            + (f"_pt{policy_threads}" if policy_threads != 1 else ""))
 
 
 def main() -> None:
@@ -108,6 +112,8 @@ def main() -> None:
                         help="distill.precision of the update (bf16: autocast, for CPUs with AMX/AVX512-BF16)")
     parser.add_argument("--adams", nargs="+", default=["default"], choices=["default", "foreach", "fused"],
                         help="distill.adam of the update")
+    parser.add_argument("--policy-threads", type=int, nargs="+", default=[1],
+                        help="collector.policy_threads (torch threads of the collecting policy; 0: all)")
     parser.add_argument("--env-steps", type=int, default=60)
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: all cores)")
@@ -123,20 +129,21 @@ def main() -> None:
     rounds, updates = (1, 4) if args.quick else (args.rounds, args.updates)
     cfg, _ = vision_config(overrides)
     n = cfg.env.num_envs
-    variants = list(itertools.product(args.ratios, args.rollout_steps, args.precisions, args.adams))
+    variants = list(itertools.product(args.ratios, args.rollout_steps, args.precisions, args.adams,
+                                      args.policy_threads))
     rows = []
     for r in range(rounds):
         row = {"env_fps": bench_env(cfg, 5 if args.quick else args.env_steps)}
-        for ratio, steps, precision, adam in variants:
-            res = bench_train(overrides, ratio, steps, max(1, updates // steps), n, precision, adam)
-            key = variant(ratio, steps, precision, adam)
+        for ratio, steps, precision, adam, pt in variants:
+            res = bench_train(overrides, ratio, steps, max(1, updates // steps), n, precision, adam, pt)
+            key = variant(ratio, steps, precision, adam, pt)
             row[f"train_{key}"] = res
             row[f"ratio_train_{key}_env"] = res["fps"] / row["env_fps"]
         rows.append(row)
         print(f"round {r}", json.dumps(row))
     med = {"env_fps": statistics.median(r["env_fps"] for r in rows)}
-    for ratio, steps, precision, adam in variants:
-        key = variant(ratio, steps, precision, adam)
+    for ratio, steps, precision, adam, pt in variants:
+        key = variant(ratio, steps, precision, adam, pt)
         med[f"train_{key}_fps"] = statistics.median(r[f"train_{key}"]["fps"] for r in rows)
         med[f"ratio_train_{key}_env"] = statistics.median(r[f"ratio_train_{key}_env"] for r in rows)
         med[f"update_over_collect_{key}"] = statistics.median(

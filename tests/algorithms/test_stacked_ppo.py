@@ -102,6 +102,8 @@ def test_stacked_refusals():
     actors, critics = [a for a, _ in pairs], [c for _, c in pairs]
     with pytest.raises(ValueError, match="analytic"):
         StackedPPO(actors, critics, optim=PPOOptimConfig(kl="approx"))
+    with pytest.raises(ValueError, match="own vmapped loss: use optim.fused_loss=false"):
+        StackedPPO(actors, critics, optim=PPOOptimConfig(fused_loss=True))
     with pytest.raises(ValueError, match="one critic per actor"):
         StackedPPO(actors, critics[:2])
     algo = StackedPPO(actors, critics)

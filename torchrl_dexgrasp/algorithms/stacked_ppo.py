@@ -83,6 +83,9 @@ class StackedPPO(Algorithm):
         if oc.kl_timing != "after_step":
             raise ValueError("the stacked specialists read the KL after each step: use optim.kl_timing=after_step "
                              "(or igsl.mode=sequential)")  # fmt: skip
+        if oc.fused_loss:
+            raise ValueError("the stacked specialists compute their own vmapped loss: use optim.fused_loss=false "
+                             "(or igsl.mode=sequential)")  # fmt: skip
         if oc.critic_lr is not None:
             raise ValueError("the stacked specialists share one adaptive lr per member: use igsl.mode=sequential "
                              "with optim.critic_lr")  # fmt: skip
