@@ -71,16 +71,17 @@ def bench_env(cfg, steps: int) -> float:
 
 
 def bench_train(overrides: list[str], ratio: float, rollout_steps: int, updates: int, num_envs: int,
-                precision: str = "fp32", adam: str = "default", policy_threads: int = 1) -> dict:  # fmt: skip
+                precision: str = "fp32", adam: str = "default", policy_threads: int | None = None) -> dict:  # fmt: skip
     """The vision distillation of ``num_envs`` envs for ``updates`` updates of ``rollout_steps`` env
     steps at ``replay_ratio=ratio``, ``distill.precision=precision`` and ``distill.adam=adam``: the
     runner's timings."""
     with tempfile.TemporaryDirectory() as tmp:
         frames = num_envs * rollout_steps * updates
+        if policy_threads is not None:
+            overrides = [*overrides, f"collector.policy_threads={policy_threads}"]
         cfg, raw = vision_config([*overrides, f"distill.replay_ratio={ratio}", f"collector.total_frames={frames}",
                                   f"collector.rollout_steps={rollout_steps}", f"distill.precision={precision}",
-                                  f"distill.adam={adam}", f"collector.policy_threads={policy_threads}",
-                                  "eval.episodes_per_task=0", "eval.every=0",
+                                  f"distill.adam={adam}", "eval.episodes_per_task=0", "eval.every=0",
                                   "logger.backend=none"])  # fmt: skip
         final = run_vision_recipe(cfg, raw, Path(tmp))["final"]
     return {"fps": final["time/fps"], "collect_s": final["time/collect_s"], "update_s": final["time/update_s"],
@@ -89,13 +90,13 @@ def bench_train(overrides: list[str], ratio: float, rollout_steps: int, updates:
 
 
 def variant(ratio: float, rollout_steps: int, precision: str = "fp32", adam: str = "default",
-            policy_threads: int = 1) -> str:  # fmt: skip
+            policy_threads: int | None = None) -> str:  # fmt: skip
     """A measurement's key: ``r{replay_ratio}`` plus ``_t{rollout_steps}`` where it is not 1,
     ``_{precision}`` where it is not fp32, ``_{adam}`` where it is not the default Adam and
-    ``_pt{policy_threads}`` where ``collector.policy_threads`` is not the default 1."""
+    ``_pt{policy_threads}`` where ``collector.policy_threads`` is set (not the preset's)."""
     return (f"r{ratio:g}" + (f"_t{rollout_steps}" if rollout_steps != 1 else "")
             + (f"_{precision}" if precision != "fp32" else "") + (f"_{adam}" if adam != "default" else "")
-            + (f"_pt{policy_threads}" if policy_threads != 1 else ""))
+            + (f"_pt{policy_threads}" if policy_threads is not None else ""))
 
 
 def main() -> None:
@@ -112,8 +113,9 @@ def main() -> None:
                         help="distill.precision of the update (bf16: autocast, for CPUs with AMX/AVX512-BF16)")
     parser.add_argument("--adams", nargs="+", default=["default"], choices=["default", "foreach", "fused"],
                         help="distill.adam of the update")
-    parser.add_argument("--policy-threads", type=int, nargs="+", default=[1],
-                        help="collector.policy_threads (torch threads of the collecting policy; 0: all)")
+    parser.add_argument("--policy-threads", type=int, nargs="+", default=[None],
+                        help="collector.policy_threads (torch threads of the collecting policy; 0: all; "
+                             "default: the preset's, 0)")  # fmt: skip
     parser.add_argument("--env-steps", type=int, default=60)
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: all cores)")
