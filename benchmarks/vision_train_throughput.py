@@ -115,7 +115,7 @@ def main() -> None:
                         help="distill.adam of the update")
     parser.add_argument("--policy-threads", type=int, nargs="+", default=[None],
                         help="collector.policy_threads (torch threads of the collecting policy; 0: all; "
-                             "default: the preset's, 0)")  # fmt: skip
+                             "default: the preset's)")  # fmt: skip
     parser.add_argument("--env-steps", type=int, default=60)
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: all cores)")

@@ -22,9 +22,6 @@ distill:
   replay_ratio: 1  # 2 epochs over as many buffered samples as frames collected: the pn student's
   epochs: 2        # training step costs about 1.6 ms per sample here (docs/vision.md)
 collector:
-  # the point-cloud student acts on all torch threads (on one it was no faster, 210 against 237 frames/s:
-  # benchmarks/results/vision_train_throughput_policy_threads_amd.json); the state recipes act on one
-  policy_threads: 0
   total_frames: 2000000
   rollout_steps: 1
 igsl:

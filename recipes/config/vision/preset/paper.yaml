@@ -16,5 +16,3 @@ cloud:
 model:
   hidden: [1024, 1024, 512, 512]
   critic_hidden: [1024, 1024, 512, 512]
-collector:
-  policy_threads: 0  # the point-cloud backbone acts on all of torch's threads (as the cpu preset)
