@@ -7,8 +7,9 @@ rounding (tests/objectives/test_gaussian_ppo.py), but as one function of the min
 calls the actor's and critic's ``nn.Module`` directly and writes the Gaussian's log-probability, so
 a minibatch step builds no distribution object and no intermediate tensordicts (ClipPPOLoss clones
 the batch, builds ``Independent(Normal)``, reads and writes its keys, and logs ESS and ratio
-statistics). That function is what ``optim.compile`` compiles: whole, without graph breaks. On the
-CPU preset's 512-sample minibatch it is about a third of the step's time (docs/results.md).
+statistics). That function is what ``optim.compile`` compiles: whole, without graph breaks. With
+``optim.compile`` and fused Adam the CPU preset's update is 1.24x the default's speed, and 1.59x with the
+reference's KL timing as well (docs/results.md, "The update on tensors").
 """
 
 from __future__ import annotations
