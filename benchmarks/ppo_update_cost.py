@@ -21,7 +21,7 @@ import time
 import torch
 from _meta import run_metadata, write_result
 from torchrl.collectors import Collector
-from train_throughput import make_env
+from train_throughput import make_env, update_flops
 
 from torchrl_dexgrasp.algorithms.ppo import PPO, PPOLossConfig, PPOOptimConfig
 from torchrl_dexgrasp.modules.mlp import make_actor_critic
@@ -82,6 +82,7 @@ def main() -> None:
         print(f"round {r}", {k: round(v[-1] * 1e3, 1) for k, v in times.items()}, flush=True)
     frames = data.numel()
     collect_s = frames / collect_fps
+    flops = update_flops(actor, critic, data)
     med = {name: statistics.median(v) for name, v in times.items()}
     out = {
         "num_envs": num_envs, "hidden": list(hidden), "frames_per_update": frames, "minibatch": frames // 4,
@@ -89,6 +90,9 @@ def main() -> None:
         "update_s_median": med, "update_s_rounds": times,
         "speedup_over_default": {k: med["default"] / v for k, v in med.items()} if "default" in med else {},
         "train_fps_estimate": {k: frames / (collect_s + v) for k, v in med.items()},
+        # the matmul FLOPs of the lean update (FlopCounterMode; the default's KL adds one actor forward
+        # per minibatch) over each variant's time: how close the update runs to the machine's peak
+        "update_gflop": flops / 1e9, "update_gflops_achieved": {k: flops / v / 1e9 for k, v in med.items()},
         "variants": {k: VARIANTS[k] for k in algos},
         "meta": run_metadata(0, "quick" if args.quick else "cpu"),
         "note": "median seconds of PPO.update on one collected batch (GAE + 5 epochs x 4 minibatches), variants "
@@ -96,7 +100,8 @@ def main() -> None:
     }  # fmt: skip
     for k in med:
         print(f"{k:40s} {med[k] * 1e3:7.1f} ms  x{out['speedup_over_default'].get(k, float('nan')):.2f}  "
-              f"train ~{out['train_fps_estimate'][k]:.0f} frames/s")  # fmt: skip
+              f"train ~{out['train_fps_estimate'][k]:.0f} frames/s  "
+              f"{out['update_gflops_achieved'][k]:.0f} GFLOP/s")  # fmt: skip
     if not args.quick:
         write_result("ppo_update_cost", out)
 

@@ -16,15 +16,19 @@ For each size (envs, hidden widths) one round measures, back to back:
 * ``learner``: one PPO minibatch step (loss, backward, clip, Adam, KL) with 1 thread and with all
   threads, and fp32 vs bf16 autocast on a 256-sample minibatch.
 
-The ratio train/env is the issue's target (>= 0.6 at the paper's sizes). The bound for
-overlapping collection with learning is ``(t_collect + t_update) / max(t_collect, t_update)``
-applied to the measured times: on this 2-core machine both phases already use both cores.
+The ratio train/env is issue 15's target (>= 0.35 at the CPU preset). Two bounds beside it: the
+FLOP bound (``flop_bound_ratio_*``): collection at env-only speed, then an update whose matmul FLOPs
+(counted by FlopCounterMode, ``update_gflop``) run at the machine's measured fp32 peak, either a large
+matmul's or one minibatch through the widest hidden layer's (``matmul_gflops_layer``); and the bound
+for overlapping collection with learning, ``(t_collect + t_update) / max(t_collect, t_update)``
+applied to the measured times (on this 2-core machine both phases already use both cores).
 Rounds are repeated and the median taken, because the machine is shared and noisy.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import statistics
@@ -137,15 +141,61 @@ VARIANTS = {"compile": {"compile": True}, "fused": {"adam": "fused"},
             "policy_all": {"policy_threads": 0}}  # fmt: skip
 
 
-def bench_matmul(dtype: torch.dtype, threads: int, reps: int = 10) -> float:
-    """GFLOP/s of a 2048x1024 @ 1024x1024 matmul (a paper-size layer on one minibatch)."""
+def bench_matmul(dtype: torch.dtype, threads: int, reps: int = 10, shape: tuple[int, int, int] = (2048, 1024, 1024)
+                 ) -> float:  # fmt: skip
+    """GFLOP/s of an ``m x k @ k x n`` matmul; by default 2048x1024 @ 1024x1024 (a paper-size layer on
+    one minibatch); the median of ``reps`` timed calls (at least 20 for a small one)."""
     torch.set_num_threads(threads)
-    a, b = torch.randn(2048, 1024, dtype=dtype), torch.randn(1024, 1024, dtype=dtype)
+    m, k, n = shape
+    a, b = torch.randn(m, k, dtype=dtype), torch.randn(k, n, dtype=dtype)
     a @ b
-    start = time.perf_counter()
-    for _ in range(reps):
-        a @ b
-    return 2 * 2048 * 1024 * 1024 * reps / (time.perf_counter() - start) / 1e9
+    inner = max(1, 2 * 10**8 // (2 * m * k * n))  # calls per timing: ~0.2 GFLOP each
+    times = []
+    for _ in range(max(reps, 1 if m * k * n >= 10**9 else 20)):
+        start = time.perf_counter()
+        for _ in range(inner):
+            a @ b
+        times.append((time.perf_counter() - start) / inner)
+    return 2 * m * k * n / statistics.median(times) / 1e9
+
+
+def one_batch(env, actor):
+    """One collected batch ``[N, 8]`` of ``env`` under ``actor``, its time dim named, as PPO reads it."""
+    n = env.batch_size[0]
+    col = Collector(env, actor, frames_per_batch=n * 8, total_frames=n * 8, track_traj_ids=False,
+                    auto_register_policy_transforms=False)  # fmt: skip
+    data = next(iter(col))
+    col.shutdown(close_env=False)
+    return data.refine_names(..., "time")
+
+
+#: the update whose FLOPs bound the learner: the fused loss reading the KL from its own forward
+#: (optim.kl_timing=before_step), the fewest passes of the paper's schedule (the default adds one
+#: actor forward per minibatch for the KL after the step)
+LEAN_UPDATE = {"fused_loss": True, "kl_timing": "before_step"}
+
+
+def update_flops(actor, critic, data) -> int:
+    """Matmul FLOPs (forward and backward) of one lean PPO update (:data:`LEAN_UPDATE`) of ``data``:
+    GAE + 5 epochs x 4 minibatches, counted by torch's FlopCounterMode on copies of the modules
+    (uncompiled: the count of the same operations; the optimiser's element-wise work is not counted).
+    Not of the default loss: inside ClipPPOLoss, FlopCounterMode's module tracker raises (a tensordict's
+    truth value taken in its weak-key lookup)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    a, c = copy.deepcopy((actor, critic))
+    algo = PPO(a, c, optim=PPOOptimConfig(**LEAN_UPDATE))
+    with FlopCounterMode(display=False) as counter:
+        algo.update(data.clone())
+    return counter.get_total_flops()
+
+
+def flop_bound(frames: int, flops: int, env_fps: float, gflops: dict[str, float]) -> dict[str, float]:
+    """The learner's FLOP bound on train/env: collection at env-only speed (the policy's inference
+    free) and then an update of ``flops`` matmul FLOPs at each peak of ``gflops``, sequential (the
+    paper's schedule): ``t_env / (t_env + flops / peak)``, for each peak name."""
+    t_env = frames / env_fps
+    return {f"flop_bound_ratio_{k}": t_env / (t_env + flops / (g * 1e9)) for k, g in gflops.items()}
 
 
 def cpu_flags() -> list[str]:
@@ -180,11 +230,19 @@ def main() -> None:
         if device.type != "cpu" and not args.quick:
             updates = 12  # a GPU update takes milliseconds: amortise CUDA's start-up (context, cuBLAS)
         rows = []
+        torch.set_num_threads(cores)
+        env = make_env(num_envs)
+        actor, critic = make_actor_critic(218, 24, hidden)
+        batch = one_batch(env, actor)
+        env.close()
+        flops = update_flops(actor, critic, batch)
+        minibatch = num_envs * 8 // 4
+        layer = (minibatch, hidden[0], hidden[1])  # the update's widest hidden layer on one minibatch
         for r in range(rounds):
             torch.set_num_threads(cores)
             env = make_env(num_envs)
             actor, _ = make_actor_critic(218, 24, hidden)
-            row = {}
+            row = {"matmul_gflops_layer": bench_matmul(torch.float32, cores, 2 if args.quick else 10, layer)}
             for threads in sorted({1, cores}):  # the runner's default collector.policy_threads=1, and all
                 torch.set_num_threads(threads)
                 suffix = "" if threads == 1 else f"_{threads}t"
@@ -204,7 +262,6 @@ def main() -> None:
             t_c, t_u = row["train"]["collect_s"], row["train"]["update_s"]
             row["update_over_collect"] = t_u / t_c
             row["overlap_bound_ratio"] = row["ratio_train_env"] * (t_c + t_u) / max(t_c, t_u)
-            minibatch = num_envs * 8 // 4
             steps = 1 if args.quick else 3
             if device.type == "cpu":
                 for threads in sorted({1, cores}):
@@ -223,8 +280,11 @@ def main() -> None:
         med["train_fps"] = statistics.median(r["train"]["fps"] for r in rows)
         for variant in args.variants:
             med[f"train_{variant}_fps"] = statistics.median(r[f"train_{variant}"]["fps"] for r in rows)
-        out["sizes"][name] = {"num_envs": num_envs, "hidden": list(hidden), "minibatch": num_envs * 8 // 4,
-                              "median": med, "rounds": rows}  # fmt: skip
+        med.update(flop_bound(num_envs * 8, flops, med["env_fps"], {
+            "matmul": out["matmul_gflops"][f"fp32_{cores}t"], "layer": med["matmul_gflops_layer"]}))
+        out["sizes"][name] = {"num_envs": num_envs, "hidden": list(hidden), "minibatch": minibatch,
+                              "update_gflop": flops / 1e9, "median": med,
+                              "rounds": rows}  # fmt: skip
     out["meta"] = run_metadata(0, "+".join(args.sizes) if not args.quick else "quick")
     out["learner_device"] = args.device
     if device.type == "cuda":
@@ -235,7 +295,13 @@ def main() -> None:
                    "(Table B: 8 steps/env per update, 5 epochs, 4 minibatches; learner on learner_device); "
                    "learner_step: one minibatch step, s; bf16_speedup_mb256: fp32 time / bf16 autocast time "
                    "of a 256-sample minibatch step; "
-                   "overlap_bound_ratio: train/env if collection and update overlapped perfectly")  # fmt: skip
+                   "overlap_bound_ratio: train/env if collection and update overlapped perfectly; "
+                   "update_gflop: matmul GFLOP of one update (FlopCounterMode) with fused_loss + "
+                   "kl_timing=before_step, the fewest passes of the same schedule (the default adds one actor "
+                   "forward per minibatch); "
+                   "flop_bound_ratio_<peak>: train/env with env-only collection and the lean update at that fp32 "
+                   "GFLOP/s on all threads: matmul (2048x1024 @ 1024x1024) or layer (one minibatch through the "
+                   "widest hidden layer, matmul_gflops_layer)")  # fmt: skip
     print(json.dumps({k: v["median"] for k, v in out["sizes"].items()}, indent=2))
     if not args.quick:
         name = "train_throughput.json" if device.type == "cpu" else f"train_throughput_{device.type}.json"
