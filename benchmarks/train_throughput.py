@@ -280,8 +280,9 @@ def main() -> None:
         med["train_fps"] = statistics.median(r["train"]["fps"] for r in rows)
         for variant in args.variants:
             med[f"train_{variant}_fps"] = statistics.median(r[f"train_{variant}"]["fps"] for r in rows)
-        med.update(flop_bound(num_envs * 8, flops, med["env_fps"], {
-            "matmul": out["matmul_gflops"][f"fp32_{cores}t"], "layer": med["matmul_gflops_layer"]}))
+        if device.type == "cpu":  # the peaks are the CPU's: no bound for a learner elsewhere
+            med.update(flop_bound(num_envs * 8, flops, med["env_fps"], {
+                "matmul": out["matmul_gflops"][f"fp32_{cores}t"], "layer": med["matmul_gflops_layer"]}))
         out["sizes"][name] = {"num_envs": num_envs, "hidden": list(hidden), "minibatch": minibatch,
                               "update_gflop": flops / 1e9, "median": med,
                               "rounds": rows}  # fmt: skip
