@@ -54,5 +54,5 @@ def main(raw: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    check_overrides(configs.CurriculumRecipeConfig, sys.argv[1:], "curriculum")
+    check_overrides(configs.CurriculumRecipeConfig, sys.argv[1:], "curriculum", groups={"optim": configs.OPTIM_PRESETS})
     main()

@@ -49,5 +49,5 @@ def main(raw: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    check_overrides(configs.PPORecipeConfig, sys.argv[1:], "ppo")
+    check_overrides(configs.PPORecipeConfig, sys.argv[1:], "ppo", groups={"optim": configs.OPTIM_PRESETS})
     main()

@@ -194,6 +194,21 @@ def test_presets_share_one_group_name():
     assert (ROOT / "recipes" / "config" / "autoencoder" / "preset" / "paper.yaml").is_file()
 
 
+@pytest.mark.parametrize("recipe", ["ppo", "curriculum"])
+def test_optim_fast_sets_the_fastest_update_and_a_field_on_the_command_line_still_wins(recipe):
+    from torchrl_dexgrasp.configs.algorithms import FAST_OPTIM, PPOOptimConfig
+
+    configs.register()
+    with initialize_config_dir(str(ROOT / "recipes" / "config" / recipe), version_base=None):
+        def optim(*overrides):
+            return configs.to_object(compose(config_name=recipe, overrides=list(overrides)), recipe).optim
+
+        default, fast, mixed = optim(), optim("optim=fast"), optim("optim=fast", "optim.adam=default", "optim.lr=1e-4")
+    assert default == PPOOptimConfig()  # optim=default: the dataclass's own
+    assert fast == PPOOptimConfig(**FAST_OPTIM) and FAST_OPTIM["compile"] and FAST_OPTIM["fused_loss"]
+    assert mixed == PPOOptimConfig(**{**FAST_OPTIM, "adam": "default", "lr": 1e-4})
+
+
 @pytest.mark.parametrize("arg, message", [
     ("kl=approx", "ppo: unknown setting 'kl'; did you mean 'optim.kl'?"),  # refused before hydra starts
     ("loss.epochs=0", "ppo: loss.epochs must be an integer >= 1, got 0"),  # by the config, inside the hydra main
@@ -229,6 +244,7 @@ print(f"imported {heavy}" if heavy else "nothing heavy imported")
     ("sac", "sac.tau=2", "sac: gamma must lie in [0, 1], tau in (0, 1], lr and alpha_init > 0"),
     ("evaluate", "polcy=x", "evaluate: unknown setting 'polcy'; did you mean 'policy'?"),
     ("train_autoencoder", "optim.step=3", "train_autoencoder: unknown setting 'optim.step'"),
+    ("curriculum", "optim=fastest", "curriculum: optim=fastest: no such optim preset; the options are default, fast"),
 ])  # fmt: skip
 def test_every_recipe_refuses_a_bad_setting_before_it_imports_torch(tmp_path, recipe, arg, message):
     """The settings are dataclasses that import neither torch nor the simulator nor the mesh tools

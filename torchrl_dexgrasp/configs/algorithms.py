@@ -88,6 +88,15 @@ class PPOOptimConfig:
             raise ValueError(f"optim.adam must be 'default', 'foreach' or 'fused', got {self.adam!r}")
 
 
+#: ``optim=fast`` in the PPO recipes (recipe group ``optim``): the fastest update of the same schedule on
+#: a CPU (1.6x the default update at the CPU preset; docs/ppo.md): ClipPPOLoss's terms on tensors, compiled
+#: (a C++ compiler at run time, about a minute's compilation in the first update), fused Adam, and the KL
+#: read before the step as the reference does; ``optim=default`` is the dataclass's own
+FAST_OPTIM = {"fused_loss": True, "compile": True, "adam": "fused", "kl_timing": "before_step"}
+#: the options of the recipe group ``optim`` (the PPO and curriculum recipes): the fields each sets
+OPTIM_PRESETS = {"default": {}, "fast": FAST_OPTIM}
+
+
 def check_minibatches(frames: int, minibatches: int) -> None:
     """Refuse a batch of ``frames`` that does not split into ``minibatches`` equal minibatches."""
     if frames % minibatches or frames < minibatches:

@@ -17,6 +17,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_dexgrasp.configs.algorithms import (
+    OPTIM_PRESETS,
     DAPGConfig,
     DistillConfig,
     GAILConfig,
@@ -447,6 +448,10 @@ def register() -> None:
     cs.store(name="curriculum_schema", node=CurriculumRecipeConfig)
     cs.store(name="igsl_schema", node=IGSLRecipeConfig)
     cs.store(name="vision_schema", node=VisionRecipeConfig)
+    # the optim presets of the PPO and curriculum recipes (their defaults lists pick `optim: default`):
+    # `optim=fast` sets FAST_OPTIM's fields over the recipe's own (a field on the command line still wins)
+    for name, fields in OPTIM_PRESETS.items():
+        cs.store(group="optim", name=name, node=dict(fields), package="optim")
 
 
 def to_object(cfg: DictConfig, prog: str, overrides: Sequence[str] | None = None):

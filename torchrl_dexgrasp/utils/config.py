@@ -26,9 +26,11 @@ def schema_paths(schema) -> dict[str, bool]:
     return out
 
 
-def check_overrides(schema, overrides: Sequence[str], prog: str) -> None:
+def check_overrides(schema, overrides: Sequence[str], prog: str, groups: dict[str, Sequence[str]] | None = None
+                    ) -> None:  # fmt: skip
     """Refuse, in one line, a command-line override whose key the schema does not have or whose
-    value its field cannot take.
+    value its field cannot take; ``groups``: the recipe's config groups over schema fields (``optim``)
+    and their options, where ``optim=<option>`` picks one.
 
     Raises:
         SystemExit: e.g. ``"ppo: unknown setting 'kl'; did you mean 'optim.kl'?"``.
@@ -43,6 +45,11 @@ def check_overrides(schema, overrides: Sequence[str], prog: str) -> None:
         key, value = arg.split("=", 1)
         key = key.lstrip("+~")
         if key.split(".")[0] in _HYDRA_KEYS or "/" in key:
+            continue
+        if groups and key in groups:
+            if value not in groups[key]:
+                raise SystemExit(f"{prog}: {key}={value}: no such {key} preset; the options are "
+                                 f"{', '.join(groups[key])} (or set its fields, e.g. {key}.<field>=...)")  # fmt: skip
             continue
         parts = key.split(".")
         known = any(".".join(parts[:i]) in paths and (i == len(parts) or paths[".".join(parts[:i])])

@@ -5,6 +5,7 @@
 defaults:
   - curriculum_schema
   - preset: cpu
+  - optim: default  # optim=fast: the fastest update of the same schedule (docs/ppo.md)
   - _self_
 
 hydra:

@@ -4,6 +4,7 @@
 defaults:
   - ppo_schema
   - preset: cpu
+  - optim: default  # optim=fast: the fastest update of the same schedule (docs/ppo.md)
   - _self_
 
 hydra:
