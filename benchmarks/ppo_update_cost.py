@@ -20,8 +20,7 @@ import time
 
 import torch
 from _meta import run_metadata, write_result
-from torchrl.collectors import Collector
-from train_throughput import make_env, update_flops
+from train_throughput import collect, make_env, update_flops
 
 from torchrl_dexgrasp.algorithms.ppo import PPO, PPOLossConfig, PPOOptimConfig
 from torchrl_dexgrasp.modules.mlp import make_actor_critic
@@ -44,17 +43,9 @@ def collect_batch(num_envs: int, hidden, batches: int):
     env = make_env(num_envs)
     actor, critic = make_actor_critic(env.observation_spec["observation"].shape[-1], 24, hidden)
     torch.set_num_threads(1)  # as the runner collects (collector.policy_threads=1)
-    col = Collector(env, actor, frames_per_batch=num_envs * 8, total_frames=num_envs * 8 * (batches + 1),
-                    track_traj_ids=False, auto_register_policy_transforms=False)  # fmt: skip
-    it = iter(col)
-    data = next(it)
-    start = time.perf_counter()
-    for _ in range(batches):
-        next(it)
-    fps = num_envs * 8 * batches / (time.perf_counter() - start)
-    col.shutdown()
+    data, fps = collect(env, actor, batches)
+    env.close()
     torch.set_num_threads(threads)
-    data.refine_names(..., "time")
     return actor, critic, data, fps
 
 

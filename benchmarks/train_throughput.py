@@ -70,18 +70,24 @@ def bench_env(env, steps: int) -> float:
     return n * steps / (time.perf_counter() - start)
 
 
-def bench_collect(env, actor, batches: int) -> float:
+def collect(env, actor, batches: int):
+    """One batch ``[N, 8]`` of ``env`` under ``actor`` (its time dim named, as PPO reads it), then
+    ``batches`` more timed: the first batch and the frames/s of the others (None for ``batches=0``)."""
     n = env.batch_size[0]
     col = Collector(env, actor, frames_per_batch=n * 8, total_frames=n * 8 * (batches + 1), track_traj_ids=False,
                     auto_register_policy_transforms=False)  # fmt: skip
     it = iter(col)
-    next(it)  # warm up
+    data = next(it)  # also the warm-up
     start = time.perf_counter()
     for _ in range(batches):
         next(it)
-    fps = n * 8 * batches / (time.perf_counter() - start)
+    fps = n * 8 * batches / (time.perf_counter() - start) if batches else None
     col.shutdown(close_env=False)
-    return fps
+    return data.refine_names(..., "time"), fps
+
+
+def bench_collect(env, actor, batches: int) -> float:
+    return collect(env, actor, batches)[1]
 
 
 def bench_train(num_envs: int, hidden, updates: int, device: str = "cpu", optim: PPOOptimConfig | None = None,
@@ -159,16 +165,6 @@ def bench_matmul(dtype: torch.dtype, threads: int, reps: int = 10, shape: tuple[
     return 2 * m * k * n / statistics.median(times) / 1e9
 
 
-def one_batch(env, actor):
-    """One collected batch ``[N, 8]`` of ``env`` under ``actor``, its time dim named, as PPO reads it."""
-    n = env.batch_size[0]
-    col = Collector(env, actor, frames_per_batch=n * 8, total_frames=n * 8, track_traj_ids=False,
-                    auto_register_policy_transforms=False)  # fmt: skip
-    data = next(iter(col))
-    col.shutdown(close_env=False)
-    return data.refine_names(..., "time")
-
-
 #: the update whose FLOPs bound the learner: the fused loss reading the KL from its own forward
 #: (optim.kl_timing=before_step), the fewest passes of the paper's schedule (the default adds one
 #: actor forward per minibatch for the KL after the step)
@@ -233,7 +229,7 @@ def main() -> None:
         torch.set_num_threads(cores)
         env = make_env(num_envs)
         actor, critic = make_actor_critic(218, 24, hidden)
-        batch = one_batch(env, actor)
+        batch, _ = collect(env, actor, 0)
         env.close()
         flops = update_flops(actor, critic, batch)
         minibatch = num_envs * 8 // 4
