@@ -8,8 +8,8 @@ calls the actor's and critic's ``nn.Module`` directly and writes the Gaussian's 
 a minibatch step builds no distribution object and no intermediate tensordicts (ClipPPOLoss clones
 the batch, builds ``Independent(Normal)``, reads and writes its keys, and logs ESS and ratio
 statistics). That function is what ``optim.compile`` compiles: whole, without graph breaks. With
-``optim.compile`` and fused Adam the CPU preset's update is 1.24x the default's speed, and 1.59x with the
-reference's KL timing as well (docs/results.md, "The update on tensors").
+``optim.compile`` and fused Adam the CPU preset's update is 1.24-1.35x the default's speed, and 1.59-1.67x
+with the reference's KL timing as well (``optim=fast``; two runs, docs/results.md, "The update on tensors").
 """
 
 from __future__ import annotations
