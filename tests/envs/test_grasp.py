@@ -101,6 +101,24 @@ def test_nan_actions():
     assert torch.isfinite(out["robot", "prev_action"]).all()
 
 
+def test_non_finite_observation_values_become_zero_or_the_clip():
+    # the observation's screen (a sum) must still find one NaN or inf among finite values
+    env = DexGraspEnv(num_envs=3, seed=0, nthread=1)
+    env.reset()
+    clean = env._observe(np.zeros(3), np.zeros(3, bool), np.zeros(3, bool))
+    env.prev_action[0, 3] = np.nan
+    env.prev_action[2, 5] = np.inf
+    env.prev_action[2, 6] = -np.inf
+    out = env._observe(np.zeros(3), np.zeros(3, bool), np.zeros(3, bool))
+    prev = out["robot", "prev_action"]
+    assert prev[0, 3].item() == 0.0
+    assert prev[2, 5].item() == env.obs_clip and prev[2, 6].item() == -env.obs_clip
+    assert torch.equal(prev[1], clean["robot", "prev_action"][1])
+    for key in out.keys(True, True):
+        if out[key].is_floating_point():
+            assert torch.isfinite(out[key]).all(), key
+
+
 def test_bad_arguments():
     with pytest.raises(ValueError, match="num_envs"):
         DexGraspEnv(num_envs=0)

@@ -6,7 +6,7 @@ from torchrl_dexgrasp.envs.grasp import default_tasks
 from torchrl_dexgrasp.objects.generate import generate
 from torchrl_dexgrasp.objects.meshes import make_record
 from torchrl_dexgrasp.sim.hand import COUPLING_TENDONS, FINGER_ACTUATORS, FINGER_JOINTS
-from torchrl_dexgrasp.sim.physics import BatchedPhysics
+from torchrl_dexgrasp.sim.physics import MAX_QVEL, BatchedPhysics
 from torchrl_dexgrasp.sim.scene import (
     CAMERA_POSITIONS,
     CAMERA_TARGET,
@@ -101,6 +101,27 @@ def test_divergence_is_detected(assets):
     failed = physics.step(2)
     assert failed.tolist() == [False, True, False]
     assert not physics.step(2).any()  # counted once
+
+
+@pytest.mark.parametrize("qpos_value", [np.inf, -np.inf, np.nan])
+@pytest.mark.parametrize("qvel_value", [MAX_QVEL * 2, -MAX_QVEL * 2, np.nan])
+def test_absurd_state_mujoco_does_not_flag_is_detected(assets, qpos_value, qvel_value):
+    # what our own whole-array screens must catch after a step that raised no MuJoCo warning
+    physics = BatchedPhysics(GraspScene(assets[:1]), nsim=4, nthread=1)
+    physics.reset()
+    physics.forward()
+    batch = physics.batch
+
+    class _LeavesAbsurdState:
+        warning = batch.warning
+
+        def step(self, **kwargs):
+            batch.step(**kwargs)
+            physics.qpos[0, 2] = qpos_value
+            physics.qvel[2, 1] = qvel_value
+
+    physics.batch = _LeavesAbsurdState()
+    assert physics.step(1).tolist() == [True, False, True, False]
 
 
 def test_bad_object_index(assets):

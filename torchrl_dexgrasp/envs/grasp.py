@@ -274,7 +274,11 @@ class DexGraspEnv(EnvBase):
         self._lowest = {}  # (task, pose) -> lowest point of the posed object
         specs = [*ROBOT_KEYS.values(), *OBJECT_KEYS.values(), (3, 1.0)]
         self._obs_dims = [d for d, _ in specs]
-        self._obs_scale = np.concatenate([np.full(d, scale) for d, scale in specs])
+        # the columns of the state vector whose scale is not 1, as (slice, scale): scaled in place
+        ends = np.cumsum(self._obs_dims)
+        self._obs_scaled = [(slice(int(e) - d, int(e)), scale) for e, (d, scale) in zip(ends, specs) if scale != 1.0]
+        self._obs_buf = np.empty((num_envs, int(ends[-1])))  # float64 scratch, reused by every _observe
+        self._reward_keys = [f"r_{c}" for c in self.reward_fn.components]
         # the sensor columns the observation reads, gathered in one take, in the observation's
         # order: fingertip pos, quat, linvel, angvel (13 per tip), force, torque (6 per tip), object vel
         kin, wr, ov = sc.sensor_tip_kinematics, sc.sensor_tip_wrench, sc.sensor_object_vel
@@ -448,8 +452,9 @@ class DexGraspEnv(EnvBase):
         if action.is_complex() or action.dtype == torch.bool:
             raise TypeError(f"DexGraspEnv.step: action of dtype {action.dtype}; expected a real (float) tensor")
         action = action.detach().to("cpu", torch.float64).numpy()
-        bad = ~np.isfinite(action).all(axis=1)
-        if bad.any():
+        # one whole-array test; the per-env mask only when it fails
+        bad = None if np.isfinite(action).all() else ~np.isfinite(action).all(axis=1)
+        if bad is not None and bad.any():
             if self.nan_action == "raise":
                 raise ValueError(
                     f"non-finite action in envs {np.flatnonzero(bad)[:10].tolist()}; "
@@ -499,36 +504,41 @@ class DexGraspEnv(EnvBase):
             "angvel": sensors[:, 98:101],
         }
         tips = tips_flat.reshape(n, 5, 3)
-        # one pass over one [N, D] buffer: scale, sanitise, clip, cast; the keys are views of it
+        # one [N, D] float64 scratch: gathered, scaled, sanitised in place, then cast once; the keys
+        # are views of the cast copy (a fresh array per call: the caller keeps what it returns)
         pieces = [robot[k] for k in ROBOT_KEYS] + [obj[k] for k in OBJECT_KEYS]  # each [N, d]
         pieces.append(sc.target - obj_pos)
-        flat = np.concatenate(pieces, axis=1) * self._obs_scale
+        flat = np.concatenate(pieces, axis=1, out=self._obs_buf)
+        for cols, scale in self._obs_scaled:
+            flat[:, cols] *= scale
         clip = self.obs_clip
         np.clip(flat, -clip, clip, out=flat)  # +-inf to +-clip, as nan_to_num then clip; NaN stays
-        np.copyto(flat, 0.0, where=np.isnan(flat))
+        if np.isnan(np.add.reduce(flat, axis=None)):  # clipped, the sum is finite unless a NaN is left
+            np.copyto(flat, 0.0, where=np.isnan(flat))
         views = torch.from_numpy(flat.astype(np.float32)).to(self.device).split(self._obs_dims, dim=1)
-        out = {"robot": {}, "object": {}}
-        for name, view in zip(STATE_KEYS, views):
-            if isinstance(name, tuple):
-                out[name[0]][name[1]] = view
-            else:
-                out[name] = view
-        held = object_at_target(obj_pos, sc.target, SUCCESS_TOLERANCE) & ~unstable
+        robot_td, object_td = {}, {}
+        out = {"robot": robot_td, "object": object_td}
+        for (group, name), view in zip(STATE_KEYS[:-1], views):
+            (robot_td if group == "robot" else object_td)[name] = view
+        out[GOAL_KEY] = views[-1]
+        held = object_at_target(obj_pos, sc.target, SUCCESS_TOLERANCE)
+        columns = np.empty((n, len(self._reward_keys) + 1))  # the reward's parts and their sum
         if reset:
-            parts = {c: np.zeros(n) for c in self.reward_fn.components}
-            reward = np.zeros(n)
+            columns.fill(0.0)
         else:
             parts = self.reward_fn(obj_pos, tips, palm, sc.target, a_z)
-            reward = sum(parts.values())
-            # a diverged simulation's state is the model default: it earns nothing
-            reward = np.where(unstable, 0.0, reward)
+            for j, component in enumerate(self.reward_fn.components):
+                columns[:, j] = parts[component]
+            columns[:, -1] = sum(parts.values())
+        if unstable.any():  # a diverged simulation's state is the model default: it earns nothing
+            columns[unstable] = 0.0
+            held &= ~unstable
+        if not reset:
             self.success |= held
         # the [N, 1] columns from two buffers (one float32, one bool): fewer conversions, disjoint views
-        names = [f"r_{c}" for c in parts]
-        floats = np.stack([np.where(unstable, 0.0, v) for v in parts.values()] + [reward], axis=1)
-        floats = torch.from_numpy(floats.astype(np.float32)).to(self.device).split(1, dim=1)
+        floats = torch.from_numpy(columns.astype(np.float32)).to(self.device).split(1, dim=1)
         flags = torch.from_numpy(np.stack([self.success, held, unstable, truncated], axis=1)).to(self.device)
-        info = dict(zip(names, floats[:-1]))
+        info = dict(zip(self._reward_keys, floats))
         info["success"], info["success_held"], info["sim_unstable"], trunc = flags.split(1, dim=1)
         info["task_id"] = self._column(self.task_of, torch.int64)
         out["info"] = info
@@ -537,7 +547,9 @@ class DexGraspEnv(EnvBase):
         out["done"] = trunc.clone()
         out["terminated"] = torch.zeros_like(trunc)
         out["truncated"] = trunc
-        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+        # built without per-leaf validation, as torchrl's GymLikeEnv builds its step output: every leaf
+        # above is [N, d] on self.device by construction (check_env_specs in tests/envs checks the result)
+        return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
 
     def _column(self, value: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
         return torch.as_tensor(np.asarray(value).reshape(self.num_envs, 1).copy(), dtype=dtype, device=self.device)

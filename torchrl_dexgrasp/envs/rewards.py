@@ -26,6 +26,12 @@ import numpy as np
 SUCCESS_TOLERANCE = 0.05
 
 
+def _norm(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    """``np.linalg.norm(x, axis=axis)`` of a real array, bit for bit, without its per-call checks
+    (the env calls it four times a step)."""
+    return np.sqrt(np.add.reduce(x * x, axis=axis))
+
+
 @dataclasses.dataclass(frozen=True)
 class PaperReward:
     """Supplementary eq. 4-7, with the reference code's lambda_f1 and lambda_0."""
@@ -41,8 +47,8 @@ class PaperReward:
     components = ("reach", "lift", "move")
 
     def __call__(self, obj_pos, tips, palm, target, a_z) -> dict[str, np.ndarray]:
-        d_fing = np.linalg.norm(tips - obj_pos[:, None, :], axis=-1).sum(axis=1)
-        d_obj = np.linalg.norm(target - obj_pos, axis=-1)
+        d_fing = _norm(tips - obj_pos[:, None, :], axis=-1).sum(axis=1)
+        d_obj = _norm(target - obj_pos, axis=-1)
         flag = (d_fing < self.lambda_f1).astype(np.int8) + (d_obj > self.lambda_0)
         reach = -self.w_reach * d_fing
         lift = np.where(flag == 2, self.w_lift * (1.0 + a_z), 0.0)
@@ -72,9 +78,9 @@ class ReferenceReward:
     components = ("reach", "palm", "lift", "move", "bonus")
 
     def __call__(self, obj_pos, tips, palm, target, a_z) -> dict[str, np.ndarray]:
-        d_fing = np.minimum(np.linalg.norm(tips - obj_pos[:, None, :], axis=-1).sum(axis=1), self.fing_cap)
-        d_palm = np.minimum(np.linalg.norm(palm - obj_pos, axis=-1), self.palm_cap)
-        d_goal = np.linalg.norm(target - obj_pos, axis=-1)
+        d_fing = np.minimum(_norm(tips - obj_pos[:, None, :], axis=-1).sum(axis=1), self.fing_cap)
+        d_palm = np.minimum(_norm(palm - obj_pos, axis=-1), self.palm_cap)
+        d_goal = _norm(target - obj_pos, axis=-1)
         ready = (d_fing <= self.fing_ready) & (d_palm <= self.palm_ready)
         z = obj_pos[:, 2]
         lift = np.where(ready & (z >= self.lift_height), 0.1 + 0.1 * a_z, 0.0)
@@ -97,4 +103,4 @@ def make_reward(name: str):
 
 def object_at_target(obj_pos: np.ndarray, target: np.ndarray, tol: float = SUCCESS_TOLERANCE) -> np.ndarray:
     """Whether each object's origin lies within ``tol`` metres of the target."""
-    return np.linalg.norm(target - obj_pos, axis=-1) <= tol
+    return _norm(target - obj_pos, axis=-1) <= tol

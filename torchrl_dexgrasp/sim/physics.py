@@ -154,8 +154,13 @@ class BatchedPhysics:
         counts = self.batch.warning[:, _UNSTABLE_WARNINGS, 1].sum(axis=1)
         failed |= counts != self._warnings_seen
         self._warnings_seen = counts.astype(np.int64)
-        failed |= ~np.isfinite(self.qpos).all(axis=1)
-        failed |= ~(np.abs(self.qvel) < MAX_QVEL).all(axis=1)  # also catches NaN
+        # whole-array screens first (a max or min is NaN if any element is); the per-simulation
+        # masks only when a screen fails
+        qpos, qvel = self.qpos, self.qvel
+        if not np.isfinite(qpos).all():
+            failed |= ~np.isfinite(qpos).all(axis=1)
+        if not (qvel.max() < MAX_QVEL and qvel.min() > -MAX_QVEL):
+            failed |= ~(np.abs(qvel) < MAX_QVEL).all(axis=1)  # also catches NaN
         return failed
 
     # ---------------------------------------------------------------- state
