@@ -8,7 +8,8 @@ torchrl's GymEnv; also compared per simulated second.
     python benchmarks/env_throughput.py --quick    # a short smoke run (N in {16, 64}), not saved
 
 Configurations are interleaved over ``--rounds`` rounds and the median is reported, because
-the machine is shared and noisy; ratios are taken within a round.
+the machine is shared and noisy; ratios are taken within a round (env/replay within each block of
+20 steps, see ``bench_replay``).
 """
 
 from __future__ import annotations
@@ -71,45 +72,55 @@ def bench_raw(env: DexGraspEnv, steps: int, rng: np.random.Generator) -> float:
     return env.num_envs * steps / (time.perf_counter() - start)
 
 
-def bench_replay(env: DexGraspEnv, steps: int, gen: torch.Generator) -> tuple[float, float, float]:
+def bench_replay(env: DexGraspEnv, steps: int, gen: torch.Generator,
+                 block: int = 20) -> tuple[float, float, float, float]:  # fmt: skip
     """The env against a raw replay of its own physics work: ``(env steps/s, replay steps/s, max |qpos
-    difference| at the end)``.
+    difference| after any block, env/replay: the median over blocks of replay time / env time)``.
 
-    All episodes start together, so a window shorter than an episode has no reset in it. The env is
-    timed over the window while the controls it applies are recorded; then a raw persistent
-    ``mujoco.batch.Batch`` of the same model, objects and start state replays those controls with the
-    env's own step call (``step(nstep=substeps, stage=mjSTAGE_VEL)``). The ratio is what the env adds:
-    action mapping, observation, reward, success, tensor conversion, torchrl's step machinery.
+    All episodes start together, so a window shorter than an episode has no reset in it. The window
+    is timed in blocks of ``block`` steps: the env steps a block while the controls it applies are
+    recorded, then a raw persistent ``mujoco.batch.Batch`` of the same model and objects, set to the
+    block's start state, replays those controls with the env's own step call (``step(nstep=substeps,
+    stage=mjSTAGE_VEL)``). A shift of the machine's speed then falls on both halves of a block, and the
+    ratio is the median of the blocks' (the machines we share drift by tens of percent within
+    seconds). It is what the env adds: action mapping, observation, reward, success, tensor
+    conversion, torchrl's step machinery.
     """
     steps = min(steps, env.episode_length - 1)
     td = env.reset()
-    start = env.physics.get_state()
-    ctrls = np.empty((steps, env.num_envs, env.scene.model.nu))
-    actions = [torch.rand(env.num_envs, 24, generator=gen) * 2 - 1 for _ in range(steps)]
-    t0 = time.perf_counter()
-    for k in range(steps):
-        td["action"] = actions[k]
-        _, td = env.step_and_maybe_reset(td)
-        ctrls[k] = env.physics.ctrl
-    ours = env.num_envs * steps / (time.perf_counter() - t0)
-    final = env.physics.qpos.copy()
-
     batch = mujoco.batch.Batch(env.scene.model, env.num_envs, env.physics.nthread, persistent=True)
     for name in _OBJECT_FIELDS:
         batch.expand(name)[:] = env.physics.batch.expanded(name)
     batch.set_const()
     for name in _AFTER_SETCONST:
         batch.expand(name)[:] = env.physics.batch.expanded(name)
-    for name in env.physics.STATE_FIELDS:
-        batch.bind(name)[...] = start[name]
-    batch.forward()
     ctrl, stage = batch.bind("ctrl"), int(mujoco.mjtStage.mjSTAGE_VEL)
-    t0 = time.perf_counter()
-    for k in range(steps):
-        ctrl[:] = ctrls[k]
-        batch.step(nstep=env.substeps, stage=stage)
-    replay = env.num_envs * steps / (time.perf_counter() - t0)
-    return ours, replay, float(np.abs(batch.bind("qpos") - final).max())
+    env_s = replay_s = diff = 0.0
+    ratios = []
+    for first in range(0, steps, block):
+        k = min(block, steps - first)
+        start = env.physics.get_state()
+        ctrls = np.empty((k, env.num_envs, env.scene.model.nu))
+        actions = [torch.rand(env.num_envs, 24, generator=gen) * 2 - 1 for _ in range(k)]
+        t0 = time.perf_counter()
+        for j in range(k):
+            td["action"] = actions[j]
+            _, td = env.step_and_maybe_reset(td)
+            ctrls[j] = env.physics.ctrl
+        ours = time.perf_counter() - t0
+        for name in env.physics.STATE_FIELDS:
+            batch.bind(name)[...] = start[name]
+        batch.forward()
+        t0 = time.perf_counter()
+        for j in range(k):
+            ctrl[:] = ctrls[j]
+            batch.step(nstep=env.substeps, stage=stage)
+        replay = time.perf_counter() - t0
+        diff = max(diff, float(np.abs(batch.bind("qpos") - env.physics.qpos).max()))
+        env_s, replay_s = env_s + ours, replay_s + replay
+        ratios.append(replay / ours)
+    n = env.num_envs * steps
+    return n / env_s, n / replay_s, diff, statistics.median(ratios)
 
 
 def _patch_gymnasium_robotics_joint_helpers() -> None:
@@ -214,10 +225,10 @@ def main() -> None:
             runs.setdefault(f"dexgrasp_N{n}", []).append(ours)
             runs.setdefault(f"raw_batch_N{n}", []).append(raw)
             ratios[n].append(ours / raw)
-            env_w, replay, diff = bench_replay(env, steps, gen)
+            env_w, replay, diff, block_ratio = bench_replay(env, steps, gen)
             runs.setdefault(f"dexgrasp_window_N{n}", []).append(env_w)
             runs.setdefault(f"raw_replay_N{n}", []).append(replay)
-            replay_ratios[n].append(env_w / replay)
+            replay_ratios[n].append(block_ratio)
             replay_diff[n] = max(replay_diff.get(n, 0.0), diff)
         gym_run = bench_gym(max(200, args.frames // 20))
         if gym_run is not None:
@@ -232,6 +243,7 @@ def main() -> None:
                      "ratio_env_over_raw": statistics.median(ratios[n]),
                      "raw_replay_env_steps_per_s": statistics.median(runs[f"raw_replay_N{n}"]),
                      "ratio_env_over_raw_replay": statistics.median(replay_ratios[n]),
+                     "ratio_env_over_raw_replay_rounds": replay_ratios[n],
                      "replay_max_qpos_diff": replay_diff[n],
                      "dexgrasp_sim_seconds_per_s": ours * control_dt})  # fmt: skip
     gym = None
