@@ -1,0 +1,137 @@
+"""What DexGraspEnv adds to its physics, per step: the time of ``env.step_and_maybe_reset`` outside
+``mujoco.batch``'s step call (action mapping, divergence checks, observation, reward, success,
+tensors, torchrl's step machinery), measured directly rather than as a ratio of two loops.
+
+    python benchmarks/env_overhead.py                      # N in {256, 1024}, writes results/env_overhead.json
+    python benchmarks/env_overhead.py --against HEAD~1     # also the env of another commit, paired
+
+With ``--against REV`` the env module and the physics step of commit ``REV`` (``git show``) run beside
+the tree's in alternating blocks of the same actions from the same reset; each block checks that both
+envs returned the same tensordicts bit for bit (``mismatched_blocks``), and the saving is the median
+of the paired differences. A block's physics time is what the batch's own ``step`` took (a thin proxy
+around it), so the machine's speed drifting between blocks moves both numbers of a block alike.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import sys
+import time
+import types
+from pathlib import Path
+
+import torch
+from _meta import run_metadata, write_result
+
+from torchrl_dexgrasp.envs import DexGraspEnv
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class _TimedBatch:
+    """A ``mujoco.batch.Batch`` whose ``step`` calls are timed; everything else passes through."""
+
+    def __init__(self, batch):
+        self._batch, self.seconds = batch, 0.0
+
+    def step(self, **kwargs):
+        start = time.perf_counter()
+        self._batch.step(**kwargs)
+        self.seconds += time.perf_counter() - start
+
+    def __getattr__(self, name):
+        return getattr(self._batch, name)
+
+
+def _module_at(rev: str, path: str, name: str) -> types.ModuleType:
+    """The module ``path`` as it is at commit ``rev``, imported under ``name``."""
+    source = subprocess.run(["git", "show", f"{rev}:{path}"], capture_output=True, text=True, check=True,
+                            cwd=ROOT).stdout  # fmt: skip
+    module = types.ModuleType(name)
+    module.__file__ = path
+    sys.modules[name] = module
+    exec(compile(source, f"{rev}:{path}", "exec"), module.__dict__)
+    return module
+
+
+def make_env(cls, num_envs: int, seed: int, physics_step=None) -> DexGraspEnv:
+    env = cls(num_envs=num_envs, seed=seed)
+    if physics_step is not None:
+        env.physics.step = types.MethodType(physics_step, env.physics)
+    env.physics.batch = _TimedBatch(env.physics.batch)
+    return env
+
+
+def measure(envs: dict, steps: int, blocks: int, seed: int) -> dict:
+    """Per env: the step's total ms and its ms outside ``mujoco.batch``, per block, over ``blocks``
+    blocks of ``steps`` steps (the envs' order alternating); and how many blocks' outputs differed."""
+    gen = torch.Generator().manual_seed(seed)
+    n = next(iter(envs.values())).num_envs
+    tds = {name: env.reset() for name, env in envs.items()}
+    rows = {name: {"total_ms": [], "overhead_ms": []} for name in envs}
+    mismatched = 0
+    for b in range(blocks):
+        actions = [torch.rand(n, 24, generator=gen) * 2 - 1 for _ in range(steps)]
+        order = list(envs) if b % 2 == 0 else list(envs)[::-1]
+        for name in order:
+            env, td = envs[name], tds[name]
+            env.physics.batch.seconds = 0.0
+            start = time.perf_counter()
+            for action in actions:
+                td["action"] = action
+                _, td = env.step_and_maybe_reset(td)
+            total = (time.perf_counter() - start) / steps * 1e3
+            rows[name]["total_ms"].append(total)
+            rows[name]["overhead_ms"].append(total - env.physics.batch.seconds / steps * 1e3)
+            tds[name] = td
+        first, *others = tds.values()
+        mismatched += int(any(not (first == other).all() for other in others))
+    return {"rows": rows, "mismatched_blocks": mismatched}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--sizes", type=int, nargs="+", default=[256, 1024])
+    parser.add_argument("--steps", type=int, default=40, help="env steps per block")
+    parser.add_argument("--blocks", type=int, default=21)
+    parser.add_argument("--against", default=None, help="a git revision whose env runs beside the tree's")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--name", default="env_overhead", help="results/<name>.json")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    old = None
+    if args.against:
+        old_grasp = _module_at(args.against, "torchrl_dexgrasp/envs/grasp.py", "_grasp_at_rev")
+        old_physics = _module_at(args.against, "torchrl_dexgrasp/sim/physics.py", "_physics_at_rev")
+        old = (old_grasp.DexGraspEnv, old_physics.BatchedPhysics.step)
+    results = []
+    for n in args.sizes:
+        envs = {"tree": make_env(DexGraspEnv, n, args.seed)}
+        if old:
+            envs[args.against] = make_env(old[0], n, args.seed, old[1])
+        m = measure(envs, args.steps, args.blocks, args.seed)
+        row = {"N": n, "mismatched_blocks": m["mismatched_blocks"]}
+        for name, r in m["rows"].items():
+            row[name] = {"total_ms": statistics.median(r["total_ms"]),
+                         "overhead_ms": statistics.median(r["overhead_ms"]),
+                         "physics_ms": statistics.median(t - o for t, o in zip(r["total_ms"], r["overhead_ms"])),
+                         "overhead_ms_blocks": r["overhead_ms"]}  # fmt: skip
+        if old:
+            new, prev = m["rows"]["tree"]["overhead_ms"], m["rows"][args.against]["overhead_ms"]
+            row["saved_ms"] = statistics.median(p - q for p, q in zip(prev, new))
+        results.append(row)
+        line = "  ".join(f"{name}: {row[name]['overhead_ms']:.2f} ms outside physics of {row[name]['total_ms']:.2f}"
+                         for name in envs)  # fmt: skip
+        if old:
+            line += f"  saved {row['saved_ms']:.3f} ms (median of paired blocks)"
+        print(f"N={n}: {line}  mismatched blocks {row['mismatched_blocks']}")
+    out = {"benchmark": "env_overhead", **run_metadata(args.seed, "default"), "against": args.against,
+           "steps_per_block": args.steps, "blocks": args.blocks, "policy": "uniform random actions in [-1, 1]",
+           "results": results}  # fmt: skip
+    write_result(args.name, out)
+
+
+if __name__ == "__main__":
+    main()
