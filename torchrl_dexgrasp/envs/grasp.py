@@ -452,9 +452,8 @@ class DexGraspEnv(EnvBase):
         if action.is_complex() or action.dtype == torch.bool:
             raise TypeError(f"DexGraspEnv.step: action of dtype {action.dtype}; expected a real (float) tensor")
         action = action.detach().to("cpu", torch.float64).numpy()
-        # one whole-array test; the per-env mask only when it fails
-        bad = None if np.isfinite(action).all() else ~np.isfinite(action).all(axis=1)
-        if bad is not None and bad.any():
+        if not np.isfinite(action).all():  # the per-env mask only when the whole-array test fails
+            bad = ~np.isfinite(action).all(axis=1)
             if self.nan_action == "raise":
                 raise ValueError(
                     f"non-finite action in envs {np.flatnonzero(bad)[:10].tolist()}; "
