@@ -20,14 +20,11 @@ import subprocess
 import sys
 import time
 import types
-from pathlib import Path
 
 import torch
-from _meta import run_metadata, write_result
+from _meta import ROOT, run_metadata, write_result
 
 from torchrl_dexgrasp.envs import DexGraspEnv
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 class _TimedBatch:

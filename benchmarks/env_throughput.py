@@ -46,17 +46,24 @@ def bench_env(env: DexGraspEnv, steps: int, gen: torch.Generator) -> float:
     return env.num_envs * steps / (time.perf_counter() - start)
 
 
-def bench_raw(env: DexGraspEnv, steps: int, rng: np.random.Generator) -> float:
-    """Raw physics: the same model, objects, start states and substeps in a plain Batch (not
-    persistent, no derived field computed after the step), random controls, nothing else."""
-    model = env.scene.model
-    env.reset()
-    batch = mujoco.batch.Batch(model, env.num_envs, env.physics.nthread)
+def batch_like(env: DexGraspEnv, persistent: bool) -> mujoco.batch.Batch:
+    """A fresh ``mujoco.batch.Batch`` of the env's model and threads holding the env's objects
+    (their per-simulation model fields, and what ``set_const`` derives from them)."""
+    batch = mujoco.batch.Batch(env.scene.model, env.num_envs, env.physics.nthread, persistent=persistent)
     for name in _OBJECT_FIELDS:
         batch.expand(name)[:] = env.physics.batch.expanded(name)
     batch.set_const()
     for name in _AFTER_SETCONST:
         batch.expand(name)[:] = env.physics.batch.expanded(name)
+    return batch
+
+
+def bench_raw(env: DexGraspEnv, steps: int, rng: np.random.Generator) -> float:
+    """Raw physics: the same model, objects, start states and substeps in a plain Batch (not
+    persistent, no derived field computed after the step), random controls, nothing else."""
+    model = env.scene.model
+    env.reset()
+    batch = batch_like(env, persistent=False)
     batch.reset()
     batch.bind("qpos")[:] = env.physics.qpos
     ctrl = batch.bind("ctrl")
@@ -88,12 +95,7 @@ def bench_replay(env: DexGraspEnv, steps: int, gen: torch.Generator,
     """
     steps = min(steps, env.episode_length - 1)
     td = env.reset()
-    batch = mujoco.batch.Batch(env.scene.model, env.num_envs, env.physics.nthread, persistent=True)
-    for name in _OBJECT_FIELDS:
-        batch.expand(name)[:] = env.physics.batch.expanded(name)
-    batch.set_const()
-    for name in _AFTER_SETCONST:
-        batch.expand(name)[:] = env.physics.batch.expanded(name)
+    batch = batch_like(env, persistent=True)
     ctrl, stage = batch.bind("ctrl"), int(mujoco.mjtStage.mjSTAGE_VEL)
     env_s = replay_s = diff = 0.0
     ratios = []
