@@ -20,6 +20,7 @@ from torchrl.envs import StepCounter, TransformedEnv
 from tqdm import tqdm
 
 from torchrl_dexgrasp.envs import DexGraspEnv
+from torchrl_dexgrasp.envs.rewards import REWARDS
 from torchrl_dexgrasp.modules import ScriptedGraspPolicy
 from torchrl_dexgrasp.objects.builtin import BUILTIN_NAMES, builtin_tasks
 from torchrl_dexgrasp.objects.loaders import load_objects, objects_kind
@@ -36,7 +37,7 @@ def main() -> None:
     parser.add_argument("--preset", choices=sorted(PRESETS), default="small", help="procedural benchmark size")
     parser.add_argument("--split", choices=list(SPLITS), default="train")
     parser.add_argument("--scale", type=float, default=0.06, help="bounding radius of the built-in objects, m")
-    parser.add_argument("--reward", choices=["paper", "reference"], default="paper")
+    parser.add_argument("--reward", choices=sorted(REWARDS), default="paper")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--nthread", type=int, default=0, help="MuJoCo threads (0: all CPUs)")
     args = parser.parse_args()

@@ -16,18 +16,21 @@ def _run(env, td, actions):
     return out, td
 
 
-def test_restored_env_steps_identically():
+@pytest.mark.parametrize("reward", ["paper", "reference_rest"])  # the second reads each env's resting height
+def test_restored_env_steps_identically(reward):
     tasks = [builtin_task("box", 0.06), builtin_task("cylinder", 0.06)]
     gen = torch.Generator().manual_seed(0)
     actions = [torch.rand(4, 24, generator=gen) * 2 - 1 for _ in range(30)]
-    a = DexGraspEnv(tasks, num_envs=4, seed=0, episode_length=10)
+    a = DexGraspEnv(tasks, num_envs=4, seed=0, episode_length=10, reward=reward)
     _, td = _run(a, a.reset(), actions[:13])  # crosses one reset: new tasks and poses were drawn
     state, carrier = a.get_env_state(), td.clone()
     expected, _ = _run(a, td, actions[13:])
 
-    b = DexGraspEnv(tasks, num_envs=4, seed=123, episode_length=10)
+    b = DexGraspEnv(tasks, num_envs=4, seed=123, episode_length=10, reward=reward)
     b.reset()
     b.set_env_state(state)
+    np.testing.assert_array_equal(b.rest_height, -np.array([a._lowest_point(t, p) for t, p in
+                                                            zip(state["task_of"], state["initial_pose"])]))
     got, _ = _run(b, carrier, actions[13:])
     for e, g in zip(expected, got):
         assert (e == g).all()

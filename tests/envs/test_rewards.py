@@ -1,7 +1,15 @@
 import numpy as np
 import pytest
+import torch
+from tensordict import TensorDict
 
-from torchrl_dexgrasp.envs.rewards import PaperReward, ReferenceReward, make_reward, object_at_target
+from torchrl_dexgrasp.envs.rewards import (
+    PaperReward,
+    ReferenceRestReward,
+    ReferenceReward,
+    make_reward,
+    object_at_target,
+)
 
 TARGET = np.array([0.0, 0.0, 0.3])
 
@@ -56,6 +64,25 @@ def test_reference_lift_thresholds(z, a_z, lift):
     assert r["move"][0] == pytest.approx(0.9 - 2 * (0.3 - z))
 
 
+@pytest.mark.parametrize(
+    ("z", "lift_table", "lift_rest"),
+    [(0.0424, 0.1, 0.0), (0.0450, 0.1, 0.0), (0.0460, 0.1, 0.1), (0.025, 0.0, 0.1), (0.21, 0.2, 0.2)],
+)
+def test_reference_rest_gates_at_the_resting_height(z, lift_table, lift_rest):
+    # a box resting with its origin 4.24 cm up (s = 0.10): the table gate (3 cm) pays at rest,
+    # the rest gate only 3 mm above it; an object resting at 2.2 cm passes the rest gate at 2.5 cm
+    rest = np.array([0.0424 if z > 0.03 else 0.022])
+    obj, tips, palm = _state([0.0, 0.0, z], tip_dist=0.05, palm_dist=0.05)
+    table = ReferenceReward()(obj, tips, palm, TARGET, np.array([0.0]), rest)
+    gated = ReferenceRestReward()(obj, tips, palm, TARGET, np.array([0.0]), rest)
+    assert table["lift"][0] == pytest.approx(lift_table)
+    assert gated["lift"][0] == pytest.approx(lift_rest)
+    for part in ("reach", "palm", "move", "bonus"):  # only the gate differs
+        assert gated[part][0] == table[part][0]
+    with pytest.raises(ValueError, match="rest_z"):
+        ReferenceRestReward()(obj, tips, palm, TARGET, np.array([0.0]))
+
+
 def test_reference_bonus_near_target():
     obj, tips, palm = _state([0.0, 0.01, 0.28], tip_dist=0.05, palm_dist=0.05)
     d = np.hypot(0.01, 0.02)
@@ -70,5 +97,26 @@ def test_success_tolerance():
 
 def test_make_reward():
     assert make_reward("paper").components == ("reach", "lift", "move")
+    assert make_reward("reference_rest").name == "reference_rest"
     with pytest.raises(ValueError):
         make_reward("x")
+
+
+def test_env_rest_height_is_where_the_object_settles():
+    from torchrl_dexgrasp.envs import DexGraspEnv
+    from torchrl_dexgrasp.objects.builtin import builtin_tasks
+
+    env = DexGraspEnv(builtin_tasks(("box", "cylinder"), scale=0.10), num_envs=8, reward="reference_rest", seed=0,
+                      nthread=1)  # fmt: skip
+    env.reset()
+    zero = torch.zeros(8, 24)
+    for _ in range(60):  # the object falls from its spawn height and settles; the hand stays away
+        env.step(TensorDict({"action": zero}, [8]))
+    obj = env.physics.xpos[:, env.scene.object_body].copy()
+    assert len(np.unique(env.rest_height.round(4))) > 1  # several resting poses drawn
+    np.testing.assert_allclose(obj[:, 2], env.rest_height, atol=0.002)  # within 2 mm: under the 3 mm margin
+    # a grasp-ready hand on the resting objects: the table gate pays the lift term, the rest gate does not
+    tips, palm = np.repeat(obj[:, None, :], 5, axis=1) + [0.05, 0.0, 0.0], obj + [0.0, 0.0, 0.05]
+    a_z = np.zeros(8)
+    assert (ReferenceReward()(obj, tips, palm, TARGET, a_z, env.rest_height)["lift"] == 0.1).all()
+    assert (ReferenceRestReward()(obj, tips, palm, TARGET, a_z, env.rest_height)["lift"] == 0.0).all()

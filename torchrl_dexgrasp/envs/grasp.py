@@ -194,7 +194,8 @@ class DexGraspEnv(EnvBase):
             :class:`~torchrl_dexgrasp.objects.tasks.TaskSet`, e.g. one split or subset of the
             procedural benchmark); defaults to :func:`default_tasks`.
         num_envs: N.
-        reward: reward preset, ``"paper"`` or ``"reference"``.
+        reward: reward preset, ``"paper"``, ``"reference"`` or ``"reference_rest"``
+            (:mod:`~torchrl_dexgrasp.envs.rewards`).
         episode_length: control steps per episode (200).
         scene_config: physical constants of the scene.
         nthread: MuJoCo threads (0: all CPUs).
@@ -294,6 +295,7 @@ class DexGraspEnv(EnvBase):
         self.success = np.zeros(num_envs, bool)
         self.initial_object_quat = np.tile([1.0, 0.0, 0.0, 0.0], (num_envs, 1))  # spawn orientation (w, x, y, z)
         self.initial_pose = np.zeros(num_envs, np.int64)  # resting-pose index of the episode
+        self.rest_height = np.zeros(num_envs)  # object-origin height above the table top at rest, per episode
         self.num_unstable = 0
         self.num_bad_actions = 0
         self._generators: list[np.random.Generator] = []
@@ -377,6 +379,8 @@ class DexGraspEnv(EnvBase):
         for name in ("task_of", "step_count", "prev_action", "success", "initial_object_quat", "initial_pose"):
             if name in state:  # states saved before initial_pose existed lack it
                 getattr(self, name)[...] = state[name]
+        for i, (task, pose) in enumerate(zip(self.task_of, self.initial_pose)):  # derived, not stored
+            self.rest_height[i] = -self._lowest_point(int(task), int(pose))
         self.num_unstable, self.num_bad_actions = state["num_unstable"], state["num_bad_actions"]
         sampler = state["task_sampler"]
         if isinstance(sampler, dict):
@@ -387,11 +391,16 @@ class DexGraspEnv(EnvBase):
             gen.bit_generator.state = gstate
 
     # ------------------------------------------------------------------ reset
-    def _spawn_height(self, task: int, pose: int, quat: np.ndarray) -> float:
+    def _lowest_point(self, task: int, pose: int) -> float:
+        """The lowest point of task ``task``'s object in resting pose ``pose``, relative to its
+        origin (a yaw about z leaves it where it is)."""
         key = (task, pose)
-        if key not in self._lowest:  # a yaw about z leaves the lowest point where it is
-            self._lowest[key] = self.scene.object_lowest_point(task, quat)
-        return max(self.scene.config.object_spawn_height, SPAWN_CLEARANCE - self._lowest[key])
+        if key not in self._lowest:
+            self._lowest[key] = self.scene.object_lowest_point(task, self.tasks[task].rest_quats[pose])
+        return self._lowest[key]
+
+    def _spawn_height(self, task: int, pose: int) -> float:
+        return max(self.scene.config.object_spawn_height, SPAWN_CLEARANCE - self._lowest_point(task, pose))
 
     def _reset_sims(self, ids: np.ndarray) -> None:
         draw = self.task_sampler(ids, self._generators)
@@ -420,10 +429,11 @@ class DexGraspEnv(EnvBase):
             if np.isnan(yaw):
                 yaw = gen.uniform(-np.pi, np.pi)
             quat = initial_quat(rest[pose], yaw)
-            qpos[i, adr : adr + 3] = (0.0, 0.0, self._spawn_height(int(task), pose, rest[pose]))
+            qpos[i, adr : adr + 3] = (0.0, 0.0, self._spawn_height(int(task), pose))
             qpos[i, adr + 3 : adr + 7] = quat
             self.initial_object_quat[i] = quat
             self.initial_pose[i] = pose
+            self.rest_height[i] = -self._lowest_point(int(task), pose)
         self.physics.forward(ids)
         self.step_count[ids] = 0
         self.prev_action[ids] = 0.0
@@ -525,7 +535,7 @@ class DexGraspEnv(EnvBase):
         if reset:
             columns.fill(0.0)
         else:
-            parts = self.reward_fn(obj_pos, tips, palm, sc.target, a_z)
+            parts = self.reward_fn(obj_pos, tips, palm, sc.target, a_z, self.rest_height)
             for j, component in enumerate(self.reward_fn.components):
                 columns[:, j] = parts[component]
             columns[:, -1] = sum(parts.values())

@@ -11,6 +11,12 @@ Two named presets:
 * ``"reference"``: what the released reference code computes (method.md 3.1): a palm
   distance term, capped distances, the ``+0.9`` offset on the move term, which is given only
   when the hand is grasp-ready, and a lift term gated by a height threshold.
+* ``"reference_rest"``: ``"reference"`` with the lift term gated where the reference's vision
+  task gates it, 3 mm above the object's resting height, instead of the state task's 3 cm
+  above the table top. An object whose origin rests higher than 3 cm (the box at s = 0.10
+  rests at 4.25 cm) passes the state task's gate without being lifted, so there the lift
+  term pays ``0.1 + 0.1 a_z`` to a hand that merely touches it and nothing for the first
+  millimetres of a lift; with this gate it pays only once the object is off the table.
 
 Heights are relative to the table top (z = 0 in the scene frame): the reference's
 ``z >= 0.63`` and ``z >= 0.80`` with a table top at 0.6 become 0.03 and 0.20 here.
@@ -46,7 +52,7 @@ class PaperReward:
     name = "paper"
     components = ("reach", "lift", "move")
 
-    def __call__(self, obj_pos, tips, palm, target, a_z) -> dict[str, np.ndarray]:
+    def __call__(self, obj_pos, tips, palm, target, a_z, rest_z=None) -> dict[str, np.ndarray]:
         d_fing = _norm(tips - obj_pos[:, None, :], axis=-1).sum(axis=1)
         d_obj = _norm(target - obj_pos, axis=-1)
         flag = (d_fing < self.lambda_f1).astype(np.int8) + (d_obj > self.lambda_0)
@@ -77,13 +83,19 @@ class ReferenceReward:
     name = "reference"
     components = ("reach", "palm", "lift", "move", "bonus")
 
-    def __call__(self, obj_pos, tips, palm, target, a_z) -> dict[str, np.ndarray]:
+    def lift_gate(self, rest_z) -> float | np.ndarray:
+        """The object-origin height above the table top from which the lift term pays."""
+        return self.lift_height
+
+    def __call__(self, obj_pos, tips, palm, target, a_z, rest_z=None) -> dict[str, np.ndarray]:
+        """The reward's parts per env; ``rest_z`` (``[N]``, the height at which each env's object
+        origin rests on the table) is read by the ``reference_rest`` gate only."""
         d_fing = np.minimum(_norm(tips - obj_pos[:, None, :], axis=-1).sum(axis=1), self.fing_cap)
         d_palm = np.minimum(_norm(palm - obj_pos, axis=-1), self.palm_cap)
         d_goal = _norm(target - obj_pos, axis=-1)
         ready = (d_fing <= self.fing_ready) & (d_palm <= self.palm_ready)
         z = obj_pos[:, 2]
-        lift = np.where(ready & (z >= self.lift_height), 0.1 + 0.1 * a_z, 0.0)
+        lift = np.where(ready & (z >= self.lift_gate(rest_z)), 0.1 + 0.1 * a_z, 0.0)
         lift = np.where(ready & (z >= self.high_height), 0.2, lift)
         move = np.where(ready, self.move_offset - self.w_move * d_goal, 0.0)
         bonus = np.where(ready & (d_goal <= self.bonus_dist), 1.0 / (1.0 + self.w_bonus * d_goal), 0.0)
@@ -91,11 +103,27 @@ class ReferenceReward:
                 "move": move, "bonus": bonus}  # fmt: skip
 
 
-REWARDS = {"paper": PaperReward, "reference": ReferenceReward}
+@dataclasses.dataclass(frozen=True)
+class ReferenceRestReward(ReferenceReward):
+    """:class:`ReferenceReward` with the reference vision task's lift gate: the object's origin
+    ``rest_margin`` above its resting height (``object_init_z + 0.003`` there), not 3 cm above
+    the table top."""
+
+    rest_margin: float = 0.003
+
+    name = "reference_rest"
+
+    def lift_gate(self, rest_z) -> np.ndarray:
+        if rest_z is None:
+            raise ValueError("the reference_rest reward needs rest_z, the resting height of each env's object")
+        return np.asarray(rest_z) + self.rest_margin
+
+
+REWARDS = {"paper": PaperReward, "reference": ReferenceReward, "reference_rest": ReferenceRestReward}
 
 
 def make_reward(name: str):
-    """The reward preset ``name`` (``"paper"`` or ``"reference"``)."""
+    """The reward preset ``name`` (``"paper"``, ``"reference"`` or ``"reference_rest"``)."""
     if name not in REWARDS:
         raise ValueError(f"unknown reward preset {name!r}; choose from {sorted(REWARDS)}")
     return REWARDS[name]()

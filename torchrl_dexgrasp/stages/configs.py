@@ -45,6 +45,7 @@ from torchrl_dexgrasp.configs.stages import (
     CurriculumConfig,
     IGSLConfig,
 )
+from torchrl_dexgrasp.envs.rewards import REWARDS
 from torchrl_dexgrasp.utils.logging import LoggerConfig
 
 #: SceneConfig's fields as optional overrides (None: keep the default, or the policy's scene)
@@ -131,7 +132,7 @@ class EnvConfig(ObjectsConfig):
     split: str = "train"
     num_tasks: int | None = 30  # first tasks of the split (null: all); not objects=builtin
     num_categories: int | None = None  # num_tasks // num_categories of each first category
-    reward: str = "reference"  # reference | paper (the learning results use reference; docs/results.md)
+    reward: str = "reference"  # reference | reference_rest | paper (envs/rewards.py; docs/results.md)
     num_envs: int = 256
     nthread: int = 0  # MuJoCo threads (0: all CPUs); 1 (and threads=1): two runs side by side, no oversubscription
     latent: str | None = None  # an encoder file (recipes/train_autoencoder.py's encoder.pt): z = E(P_0) in the state
@@ -146,8 +147,8 @@ class EnvConfig(ObjectsConfig):
         self.check_objects("env")
         if self.split not in SPLITS:
             raise ValueError(f"env.split must be one of {', '.join(SPLITS)}, got {self.split!r}")
-        if self.reward not in ("paper", "reference"):
-            raise ValueError(f"env.reward must be 'paper' or 'reference', got {self.reward!r}")
+        if self.reward not in REWARDS:
+            raise ValueError(f"env.reward must be one of {', '.join(sorted(REWARDS))}, got {self.reward!r}")
         if self.nthread < 0:
             raise ValueError(f"env.nthread must be >= 0, got {self.nthread}")
         if int(self.num_envs) != self.num_envs or self.num_envs < 1:
