@@ -6,7 +6,11 @@
 Runs ``--episodes`` deterministic episodes of the run's policy (one env each) and reports, per
 step, how many objects are within the 5 cm success tolerance of the target, grasp-ready (the
 reference reward's flag: its move term is non-zero) and lifted (> 5 cm above the table top), and
-after the first arrival at the target, the share of steps spent there.
+after the first arrival at the target, the share of steps spent there. It also counts the
+grasp-ready steps in which the ``reference`` reward's lift term pays while the object has not left
+the table (its origin within 3 mm of its resting height: the ``reference_rest`` gate, closed),
+and those in which its origin has risen but its lowest point is still on the table (tipped onto
+an edge: the ``reference_lifted`` gate, closed).
 """
 
 from __future__ import annotations
@@ -47,8 +51,11 @@ def main() -> None:
     base = DexGraspEnv([builtin_task(args.category, args.scale)], num_envs=args.episodes, reward="reference",
                        seed=args.seed, scene_config=scene)  # fmt: skip
     env = TransformedEnv(base, policy.make_transform())
+    low_z = []  # the object's lowest point above the table, after each step
     with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
-        td = env.rollout(base.episode_length, actor)
+        td = env.rollout(base.episode_length, actor, callback=lambda *_: low_z.append(base.object_low_z()))
+    low_z.append(base.object_low_z())  # the last step breaks the rollout before its callback (and resets nothing)
+    on_table = np.stack(low_z, axis=1) < 0.003
     rel = td["next", "goal_rel_pos"].numpy()  # target - object origin, [E, T, 3]
     dist = np.linalg.norm(rel, axis=-1)
     height = base.scene.target[2] - rel[..., 2]
@@ -59,6 +66,8 @@ def main() -> None:
     arrived = first >= 0
     after = [at_target[i, f:].mean() for i, f in enumerate(first) if f >= 0]
     held_up = ready & lifted
+    unlifted = height < base.rest_height[:, None] + 0.003  # one episode per env: its resting height
+    paid = td["next", "info", "r_lift"].squeeze(-1).numpy() != 0
     default_scene = SceneConfig()
     xy = np.linalg.norm(rel[..., :2], axis=-1)
     record = {
@@ -70,6 +79,12 @@ def main() -> None:
         "share_of_steps_at_target_after_arrival": float(np.mean(after)) if after else None,
         "mean_height_when_ready_and_lifted_m": float(height[held_up].mean()) if held_up.any() else None,
         "mean_xy_offset_when_lifted_m": float(xy[lifted].mean()) if lifted.any() else None,
+        "share_of_ready_steps_lift_paid_unlifted": float((paid & unlifted)[ready].mean()) if ready.any() else None,
+        "share_of_ready_steps_unlifted": float(unlifted[ready].mean()) if ready.any() else None,
+        "share_of_ready_steps_risen_on_table": float((~unlifted & on_table)[ready].mean()) if ready.any() else None,
+        "mean_origin_above_rest_when_risen_on_table_m":
+            float((height - base.rest_height[:, None])[ready & ~unlifted & on_table].mean())
+            if (ready & ~unlifted & on_table).any() else None,
         "per_step": {"at_target": at_target.sum(0).tolist(), "ready": ready.sum(0).tolist(),
                      "lifted": lifted.sum(0).tolist(), "mean_distance_m": dist.mean(0).round(4).tolist()},
     }  # fmt: skip

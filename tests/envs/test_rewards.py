@@ -5,6 +5,7 @@ from tensordict import TensorDict
 
 from torchrl_dexgrasp.envs.rewards import (
     PaperReward,
+    ReferenceLiftedReward,
     ReferenceRestReward,
     ReferenceReward,
     make_reward,
@@ -83,6 +84,15 @@ def test_reference_rest_gates_at_the_resting_height(z, lift_table, lift_rest):
         ReferenceRestReward()(obj, tips, palm, TARGET, np.array([0.0]))
 
 
+@pytest.mark.parametrize(("low_z", "lift"), [(0.0, 0.0), (0.0029, 0.0), (0.003, 0.1), (0.05, 0.1)])
+def test_reference_lifted_pays_only_off_the_table(low_z, lift):
+    obj, tips, palm = _state([0.0, 0.0, 0.085], tip_dist=0.05, palm_dist=0.05)  # a tipped box's origin height
+    r = ReferenceLiftedReward()(obj, tips, palm, TARGET, np.array([0.0]), np.array([0.0424]), np.array([low_z]))
+    assert r["lift"][0] == pytest.approx(lift)
+    with pytest.raises(ValueError, match="low_z"):
+        ReferenceLiftedReward()(obj, tips, palm, TARGET, np.array([0.0]), np.array([0.0424]))
+
+
 def test_reference_bonus_near_target():
     obj, tips, palm = _state([0.0, 0.01, 0.28], tip_dist=0.05, palm_dist=0.05)
     d = np.hypot(0.01, 0.02)
@@ -120,3 +130,20 @@ def test_env_rest_height_is_where_the_object_settles():
     a_z = np.zeros(8)
     assert (ReferenceReward()(obj, tips, palm, TARGET, a_z, env.rest_height)["lift"] == 0.1).all()
     assert (ReferenceRestReward()(obj, tips, palm, TARGET, a_z, env.rest_height)["lift"] == 0.0).all()
+
+
+def test_env_low_z_is_the_lowest_point_of_the_posed_object():
+    from torchrl_dexgrasp.envs import DexGraspEnv
+    from torchrl_dexgrasp.objects.builtin import builtin_tasks
+
+    tasks = builtin_tasks(("box", "cylinder", "ellipsoid"), scale=0.08)
+    env = DexGraspEnv(tasks, num_envs=6, reward="reference_lifted", seed=0, nthread=1)
+    env.reset()
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(40):  # random actions: the hand knocks some objects about
+        env.step(TensorDict({"action": torch.rand(6, 24, generator=gen) * 2 - 1}, [6]))
+    ph, body, adr = env.physics, env.scene.object_body, env.scene.object_qpos
+    expected = [ph.xpos[i, body, 2] + env.scene.object_lowest_point(int(t), ph.qpos[i, adr + 3 : adr + 7])
+                for i, t in enumerate(env.task_of)]  # fmt: skip
+    np.testing.assert_allclose(env.object_low_z(), expected, atol=1e-9)
+    assert (np.abs(env.object_low_z()) < 0.01).sum() >= 3  # most still stand on the table

@@ -13,6 +13,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
+from scipy.spatial import ConvexHull
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
@@ -194,8 +195,8 @@ class DexGraspEnv(EnvBase):
             :class:`~torchrl_dexgrasp.objects.tasks.TaskSet`, e.g. one split or subset of the
             procedural benchmark); defaults to :func:`default_tasks`.
         num_envs: N.
-        reward: reward preset, ``"paper"``, ``"reference"`` or ``"reference_rest"``
-            (:mod:`~torchrl_dexgrasp.envs.rewards`).
+        reward: reward preset, ``"paper"``, ``"reference"``, ``"reference_rest"`` or
+            ``"reference_lifted"`` (:mod:`~torchrl_dexgrasp.envs.rewards`).
         episode_length: control steps per episode (200).
         scene_config: physical constants of the scene.
         nthread: MuJoCo threads (0: all CPUs).
@@ -273,6 +274,7 @@ class DexGraspEnv(EnvBase):
         self._jspan = sc.finger_range[:, 1] - sc.finger_range[:, 0]
         self._ctrl_order = np.concatenate([sc.root_actuators, sc.finger_actuators])
         self._lowest = {}  # (task, pose) -> lowest point of the posed object
+        self._hulls = self._object_hulls() if self.reward_fn.needs_low_z else None
         specs = [*ROBOT_KEYS.values(), *OBJECT_KEYS.values(), (3, 1.0)]
         self._obs_dims = [d for d, _ in specs]
         # the columns of the state vector whose scale is not 1, as (slice, scale): scaled in place
@@ -535,7 +537,8 @@ class DexGraspEnv(EnvBase):
         if reset:
             columns.fill(0.0)
         else:
-            parts = self.reward_fn(obj_pos, tips, palm, sc.target, a_z, self.rest_height)
+            low_z = self.object_low_z() if self._hulls is not None else None
+            parts = self.reward_fn(obj_pos, tips, palm, sc.target, a_z, self.rest_height, low_z)
             for j, component in enumerate(self.reward_fn.components):
                 columns[:, j] = parts[component]
             columns[:, -1] = sum(parts.values())
@@ -559,6 +562,27 @@ class DexGraspEnv(EnvBase):
         # built without per-leaf validation, as torchrl's GymLikeEnv builds its step output: every leaf
         # above is [N, d] on self.device by construction (check_env_specs in tests/envs checks the result)
         return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
+
+    def _object_hulls(self) -> np.ndarray:
+        """``[tasks, V, 3]``: each task's object's convex-hull vertices in its frame, padded by
+        repeating its first vertex (the lowest point of the object is one of them)."""
+        hulls = []
+        for task in range(len(self.tasks)):
+            verts = np.concatenate([np.asarray(v, np.float64) for v, _ in self.scene.objects[task].parts])
+            hulls.append(verts[ConvexHull(verts).vertices])
+        size = max(len(h) for h in hulls)
+        return np.stack([np.concatenate([h, np.repeat(h[:1], size - len(h), axis=0)]) for h in hulls])
+
+    def object_low_z(self) -> np.ndarray:
+        """``[N]``: the height of each object's lowest point above the table top, now."""
+        hulls = self._hulls if self._hulls is not None else self._object_hulls()
+        ph, body = self.physics, self.scene.object_body
+        up = ph.xmat[:, body, 6:9]  # the world z row of each object's rotation
+        if len(hulls) == 1:
+            low = (up @ hulls[0].T).min(axis=1)
+        else:
+            low = np.einsum("nk,nvk->nv", up, hulls[self.task_of]).min(axis=1)
+        return ph.xpos[:, body, 2] + low
 
     def _column(self, value: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
         return torch.as_tensor(np.asarray(value).reshape(self.num_envs, 1).copy(), dtype=dtype, device=self.device)

@@ -16,7 +16,11 @@ Two named presets:
   above the table top. An object whose origin rests higher than 3 cm (the box at s = 0.10
   rests at 4.25 cm) passes the state task's gate without being lifted, so there the lift
   term pays ``0.1 + 0.1 a_z`` to a hand that merely touches it and nothing for the first
-  millimetres of a lift; with this gate it pays only once the object is off the table.
+  millimetres of a lift; with this gate it pays only once the origin has risen.
+* ``"reference_lifted"``: ``"reference"`` with the lift term paid only while the object is off
+  the table: its lowest point 3 mm or more above the table top. Tipping the object onto an edge
+  raises its origin (the box at s = 0.10 tipped: 4 cm) and passes both gates above; this one
+  it does not.
 
 Heights are relative to the table top (z = 0 in the scene frame): the reference's
 ``z >= 0.63`` and ``z >= 0.80`` with a table top at 0.6 become 0.03 and 0.20 here.
@@ -52,7 +56,9 @@ class PaperReward:
     name = "paper"
     components = ("reach", "lift", "move")
 
-    def __call__(self, obj_pos, tips, palm, target, a_z, rest_z=None) -> dict[str, np.ndarray]:
+    needs_low_z = False
+
+    def __call__(self, obj_pos, tips, palm, target, a_z, rest_z=None, low_z=None) -> dict[str, np.ndarray]:
         d_fing = _norm(tips - obj_pos[:, None, :], axis=-1).sum(axis=1)
         d_obj = _norm(target - obj_pos, axis=-1)
         flag = (d_fing < self.lambda_f1).astype(np.int8) + (d_obj > self.lambda_0)
@@ -82,20 +88,22 @@ class ReferenceReward:
 
     name = "reference"
     components = ("reach", "palm", "lift", "move", "bonus")
+    needs_low_z = False  # whether the env must pass low_z, the object's lowest point (a per-step cost)
 
-    def lift_gate(self, rest_z) -> float | np.ndarray:
-        """The object-origin height above the table top from which the lift term pays."""
-        return self.lift_height
+    def lifted(self, z, rest_z, low_z) -> np.ndarray:
+        """Where the lift term may pay: the object origin ``z`` at or above 3 cm."""
+        return z >= self.lift_height
 
-    def __call__(self, obj_pos, tips, palm, target, a_z, rest_z=None) -> dict[str, np.ndarray]:
-        """The reward's parts per env; ``rest_z`` (``[N]``, the height at which each env's object
-        origin rests on the table) is read by the ``reference_rest`` gate only."""
+    def __call__(self, obj_pos, tips, palm, target, a_z, rest_z=None, low_z=None) -> dict[str, np.ndarray]:
+        """The reward's parts per env. ``rest_z`` (``[N]``, the height at which each env's object
+        origin rests on the table) is read by ``reference_rest``'s gate, ``low_z`` (``[N]``, the
+        height of the object's lowest point now) by ``reference_lifted``'s."""
         d_fing = np.minimum(_norm(tips - obj_pos[:, None, :], axis=-1).sum(axis=1), self.fing_cap)
         d_palm = np.minimum(_norm(palm - obj_pos, axis=-1), self.palm_cap)
         d_goal = _norm(target - obj_pos, axis=-1)
         ready = (d_fing <= self.fing_ready) & (d_palm <= self.palm_ready)
         z = obj_pos[:, 2]
-        lift = np.where(ready & (z >= self.lift_gate(rest_z)), 0.1 + 0.1 * a_z, 0.0)
+        lift = np.where(ready & self.lifted(z, rest_z, low_z), 0.1 + 0.1 * a_z, 0.0)
         lift = np.where(ready & (z >= self.high_height), 0.2, lift)
         move = np.where(ready, self.move_offset - self.w_move * d_goal, 0.0)
         bonus = np.where(ready & (d_goal <= self.bonus_dist), 1.0 / (1.0 + self.w_bonus * d_goal), 0.0)
@@ -113,17 +121,34 @@ class ReferenceRestReward(ReferenceReward):
 
     name = "reference_rest"
 
-    def lift_gate(self, rest_z) -> np.ndarray:
+    def lifted(self, z, rest_z, low_z) -> np.ndarray:
         if rest_z is None:
             raise ValueError("the reference_rest reward needs rest_z, the resting height of each env's object")
-        return np.asarray(rest_z) + self.rest_margin
+        return z >= np.asarray(rest_z) + self.rest_margin
 
 
-REWARDS = {"paper": PaperReward, "reference": ReferenceReward, "reference_rest": ReferenceRestReward}
+@dataclasses.dataclass(frozen=True)
+class ReferenceLiftedReward(ReferenceReward):
+    """:class:`ReferenceReward` whose lift term pays only while the object is off the table: its
+    lowest point at least ``clearance`` above the table top (a tipped object stands on the table)."""
+
+    clearance: float = 0.003
+
+    name = "reference_lifted"
+    needs_low_z = True
+
+    def lifted(self, z, rest_z, low_z) -> np.ndarray:
+        if low_z is None:
+            raise ValueError("the reference_lifted reward needs low_z, the height of each env's object's lowest point")
+        return np.asarray(low_z) >= self.clearance
+
+
+REWARDS = {"paper": PaperReward, "reference": ReferenceReward, "reference_rest": ReferenceRestReward,
+           "reference_lifted": ReferenceLiftedReward}  # fmt: skip
 
 
 def make_reward(name: str):
-    """The reward preset ``name`` (``"paper"``, ``"reference"`` or ``"reference_rest"``)."""
+    """The reward preset ``name`` (one of :data:`REWARDS`)."""
     if name not in REWARDS:
         raise ValueError(f"unknown reward preset {name!r}; choose from {sorted(REWARDS)}")
     return REWARDS[name]()
