@@ -1,6 +1,6 @@
 """Grasp-and-lift rewards and the success test, vectorised over environments (numpy).
 
-Two named presets:
+Named presets:
 
 * ``"paper"``: equations 4-7 of the UniDexGrasp++ supplementary,
   ``r = r_reach + r_lift + r_move`` with
