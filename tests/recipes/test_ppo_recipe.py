@@ -30,10 +30,12 @@ def _recipe(name, *args, timeout=300, extra_env=None):
 
 def test_ppo_recipe_trains_and_evaluate_reproduces_its_numbers(tmp_path):
     run = tmp_path / "run"
-    proc = _recipe("ppo", f"hydra.run.dir={run}", *TINY, "eval.episodes_per_task=3", "env.scene.root_force=300")
+    proc = _recipe("ppo", f"hydra.run.dir={run}", *TINY, "eval.episodes_per_task=3", "env.scene.root_force=300",
+                   "env.reward=reference_lifted")  # the preset that computes the object's lowest point each step
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads((run / "result.json").read_text())
     assert result["final"]["frames"] == 256 and result["preset"] == "cpu" and result["scene"]["root_force"] == 300
+    assert result["config"]["env"]["reward"] == "reference_lifted" and "train/r_lift" in result["final"]
     assert result["eval"]["train"]["episodes"] == 3
     assert torch.load(run / "checkpoint.pt", weights_only=True)["policy"]["modules"]["actor"][
         "module.0.module.0.count"] == 256  # the observation statistics travel with the weights
