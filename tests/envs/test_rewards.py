@@ -105,6 +105,13 @@ def test_success_tolerance():
     assert object_at_target(pos, TARGET).tolist() == [True, True, False, True]
 
 
+def test_the_recipes_know_every_reward_preset():
+    from torchrl_dexgrasp.envs.rewards import REWARDS
+    from torchrl_dexgrasp.stages.configs import REWARD_PRESETS
+
+    assert sorted(REWARD_PRESETS) == sorted(REWARDS)
+
+
 def test_make_reward():
     assert make_reward("paper").components == ("reach", "lift", "move")
     assert make_reward("reference_rest").name == "reference_rest"

@@ -45,8 +45,11 @@ from torchrl_dexgrasp.configs.stages import (
     CurriculumConfig,
     IGSLConfig,
 )
-from torchrl_dexgrasp.envs.rewards import REWARDS
 from torchrl_dexgrasp.utils.logging import LoggerConfig
+
+#: the env's reward presets (envs/rewards.py REWARDS; named here so that a recipe checks its config
+#: before it imports torch; tests/envs/test_rewards.py keeps the two equal)
+REWARD_PRESETS = ("paper", "reference", "reference_lifted", "reference_rest")
 
 #: SceneConfig's fields as optional overrides (None: keep the default, or the policy's scene)
 SceneOverrides = dataclasses.make_dataclass(
@@ -132,7 +135,7 @@ class EnvConfig(ObjectsConfig):
     split: str = "train"
     num_tasks: int | None = 30  # first tasks of the split (null: all); not objects=builtin
     num_categories: int | None = None  # num_tasks // num_categories of each first category
-    reward: str = "reference"  # a preset of envs/rewards.py REWARDS (docs/env.md#rewards, docs/results.md)
+    reward: str = "reference"  # one of REWARD_PRESETS (docs/env.md#rewards, docs/results.md)
     num_envs: int = 256
     nthread: int = 0  # MuJoCo threads (0: all CPUs); 1 (and threads=1): two runs side by side, no oversubscription
     latent: str | None = None  # an encoder file (recipes/train_autoencoder.py's encoder.pt): z = E(P_0) in the state
@@ -147,8 +150,8 @@ class EnvConfig(ObjectsConfig):
         self.check_objects("env")
         if self.split not in SPLITS:
             raise ValueError(f"env.split must be one of {', '.join(SPLITS)}, got {self.split!r}")
-        if self.reward not in REWARDS:
-            raise ValueError(f"env.reward must be one of {', '.join(sorted(REWARDS))}, got {self.reward!r}")
+        if self.reward not in REWARD_PRESETS:
+            raise ValueError(f"env.reward must be one of {', '.join(REWARD_PRESETS)}, got {self.reward!r}")
         if self.nthread < 0:
             raise ValueError(f"env.nthread must be >= 0, got {self.nthread}")
         if int(self.num_envs) != self.num_envs or self.num_envs < 1:
