@@ -274,7 +274,7 @@ class DexGraspEnv(EnvBase):
         self._jspan = sc.finger_range[:, 1] - sc.finger_range[:, 0]
         self._ctrl_order = np.concatenate([sc.root_actuators, sc.finger_actuators])
         self._lowest = {}  # (task, pose) -> lowest point of the posed object
-        self._hulls = self._object_hulls() if self.reward_fn.needs_low_z else None
+        self._hulls = None  # [tasks, V, 3] convex-hull vertices, built on first use (object_low_z)
         specs = [*ROBOT_KEYS.values(), *OBJECT_KEYS.values(), (3, 1.0)]
         self._obs_dims = [d for d, _ in specs]
         # the columns of the state vector whose scale is not 1, as (slice, scale): scaled in place
@@ -537,7 +537,7 @@ class DexGraspEnv(EnvBase):
         if reset:
             columns.fill(0.0)
         else:
-            low_z = self.object_low_z() if self._hulls is not None else None
+            low_z = self.object_low_z() if self.reward_fn.needs_low_z else None
             parts = self.reward_fn(obj_pos, tips, palm, sc.target, a_z, self.rest_height, low_z)
             for j, component in enumerate(self.reward_fn.components):
                 columns[:, j] = parts[component]
@@ -575,8 +575,9 @@ class DexGraspEnv(EnvBase):
 
     def object_low_z(self) -> np.ndarray:
         """``[N]``: the height of each object's lowest point above the table top, now."""
-        hulls = self._hulls if self._hulls is not None else self._object_hulls()
-        ph, body = self.physics, self.scene.object_body
+        if self._hulls is None:
+            self._hulls = self._object_hulls()
+        hulls, ph, body = self._hulls, self.physics, self.scene.object_body
         up = ph.xmat[:, body, 6:9]  # the world z row of each object's rotation
         if len(hulls) == 1:
             low = (up @ hulls[0].T).min(axis=1)
