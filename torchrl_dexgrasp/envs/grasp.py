@@ -274,7 +274,7 @@ class DexGraspEnv(EnvBase):
         self._jspan = sc.finger_range[:, 1] - sc.finger_range[:, 0]
         self._ctrl_order = np.concatenate([sc.root_actuators, sc.finger_actuators])
         self._lowest = {}  # (task, pose) -> lowest point of the posed object
-        self._hulls = None  # [tasks, V, 3] convex-hull vertices, built on first use (object_low_z)
+        self._hulls = None  # per task, its convex-hull vertices [V, 3], built on first use (object_low_z)
         specs = [*ROBOT_KEYS.values(), *OBJECT_KEYS.values(), (3, 1.0)]
         self._obs_dims = [d for d, _ in specs]
         # the columns of the state vector whose scale is not 1, as (slice, scale): scaled in place
@@ -563,26 +563,28 @@ class DexGraspEnv(EnvBase):
         # above is [N, d] on self.device by construction (check_env_specs in tests/envs checks the result)
         return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
 
-    def _object_hulls(self) -> np.ndarray:
-        """``[tasks, V, 3]``: each task's object's convex-hull vertices in its frame, padded by
-        repeating its first vertex (the lowest point of the object is one of them)."""
+    def _object_hulls(self) -> list[np.ndarray]:
+        """Each task's object's convex-hull vertices ``[V, 3]`` in its frame (the lowest point of
+        the object is one of them)."""
         hulls = []
         for task in range(len(self.tasks)):
             verts = np.concatenate([np.asarray(v, np.float64) for v, _ in self.scene.objects[task].parts])
             hulls.append(verts[ConvexHull(verts).vertices])
-        size = max(len(h) for h in hulls)
-        return np.stack([np.concatenate([h, np.repeat(h[:1], size - len(h), axis=0)]) for h in hulls])
+        return hulls
 
     def object_low_z(self) -> np.ndarray:
         """``[N]``: the height of each object's lowest point above the table top, now."""
         if self._hulls is None:
             self._hulls = self._object_hulls()
-        hulls, ph, body = self._hulls, self.physics, self.scene.object_body
+        ph, body = self.physics, self.scene.object_body
         up = ph.xmat[:, body, 6:9]  # the world z row of each object's rotation
-        if len(hulls) == 1:
-            low = (up @ hulls[0].T).min(axis=1)
-        else:
-            low = np.einsum("nk,nvk->nv", up, hulls[self.task_of]).min(axis=1)
+        if len(self._hulls) == 1:
+            low = (up @ self._hulls[0].T).min(axis=1)
+        else:  # one product per task present (a gather of padded hulls per env costs more)
+            low = np.empty(self.num_envs)
+            for task in np.unique(self.task_of):
+                envs = np.flatnonzero(self.task_of == task)
+                low[envs] = (up[envs] @ self._hulls[task].T).min(axis=1)
         return ph.xpos[:, body, 2] + low
 
     def _column(self, value: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
