@@ -150,7 +150,18 @@ def test_env_low_z_is_the_lowest_point_of_the_posed_object():
     for _ in range(40):  # random actions: the hand knocks some objects about
         env.step(TensorDict({"action": torch.rand(6, 24, generator=gen) * 2 - 1}, [6]))
     ph, body, adr = env.physics, env.scene.object_body, env.scene.object_qpos
-    expected = [ph.xpos[i, body, 2] + env.scene.object_lowest_point(int(t), ph.qpos[i, adr + 3 : adr + 7])
+
+    def expected():
+        return [ph.xpos[i, body, 2] + env.scene.object_lowest_point(int(t), ph.qpos[i, adr + 3 : adr + 7])
                 for i, t in enumerate(env.task_of)]  # fmt: skip
-    np.testing.assert_allclose(env.object_low_z(), expected, atol=1e-9)
+
+    np.testing.assert_allclose(env.object_low_z(), expected(), atol=1e-9)
     assert (np.abs(env.object_low_z()) < 0.01).sum() >= 3  # most still stand on the table
+    # partial resets that give envs other tasks: their cached hulls follow
+    before = env.task_of.copy()
+    for _ in range(20):
+        env.reset(TensorDict({"_reset": torch.tensor([True, False, True, False, True, False])[:, None]}, [6]))
+        if (env.task_of != before).any():
+            break
+    assert (env.task_of != before).any() and (env.task_of[1::2] == before[1::2]).all()
+    np.testing.assert_allclose(env.object_low_z(), expected(), atol=1e-9)

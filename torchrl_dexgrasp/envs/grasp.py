@@ -275,6 +275,7 @@ class DexGraspEnv(EnvBase):
         self._ctrl_order = np.concatenate([sc.root_actuators, sc.finger_actuators])
         self._lowest = {}  # (task, pose) -> lowest point of the posed object
         self._hulls = None  # per task, its convex-hull vertices [V, 3], built on first use (object_low_z)
+        self._padded_hulls = self._env_hulls = None  # the same, padded; and each env's own (several tasks)
         specs = [*ROBOT_KEYS.values(), *OBJECT_KEYS.values(), (3, 1.0)]
         self._obs_dims = [d for d, _ in specs]
         # the columns of the state vector whose scale is not 1, as (slice, scale): scaled in place
@@ -576,15 +577,22 @@ class DexGraspEnv(EnvBase):
         """``[N]``: the height of each object's lowest point above the table top, now."""
         if self._hulls is None:
             self._hulls = self._object_hulls()
+            if len(self._hulls) > 1:  # [T, V_max, 3]: each task's hull padded with its first vertex
+                width = max(len(h) for h in self._hulls)
+                pad = [np.concatenate([h, np.repeat(h[:1], width - len(h), 0)]) for h in self._hulls]
+                self._padded_hulls = np.stack(pad)
+                self._env_hulls = (self.task_of.copy(), self._padded_hulls[self.task_of])  # [N, V_max, 3]
         ph, body = self.physics, self.scene.object_body
         up = ph.xmat[:, body, 6:9]  # the world z row of each object's rotation
         if len(self._hulls) == 1:
             low = (up @ self._hulls[0].T).min(axis=1)
-        else:  # one product per task present (a gather of padded hulls per env costs more)
-            low = np.empty(self.num_envs)
-            for task in np.unique(self.task_of):
-                envs = np.flatnonzero(self.task_of == task)
-                low[envs] = (up[envs] @ self._hulls[task].T).min(axis=1)
+        else:  # each env's own hull, padded to the largest (rows re-gathered only where a reset changed the task)
+            tasks, hull = self._env_hulls
+            changed = np.flatnonzero(tasks != self.task_of)
+            if len(changed):
+                tasks[changed] = self.task_of[changed]
+                hull[changed] = self._padded_hulls[tasks[changed]]
+            low = np.matmul(hull, up[:, :, None])[:, :, 0].min(axis=1)  # a batched product: 4x one per task (64 tasks)
         return ph.xpos[:, body, 2] + low
 
     def _column(self, value: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
