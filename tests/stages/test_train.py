@@ -85,3 +85,23 @@ def test_a_start_policy_is_refused_in_one_line_unreadable_unfit_or_from_another_
     assert refusal(tmp_path / "none.pt", no_critic, scene, "x").startswith(f"x: start={str(tmp_path / 'none.pt')!r}: ")
     other = SceneConfig.from_overrides({"root_force": 300.0})
     assert "trained in another scene (root_force=" in refusal(path, lambda p: None, other, "x")
+
+
+def test_a_start_policy_of_another_reward_is_loaded_with_a_warning(tmp_path, caplog):
+    """A start trained under another ``env.reward`` (e.g. a policy of the old default ``reference``) loads,
+    with one warning that names both presets and how to continue it as it was."""
+    from torchrl_dexgrasp.modules.specs import mlp_policy_spec, save_policy
+    from torchrl_dexgrasp.sim.scene import SceneConfig
+
+    spec = mlp_policy_spec(8, 2, hidden=(4,))
+    path = tmp_path / "policy.pt"
+    scene = SceneConfig.from_overrides({})
+    meta = {"scene": train_stage.dataclasses.asdict(scene), "config": {"env": {"reward": "reference"}}}
+    save_policy(path, spec, {"actor": spec.build()["actor"]}, meta)
+    with caplog.at_level("WARNING", logger=train_stage.__name__):
+        train_stage.load_start(path, lambda p: None, scene, "igsl", "reference")
+        assert not caplog.records
+        train_stage.load_start(path, lambda p: None, scene, "igsl", "reference_lifted")
+    (record,) = caplog.records
+    assert "trained with env.reward=reference, this run uses env.reward=reference_lifted" in record.getMessage()
+    assert "set env.reward=reference to continue it" in record.getMessage()

@@ -135,7 +135,8 @@ class EnvConfig(ObjectsConfig):
     split: str = "train"
     num_tasks: int | None = 30  # first tasks of the split (null: all); not objects=builtin
     num_categories: int | None = None  # num_tasks // num_categories of each first category
-    reward: str = "reference"  # one of REWARD_PRESETS (docs/env.md#rewards, docs/results.md)
+    # one of REWARD_PRESETS (docs/env.md#rewards); the results made before 2026-12-24 used "reference"
+    reward: str = "reference_lifted"
     num_envs: int = 256
     nthread: int = 0  # MuJoCo threads (0: all CPUs); 1 (and threads=1): two runs side by side, no oversubscription
     latent: str | None = None  # an encoder file (recipes/train_autoencoder.py's encoder.pt): z = E(P_0) in the state

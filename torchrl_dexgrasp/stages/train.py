@@ -236,7 +236,7 @@ def igsl_inputs(cfg, prog: str = "igsl") -> IGSLInputs:
                     "the ones it was trained with)")  # fmt: skip
         return None
 
-    start = load_start(cfg.start, fits, setup.scene, prog)
+    start = load_start(cfg.start, fits, setup.scene, prog, cfg.env.reward)
     encoder = load_encoder(cfg.env.latent)
     ic = cfg.igsl
     if ic.specialist_lr is None:  # the start run's last lr, recorded in the result's igsl config
@@ -511,7 +511,8 @@ def run_vision_recipe(cfg, raw: DictConfig, out: Path, prog: str = "vision") -> 
     if cfg.resume and not kept.exists():
         raise SystemExit(f"{prog}: resume=true needs hydra.run.dir=<the run to continue> (no {kept.name} in {out})")
     setup, (teachers, route, teacher_spec, described), student, spec = _vision_parts(cfg, prog)
-    saved = _saved_student(cfg.start, spec, setup.scene, prog) if cfg.start else None  # refused before any work
+    # refused before any work
+    saved = _saved_student(cfg.start, spec, setup.scene, prog, cfg.env.reward) if cfg.start else None
 
     def make(env, dev):
         modules = spec.build()
@@ -595,10 +596,11 @@ def _std_from_teachers(student: RecipeSetup, teachers, route, actor) -> dict:
     return {"saved": before, "teachers": policy_std(actor)}
 
 
-def load_start(path: str | Path, fits: Callable, scene, prog: str):
+def load_start(path: str | Path, fits: Callable, scene, prog: str, reward: str | None = None):
     """The saved policy ``start=path`` (a :class:`~torchrl_dexgrasp.modules.specs.LoadedPolicy`), refused in
     one line when it cannot be read, when ``fits(loaded)`` says what is wrong with it, or when it was
-    trained in another scene than ``scene``."""
+    trained in another scene than ``scene``; a warning where it recorded another reward preset than
+    ``reward`` (the run's ``env.reward``: its critic learned the other reward's values)."""
     from torchrl_dexgrasp.modules.specs import load_policy
 
     try:
@@ -609,10 +611,15 @@ def load_start(path: str | Path, fits: Callable, scene, prog: str):
     if why:
         raise SystemExit(f"{prog}: start={str(path)!r} {why}")
     refuse_other_scene(loaded.meta.get("scene"), scene, f"{prog}: start={str(path)!r} was")
+    trained = ((loaded.meta.get("config") or {}).get("env") or {}).get("reward")
+    if reward is not None and trained is not None and trained != reward:
+        logger.warning("%s: start=%r was trained with env.reward=%s, this run uses env.reward=%s (its critic "
+                       "learned the other reward's values; set env.reward=%s to continue it as it was)",
+                       prog, str(path), trained, reward, trained)  # fmt: skip
     return loaded
 
 
-def _saved_student(path: str | Path, spec, scene, prog: str):
+def _saved_student(path: str | Path, spec, scene, prog: str, reward: str | None = None):
     """``(actor, critic, meta)`` of the saved vision student ``path``, refused in one line unless it is the
     student this recipe's settings build (same builder, widths and observation stack) in this scene."""
 
@@ -626,7 +633,7 @@ def _saved_student(path: str | Path, spec, scene, prog: str):
             return "has no critic: the vision specialists' PPO needs one"
         return None
 
-    loaded = load_start(path, fits, scene, prog)
+    loaded = load_start(path, fits, scene, prog, reward)
     meta = {k: v for k, v in loaded.meta.items() if k in ("frames", "updates", "commit", "cpu_model")}
     return loaded.modules["actor"], loaded.modules["critic"], meta
 
@@ -676,7 +683,7 @@ def vision_loop_inputs(cfg, prog: str = "vision") -> IGSLInputs:
     if not (cfg.teachers and cfg.start):
         raise SystemExit(f"{prog}: the vision loop's inputs need teachers=<state specialists> and start=<VG_1>")
     setup, (teachers, route, _, _), student, spec = _vision_parts(cfg, prog)
-    actor, critic, meta = _saved_student(cfg.start, spec, setup.scene, prog)
+    actor, critic, meta = _saved_student(cfg.start, spec, setup.scene, prog, cfg.env.reward)
     if cfg.distill.student_std == "teachers":
         meta["std"] = _std_from_teachers(student, teachers, route, actor)
     ic, bank, stage, on_entries, on_splits = _vision_bank(cfg, setup, student)
