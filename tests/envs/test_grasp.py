@@ -1,3 +1,5 @@
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -99,6 +101,40 @@ def test_nan_actions():
     out = env.step(td)["next"]
     assert env.num_bad_actions == 2
     assert torch.isfinite(out["robot", "prev_action"]).all()
+
+
+def test_action_dtypes_step_alike_and_prev_action_is_the_clipped_action():
+    """float32 (the policy's), float64, float16 and integer actions of the same values step the same;
+    the observed prev_action is the action clipped to [-1, 1]."""
+    values = torch.tensor([-2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0, 0.25] * 3).expand(2, 24)
+    outs = {}
+    for dtype in (torch.float32, torch.float64, torch.float16, torch.int64):
+        env = DexGraspEnv(num_envs=2, seed=0, nthread=1)
+        td = env.reset()
+        action = values.round() if dtype == torch.int64 else values
+        outs[dtype] = env.step(td.set("action", action.to(dtype)))["next"]
+    assert (outs[torch.float32] == outs[torch.float64]).all() and (outs[torch.float32] == outs[torch.float16]).all()
+    assert torch.equal(outs[torch.float32]["robot", "prev_action"], values.clamp(-1, 1))
+    assert torch.equal(outs[torch.int64]["robot", "prev_action"], values.round().clamp(-1, 1))
+
+
+def test_done_truncated_and_terminated_do_not_share_memory():
+    env = DexGraspEnv(num_envs=2, seed=0, nthread=1, episode_length=1)
+    out = env.step(env.reset().set("action", torch.zeros(2, 24)))["next"]
+    assert out["done"].all() and out["truncated"].all() and not out["terminated"].any()
+    out["done"][0] = False  # an in-place write to one leaves the others as they were
+    out["terminated"][1] = True
+    assert out["truncated"].all() and out["done"][1] and not out["terminated"][0]
+
+
+def test_an_observation_value_beyond_float32_becomes_the_clip_silently():
+    env = DexGraspEnv(num_envs=2, seed=0, nthread=1)
+    env.reset()
+    env.prev_action[1, 0], env.prev_action[1, 1] = 1e300, -1e300
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = env._observe(np.zeros(2), np.zeros(2, bool), np.zeros(2, bool))
+    assert out["robot", "prev_action"][1, :2].tolist() == [env.obs_clip, -env.obs_clip]
 
 
 def test_non_finite_observation_values_become_zero_or_the_clip():

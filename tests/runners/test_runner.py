@@ -299,3 +299,15 @@ def test_cuda_learner_trains_resumes_and_loads_on_cpu(tmp_path):
     assert next(load_policy(tmp_path / "whole").actor.parameters()).device.type == "cpu"
     res = evaluate(whole.algorithm.actor, [builtin_task("box", 0.06)], episodes_per_task=2, progress=False)
     assert res.summary()["train"]["episodes"] == 2
+
+
+def test_resume_names_the_config_keys_that_changed(tmp_path, caplog):
+    """Resuming under another config warns with each changed key, old -> new, and nothing for total_frames."""
+    _run(tmp_path / "run", 8 * 4, config={"optim": {"lr": 1e-3}, "collector": {"total_frames": 32}, "seed": 0})
+    with caplog.at_level(logging.WARNING, logger="torchrl_dexgrasp.runners.runner"):
+        _run(tmp_path / "run", 8 * 4 * 2, resume=True,
+             config={"optim": {"lr": 3e-4}, "collector": {"total_frames": 64}, "seed": 0, "env": {"reward": "x"}})
+    warning = " ".join(r.getMessage() for r in caplog.records if "differs from the checkpoint" in r.getMessage())
+    assert "optim.lr: 0.001 -> 0.0003" in warning
+    assert "env: '<absent>' -> {'reward': 'x'}" in warning
+    assert "total_frames" not in warning and "seed" not in warning

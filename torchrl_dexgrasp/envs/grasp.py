@@ -272,16 +272,19 @@ class DexGraspEnv(EnvBase):
         self._span = sc.finger_ctrlrange[:, 1] - sc.finger_ctrlrange[:, 0]
         self._jlo = sc.finger_range[:, 0]
         self._jspan = sc.finger_range[:, 1] - sc.finger_range[:, 0]
-        self._ctrl_order = np.concatenate([sc.root_actuators, sc.finger_actuators])
+        # index arrays as slices where they are contiguous runs (views and plain copies, no fancy indexing)
+        self._root_ctrl, self._finger_ctrl = _as_slice(sc.root_actuators), _as_slice(sc.finger_actuators)
+        self._finger_qpos, self._finger_dof = _as_slice(sc.finger_qpos), _as_slice(sc.finger_dof)
         self._lowest = {}  # (task, pose) -> lowest point of the posed object
         self._hulls = None  # per task, its convex-hull vertices [V, 3], built on first use (object_low_z)
         self._padded_hulls = self._env_hulls = None  # the same, padded; and each env's own (several tasks)
         specs = [*ROBOT_KEYS.values(), *OBJECT_KEYS.values(), (3, 1.0)]
         self._obs_dims = [d for d, _ in specs]
         # the columns of the state vector whose scale is not 1, as (slice, scale): scaled in place
-        ends = np.cumsum(self._obs_dims)
-        self._obs_scaled = [(slice(int(e) - d, int(e)), scale) for e, (d, scale) in zip(ends, specs) if scale != 1.0]
-        self._obs_buf = np.empty((num_envs, int(ends[-1])))  # float64 scratch, reused by every _observe
+        self._obs_dim = int(sum(self._obs_dims))
+        # the keys whose scale is not 1, per group: scaled in float64 before the one cast to float32
+        self._obs_scaled = {group: [(k, s) for k, (_, s) in keys.items() if s != 1.0]
+                            for group, keys in (("robot", ROBOT_KEYS), ("object", OBJECT_KEYS))}  # fmt: skip
         self._reward_keys = [f"r_{c}" for c in self.reward_fn.components]
         # the sensor columns the observation reads, gathered in one take, in the observation's
         # order: fingertip pos, quat, linvel, angvel (13 per tip), force, torque (6 per tip), object vel
@@ -464,7 +467,9 @@ class DexGraspEnv(EnvBase):
                              f"[{self.num_envs}, {ACTION_DIM}] (num_envs, root force 3 + torque 3 + fingers 18)")
         if action.is_complex() or action.dtype == torch.bool:
             raise TypeError(f"DexGraspEnv.step: action of dtype {action.dtype}; expected a real (float) tensor")
-        action = action.detach().to("cpu", torch.float64).numpy()
+        if action.dtype not in (torch.float32, torch.float64):
+            action = action.to(torch.float64)
+        action = action.detach().cpu().numpy()  # a view of a CPU float tensor
         if not np.isfinite(action).all():  # the per-env mask only when the whole-array test fails
             bad = ~np.isfinite(action).all(axis=1)
             if self.nan_action == "raise":
@@ -474,11 +479,13 @@ class DexGraspEnv(EnvBase):
                 )
             self.num_bad_actions += int(bad.sum())
             action = np.where(np.isfinite(action), action, 0.0)
-        action = np.clip(action, -1.0, 1.0)
-        ctrl = np.concatenate([action[:, :6], self._lo + 0.5 * (action[:, 6:] + 1.0) * self._span], axis=1)
-        self.physics.ctrl[:, self._ctrl_order] = ctrl
+        # clipped straight into the float64 prev_action (the physics step does not read it; exact:
+        # +-1 is a float32 and widening is exact)
+        action = np.clip(action, -1.0, 1.0, out=self.prev_action)
+        ctrl = self.physics.ctrl
+        ctrl[:, self._root_ctrl] = action[:, :6]
+        ctrl[:, self._finger_ctrl] = self._lo + 0.5 * (action[:, 6:] + 1.0) * self._span
         unstable = self.physics.step(self.substeps)
-        self.prev_action[:] = action
         self.step_count += 1
         if unstable.any():
             self.num_unstable += int(unstable.sum())
@@ -494,11 +501,14 @@ class DexGraspEnv(EnvBase):
         tips_flat = sensors[:, 0:15]
         obj_pos = ph.xpos[:, sc.object_body]
         palm = ph.site_xpos[:, sc.palm_site]
-        qpos = ph.qpos
+        joint_pos = ph.qpos[:, self._finger_qpos] - self._jlo  # a copy: to [-1, 1] over each joint's range
+        joint_pos *= 2.0
+        joint_pos /= self._jspan
+        joint_pos -= 1.0
         robot = {
-            "joint_pos": 2.0 * (qpos[:, sc.finger_qpos] - self._jlo) / self._jspan - 1.0,
-            "joint_vel": ph.qvel[:, sc.finger_dof],
-            "joint_force": ph.qfrc_actuator[:, sc.finger_dof],
+            "joint_pos": joint_pos,
+            "joint_vel": ph.qvel[:, self._finger_dof],
+            "joint_force": ph.qfrc_actuator[:, self._finger_dof],
             "fingertip_pos": tips_flat,
             "fingertip_quat": sensors[:, 15:35],
             "fingertip_linvel": sensors[:, 35:50],
@@ -515,26 +525,32 @@ class DexGraspEnv(EnvBase):
             "linvel": sensors[:, 95:98],
             "angvel": sensors[:, 98:101],
         }
+        for group, values in (("robot", robot), ("object", obj)):
+            for key, scale in self._obs_scaled[group]:
+                values[key] = values[key] * scale
         tips = tips_flat.reshape(n, 5, 3)
-        # one [N, D] float64 scratch: gathered, scaled, sanitised in place, then cast once; the keys
-        # are views of the cast copy (a fresh array per call: the caller keeps what it returns)
+        # gathered and cast to float32 in one concatenation (each value rounded once, as a float64
+        # scratch cast afterwards would be), clipped and sanitised in place; the keys are views of
+        # this fresh array (the caller keeps what it returns). Clipping after the cast is exact: +-clip
+        # is a float32 and rounding is monotonic.
         pieces = [robot[k] for k in ROBOT_KEYS] + [obj[k] for k in OBJECT_KEYS]  # each [N, d]
         pieces.append(sc.target - obj_pos)
-        flat = np.concatenate(pieces, axis=1, out=self._obs_buf)
-        for cols, scale in self._obs_scaled:
-            flat[:, cols] *= scale
+        flat = np.empty((n, self._obs_dim), np.float32)
+        with np.errstate(over="ignore"):  # a diverged value beyond float32 becomes inf, then the clip
+            np.concatenate(pieces, axis=1, out=flat, casting="same_kind")
         clip = self.obs_clip
         np.clip(flat, -clip, clip, out=flat)  # +-inf to +-clip, as nan_to_num then clip; NaN stays
         if np.isnan(np.add.reduce(flat, axis=None)):  # clipped, the sum is finite unless a NaN is left
             np.copyto(flat, 0.0, where=np.isnan(flat))
-        views = torch.from_numpy(flat.astype(np.float32)).to(self.device).split(self._obs_dims, dim=1)
+        views = torch.from_numpy(flat).to(self.device).split(self._obs_dims, dim=1)
         robot_td, object_td = {}, {}
         out = {"robot": robot_td, "object": object_td}
         for (group, name), view in zip(STATE_KEYS[:-1], views):
             (robot_td if group == "robot" else object_td)[name] = view
         out[GOAL_KEY] = views[-1]
         held = object_at_target(obj_pos, sc.target, SUCCESS_TOLERANCE)
-        columns = np.empty((n, len(self._reward_keys) + 1))  # the reward's parts and their sum
+        # the reward's parts and their sum, float32 (each float64 value rounded once on assignment)
+        columns = np.empty((n, len(self._reward_keys) + 1), np.float32)
         if reset:
             columns.fill(0.0)
         else:
@@ -548,18 +564,18 @@ class DexGraspEnv(EnvBase):
             held &= ~unstable
         if not reset:
             self.success |= held
-        # the [N, 1] columns from two buffers (one float32, one bool): fewer conversions, disjoint views
-        floats = torch.from_numpy(columns.astype(np.float32)).to(self.device).split(1, dim=1)
-        flags = torch.from_numpy(np.stack([self.success, held, unstable, truncated], axis=1)).to(self.device)
+        # the [N, 1] columns from two buffers (one float32, one bool), split into disjoint views;
+        # done and truncated are two columns of the same values, terminated a column of False
+        floats = torch.from_numpy(columns).to(self.device).split(1, dim=1)
+        flags = np.stack([self.success, held, unstable, truncated, truncated, np.zeros(n, bool)], axis=1)
         info = dict(zip(self._reward_keys, floats))
-        info["success"], info["success_held"], info["sim_unstable"], trunc = flags.split(1, dim=1)
-        info["task_id"] = self._column(self.task_of, torch.int64)
+        success, success_held, sim_unstable, done, trunc, term = torch.from_numpy(flags).to(self.device).split(1, dim=1)
+        info.update(success=success, success_held=success_held, sim_unstable=sim_unstable)
+        out.update(done=done, truncated=trunc, terminated=term)
+        info["task_id"] = torch.from_numpy(self.task_of.reshape(n, 1).copy()).to(self.device)
         out["info"] = info
         if not reset:
             out["reward"] = floats[-1]
-        out["done"] = trunc.clone()
-        out["terminated"] = torch.zeros_like(trunc)
-        out["truncated"] = trunc
         # built without per-leaf validation, as torchrl's GymLikeEnv builds its step output: every leaf
         # above is [N, d] on self.device by construction (check_env_specs in tests/envs checks the result)
         return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
@@ -595,13 +611,18 @@ class DexGraspEnv(EnvBase):
             low = np.matmul(hull, up[:, :, None])[:, :, 0].min(axis=1)  # 9x faster than a product per task (64)
         return ph.xpos[:, body, 2] + low
 
-    def _column(self, value: np.ndarray, dtype: torch.dtype) -> torch.Tensor:
-        return torch.as_tensor(np.asarray(value).reshape(self.num_envs, 1).copy(), dtype=dtype, device=self.device)
-
     # ------------------------------------------------------------------ helpers
     def __repr__(self) -> str:
         return (f"DexGraspEnv(num_envs={self.num_envs}, tasks={len(self.tasks)}, "
                 f"reward={self.reward_fn.name!r}, nthread={self.physics.nthread})")  # fmt: skip
+
+
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """``index`` as the equivalent slice if it is a contiguous increasing run, else unchanged."""
+    index = np.asarray(index)
+    if index.ndim == 1 and len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return index
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -13,6 +13,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -33,6 +34,22 @@ from torchrl_dexgrasp.utils.stats import batch_stats
 
 logger = logging.getLogger(__name__)
 
+
+
+def config_changes(old: dict, new: dict, free: Sequence[str] = (), prefix: str = "") -> list[tuple[str, Any, Any]]:
+    """``(dotted key, old value, new value)`` for every leaf where two nested config dicts differ
+    (a key missing on one side reads as ``<absent>``); keys named in ``free`` are skipped at any depth."""
+    changes = []
+    for key in sorted(set(old) | set(new), key=str):
+        if key in free:
+            continue
+        a, b = old.get(key, "<absent>"), new.get(key, "<absent>")
+        name = f"{prefix}{key}"
+        if isinstance(a, dict) and isinstance(b, dict):
+            changes += config_changes(a, b, free, f"{name}.")
+        elif a != b:
+            changes.append((name, a, b))
+    return changes
 
 class EpisodeWindow:
     """The progress bar's episode statistics: means over the last ``size`` episodes that ended,
@@ -220,13 +237,13 @@ class Runner:
         return {f"eval/{k}": v for k, v in result.items()}
 
     def _check_config(self, ckpt: dict) -> None:
-        free = {"total_frames", "device"}
-
-        def strip(d):
-            return {k: strip(v) if isinstance(v, dict) else v for k, v in d.items() if k not in free}
-
-        if ckpt.get("config") is not None and strip(ckpt["config"]) != strip(self.config):
-            logger.warning("resuming with a config that differs from the checkpoint's (beyond total_frames, device)")
+        if ckpt.get("config") is None:
+            return
+        changed = config_changes(ckpt["config"], self.config, free=("total_frames", "device"))
+        if changed:
+            shown = "; ".join(f"{key}: {old!r} -> {new!r}" for key, old, new in changed[:8])
+            more = f" (and {len(changed) - 8} more)" if len(changed) > 8 else ""
+            logger.warning("resuming with a config that differs from the checkpoint's: %s%s", shown, more)
 
     # ------------------------------------------------------------------ the loop
     def run(self, resume: bool = False) -> RunResult:
