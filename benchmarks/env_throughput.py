@@ -9,7 +9,11 @@ torchrl's GymEnv; also compared per simulated second.
 
 Configurations are interleaved over ``--rounds`` rounds and the median is reported, because
 the machine is shared and noisy; ratios are taken within a round (env/replay within each block of
-20 steps, see ``bench_replay``).
+20 steps, see ``bench_replay``). Each block also times the env's own physics calls, so the env's own
+time per step (outside ``mujoco.batch``'s step) and its physics over the replay's are reported beside
+the ratio: the first is free of the machine's drift, the second should be 1.
+
+    python benchmarks/env_throughput.py --reward reference_lifted   # the recipes' reward (low_z each step)
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ import torch
 from _meta import run_metadata
 
 from torchrl_dexgrasp.envs import DexGraspEnv
+from torchrl_dexgrasp.envs.rewards import REWARDS
 from torchrl_dexgrasp.objects.tasks import procedural_benchmark
 from torchrl_dexgrasp.sim.physics import _AFTER_SETCONST, _OBJECT_FIELDS
 
@@ -79,10 +84,26 @@ def bench_raw(env: DexGraspEnv, steps: int, rng: np.random.Generator) -> float:
     return env.num_envs * steps / (time.perf_counter() - start)
 
 
-def bench_replay(env: DexGraspEnv, steps: int, gen: torch.Generator,
-                 block: int = 20) -> tuple[float, float, float, float]:  # fmt: skip
-    """The env against a raw replay of its own physics work: ``(env steps/s, replay steps/s, max |qpos
-    difference| after any block, env/replay: the median over blocks of replay time / env time)``.
+class _TimedStep:
+    """A ``mujoco.batch.Batch`` proxy whose ``step`` calls are timed (everything else passes through)."""
+
+    def __init__(self, batch):
+        self._batch, self.seconds = batch, 0.0
+
+    def step(self, **kwargs):
+        start = time.perf_counter()
+        self._batch.step(**kwargs)
+        self.seconds += time.perf_counter() - start
+
+    def __getattr__(self, name):
+        return getattr(self._batch, name)
+
+
+def bench_replay(env: DexGraspEnv, steps: int, gen: torch.Generator, block: int = 20) -> dict:
+    """The env against a raw replay of its own physics work: env and replay steps/s, the max |qpos
+    difference| after any block, and the medians over blocks of replay time / env time (env/replay),
+    of the env's own time per step outside ``mujoco.batch``'s step call (ms), and of the env's physics
+    time over the replay's (1 when the physics is the same work at the same speed).
 
     All episodes start together, so a window shorter than an episode has no reset in it. The window
     is timed in blocks of ``block`` steps: the env steps a block while the controls it applies are
@@ -97,32 +118,41 @@ def bench_replay(env: DexGraspEnv, steps: int, gen: torch.Generator,
     td = env.reset()
     batch = batch_like(env, persistent=True)
     ctrl, stage = batch.bind("ctrl"), int(mujoco.mjtStage.mjSTAGE_VEL)
+    timed = env.physics.batch = _TimedStep(env.physics.batch)
     env_s = replay_s = diff = 0.0
-    ratios = []
-    for first in range(0, steps, block):
-        k = min(block, steps - first)
-        start = env.physics.get_state()
-        ctrls = np.empty((k, env.num_envs, env.scene.model.nu))
-        actions = [torch.rand(env.num_envs, 24, generator=gen) * 2 - 1 for _ in range(k)]
-        t0 = time.perf_counter()
-        for j in range(k):
-            td["action"] = actions[j]
-            _, td = env.step_and_maybe_reset(td)
-            ctrls[j] = env.physics.ctrl
-        ours = time.perf_counter() - t0
-        for name in env.physics.STATE_FIELDS:
-            batch.bind(name)[...] = start[name]
-        batch.forward()
-        t0 = time.perf_counter()
-        for j in range(k):
-            ctrl[:] = ctrls[j]
-            batch.step(nstep=env.substeps, stage=stage)
-        replay = time.perf_counter() - t0
-        diff = max(diff, float(np.abs(batch.bind("qpos") - env.physics.qpos).max()))
-        env_s, replay_s = env_s + ours, replay_s + replay
-        ratios.append(replay / ours)
+    ratios, own, physics = [], [], []
+    try:
+        for first in range(0, steps, block):
+            k = min(block, steps - first)
+            start = env.physics.get_state()
+            ctrls = np.empty((k, env.num_envs, env.scene.model.nu))
+            actions = [torch.rand(env.num_envs, 24, generator=gen) * 2 - 1 for _ in range(k)]
+            timed.seconds = 0.0
+            t0 = time.perf_counter()
+            for j in range(k):
+                td["action"] = actions[j]
+                _, td = env.step_and_maybe_reset(td)
+                ctrls[j] = env.physics.ctrl
+            ours = time.perf_counter() - t0
+            for name in env.physics.STATE_FIELDS:
+                batch.bind(name)[...] = start[name]
+            batch.forward()
+            t0 = time.perf_counter()
+            for j in range(k):
+                ctrl[:] = ctrls[j]
+                batch.step(nstep=env.substeps, stage=stage)
+            replay = time.perf_counter() - t0
+            diff = max(diff, float(np.abs(batch.bind("qpos") - env.physics.qpos).max()))
+            env_s, replay_s = env_s + ours, replay_s + replay
+            ratios.append(replay / ours)
+            own.append((ours - timed.seconds) / k * 1e3)
+            physics.append(timed.seconds / replay)
+    finally:
+        env.physics.batch = timed._batch
     n = env.num_envs * steps
-    return n / env_s, n / replay_s, diff, statistics.median(ratios)
+    return {"env_steps_per_s": n / env_s, "replay_steps_per_s": n / replay_s, "max_qpos_diff": diff,
+            "ratio": statistics.median(ratios), "env_own_ms": statistics.median(own),
+            "physics_over_replay": statistics.median(physics)}  # fmt: skip
 
 
 def _patch_gymnasium_robotics_joint_helpers() -> None:
@@ -204,6 +234,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--distinct", type=int, nargs="+", default=[1, 16, 300],
                         help="distinct objects in the model for the many-objects run (N=256)")
+    parser.add_argument("--reward", default="paper", choices=sorted(REWARDS),
+                        help="the env's reward (paper: its default; the recipes train with reference_lifted)")
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--name", default="env_throughput", help="results/<name>.json")
     args = parser.parse_args()
@@ -213,7 +245,7 @@ def main() -> None:
     gen = torch.Generator().manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
 
-    envs = {n: DexGraspEnv(num_envs=n, seed=args.seed) for n in args.sizes}
+    envs = {n: DexGraspEnv(num_envs=n, seed=args.seed, reward=args.reward) for n in args.sizes}
     control_dt = envs[args.sizes[0]].scene.config.timestep * envs[args.sizes[0]].substeps
     runs: dict[str, list[float]] = {}
     ratios: dict[int, list[float]] = {n: [] for n in args.sizes}
@@ -227,11 +259,13 @@ def main() -> None:
             runs.setdefault(f"dexgrasp_N{n}", []).append(ours)
             runs.setdefault(f"raw_batch_N{n}", []).append(raw)
             ratios[n].append(ours / raw)
-            env_w, replay, diff, block_ratio = bench_replay(env, steps, gen)
-            runs.setdefault(f"dexgrasp_window_N{n}", []).append(env_w)
-            runs.setdefault(f"raw_replay_N{n}", []).append(replay)
-            replay_ratios[n].append(block_ratio)
-            replay_diff[n] = max(replay_diff.get(n, 0.0), diff)
+            rep = bench_replay(env, steps, gen)
+            runs.setdefault(f"dexgrasp_window_N{n}", []).append(rep["env_steps_per_s"])
+            runs.setdefault(f"raw_replay_N{n}", []).append(rep["replay_steps_per_s"])
+            runs.setdefault(f"env_own_ms_N{n}", []).append(rep["env_own_ms"])
+            runs.setdefault(f"physics_over_replay_N{n}", []).append(rep["physics_over_replay"])
+            replay_ratios[n].append(rep["ratio"])
+            replay_diff[n] = max(replay_diff.get(n, 0.0), rep["max_qpos_diff"])
         gym_run = bench_gym(max(200, args.frames // 20))
         if gym_run is not None:
             runs.setdefault("gym_block", []).append(gym_run[0])
@@ -247,6 +281,8 @@ def main() -> None:
                      "ratio_env_over_raw_replay": statistics.median(replay_ratios[n]),
                      "ratio_env_over_raw_replay_rounds": replay_ratios[n],
                      "replay_max_qpos_diff": replay_diff[n],
+                     "env_own_ms_per_step": statistics.median(runs[f"env_own_ms_N{n}"]),
+                     "env_physics_over_replay": statistics.median(runs[f"physics_over_replay_N{n}"]),
                      "dexgrasp_sim_seconds_per_s": ours * control_dt})  # fmt: skip
     gym = None
     if "gym_block" in runs:
@@ -258,11 +294,12 @@ def main() -> None:
           f"{envs[args.sizes[0]].substeps} substeps of {envs[args.sizes[0]].scene.config.timestep:.5f} s; "
           f"median of {args.rounds} rounds)")  # fmt: skip
     print(f"{'N':>6}{'env steps/s':>14}{'raw steps/s':>14}{'env/raw':>9}{'replay/s':>12}{'env/replay':>11}"
-          f"{'sim s/s':>10}")  # fmt: skip
+          f"{'own ms':>8}{'phys/replay':>12}{'sim s/s':>10}")  # fmt: skip
     for r in rows:
         print(f"{r['N']:>6}{r['dexgrasp_env_steps_per_s']:>14,.0f}{r['raw_batch_env_steps_per_s']:>14,.0f}"
               f"{r['ratio_env_over_raw']:>9.2f}{r['raw_replay_env_steps_per_s']:>12,.0f}"
-              f"{r['ratio_env_over_raw_replay']:>11.2f}{r['dexgrasp_sim_seconds_per_s']:>10.1f}")  # fmt: skip
+              f"{r['ratio_env_over_raw_replay']:>11.2f}{r['env_own_ms_per_step']:>8.2f}"
+              f"{r['env_physics_over_replay']:>12.3f}{r['dexgrasp_sim_seconds_per_s']:>10.1f}")  # fmt: skip
     if gym:
         best = max(rows, key=lambda r: r["dexgrasp_sim_seconds_per_s"])
         speedup = best["dexgrasp_sim_seconds_per_s"] / gym["sim_seconds_per_s"]
@@ -276,7 +313,8 @@ def main() -> None:
         print(f"{r['distinct_objects']:>8}{r['max_parts']:>10}{r['env_steps_per_s']:>14,.0f}{r['build_s']:>9.2f}")
     if not args.quick:
         RESULTS.mkdir(exist_ok=True)
-        out = {"benchmark": "env_throughput", **run_metadata(args.seed, "default"), "rounds": args.rounds,
+        out = {"benchmark": "env_throughput", **run_metadata(args.seed, "default"), "reward": args.reward,
+               "rounds": args.rounds,
                "frames_per_measurement": args.frames, "policy": "uniform random actions in [-1, 1]",
                "results": rows, "gym_baseline": gym, "distinct_objects": distinct, "raw_runs": runs}  # fmt: skip
         path = RESULTS / f"{args.name}.json"
