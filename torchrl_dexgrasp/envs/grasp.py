@@ -280,7 +280,6 @@ class DexGraspEnv(EnvBase):
         self._padded_hulls = self._env_hulls = None  # the same, padded; and each env's own (several tasks)
         specs = [*ROBOT_KEYS.values(), *OBJECT_KEYS.values(), (3, 1.0)]
         self._obs_dims = [d for d, _ in specs]
-        # the columns of the state vector whose scale is not 1, as (slice, scale): scaled in place
         self._obs_dim = int(sum(self._obs_dims))
         # the keys whose scale is not 1, per group: scaled in float64 before the one cast to float32
         self._obs_scaled = {group: [(k, s) for k, (_, s) in keys.items() if s != 1.0]

@@ -35,7 +35,6 @@ from torchrl_dexgrasp.utils.stats import batch_stats
 logger = logging.getLogger(__name__)
 
 
-
 def config_changes(old: dict, new: dict, free: Sequence[str] = (), prefix: str = "") -> list[tuple[str, Any, Any]]:
     """``(dotted key, old value, new value)`` for every leaf where two nested config dicts differ
     (a key missing on one side reads as ``<absent>``); keys named in ``free`` are skipped at any depth."""
@@ -50,6 +49,7 @@ def config_changes(old: dict, new: dict, free: Sequence[str] = (), prefix: str =
         elif a != b:
             changes.append((name, a, b))
     return changes
+
 
 class EpisodeWindow:
     """The progress bar's episode statistics: means over the last ``size`` episodes that ended,
