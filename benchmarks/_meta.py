@@ -8,10 +8,26 @@ from pathlib import Path
 
 from torchrl_dexgrasp.utils.logging import run_metadata
 
-__all__ = ["RESULTS", "BatchClock", "median_seconds", "repo_path", "run_metadata", "write_result"]
+__all__ = ["RESULTS", "BatchClock", "TimedBatch", "median_seconds", "repo_path", "run_metadata", "write_result"]
 
 RESULTS = Path(__file__).parent / "results"
 ROOT = Path(__file__).resolve().parents[1]
+
+
+class TimedBatch:
+    """A ``mujoco.batch.Batch`` whose ``step`` calls are timed (``seconds``, summed); everything else
+    passes through. Installed as ``env.physics.batch`` it separates the physics from the rest of a step."""
+
+    def __init__(self, batch):
+        self._batch, self.seconds = batch, 0.0
+
+    def step(self, **kwargs):
+        start = time.perf_counter()
+        self._batch.step(**kwargs)
+        self.seconds += time.perf_counter() - start
+
+    def __getattr__(self, name):
+        return getattr(self._batch, name)
 
 
 def repo_path(path: Path) -> str:

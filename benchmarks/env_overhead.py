@@ -22,24 +22,9 @@ import time
 import types
 
 import torch
-from _meta import ROOT, run_metadata, write_result
+from _meta import ROOT, TimedBatch, run_metadata, write_result
 
 from torchrl_dexgrasp.envs import DexGraspEnv
-
-
-class _TimedBatch:
-    """A ``mujoco.batch.Batch`` whose ``step`` calls are timed; everything else passes through."""
-
-    def __init__(self, batch):
-        self._batch, self.seconds = batch, 0.0
-
-    def step(self, **kwargs):
-        start = time.perf_counter()
-        self._batch.step(**kwargs)
-        self.seconds += time.perf_counter() - start
-
-    def __getattr__(self, name):
-        return getattr(self._batch, name)
 
 
 def _module_at(rev: str, path: str, name: str) -> types.ModuleType:
@@ -57,7 +42,7 @@ def make_env(cls, num_envs: int, seed: int, physics_step=None) -> DexGraspEnv:
     env = cls(num_envs=num_envs, seed=seed)
     if physics_step is not None:
         env.physics.step = types.MethodType(physics_step, env.physics)
-    env.physics.batch = _TimedBatch(env.physics.batch)
+    env.physics.batch = TimedBatch(env.physics.batch)
     return env
 
 

@@ -29,7 +29,7 @@ import mujoco
 import mujoco.batch
 import numpy as np
 import torch
-from _meta import run_metadata
+from _meta import TimedBatch, run_metadata
 
 from torchrl_dexgrasp.envs import DexGraspEnv
 from torchrl_dexgrasp.envs.rewards import REWARDS
@@ -84,21 +84,6 @@ def bench_raw(env: DexGraspEnv, steps: int, rng: np.random.Generator) -> float:
     return env.num_envs * steps / (time.perf_counter() - start)
 
 
-class _TimedStep:
-    """A ``mujoco.batch.Batch`` proxy whose ``step`` calls are timed (everything else passes through)."""
-
-    def __init__(self, batch):
-        self._batch, self.seconds = batch, 0.0
-
-    def step(self, **kwargs):
-        start = time.perf_counter()
-        self._batch.step(**kwargs)
-        self.seconds += time.perf_counter() - start
-
-    def __getattr__(self, name):
-        return getattr(self._batch, name)
-
-
 def bench_replay(env: DexGraspEnv, steps: int, gen: torch.Generator, block: int = 20) -> dict:
     """The env against a raw replay of its own physics work: env and replay steps/s, the max |qpos
     difference| after any block, and the medians over blocks of replay time / env time (env/replay),
@@ -118,7 +103,7 @@ def bench_replay(env: DexGraspEnv, steps: int, gen: torch.Generator, block: int 
     td = env.reset()
     batch = batch_like(env, persistent=True)
     ctrl, stage = batch.bind("ctrl"), int(mujoco.mjtStage.mjSTAGE_VEL)
-    timed = env.physics.batch = _TimedStep(env.physics.batch)
+    timed = env.physics.batch = TimedBatch(env.physics.batch)
     env_s = replay_s = diff = 0.0
     ratios, own, physics = [], [], []
     try:
