@@ -118,7 +118,7 @@ def test_action_dtypes_step_alike_and_prev_action_is_the_clipped_action():
     assert torch.equal(outs[torch.int64]["robot", "prev_action"], values.round().clamp(-1, 1))
 
 
-def test_done_truncated_and_terminated_do_not_share_memory():
+def test_done_truncated_and_terminated_are_written_independently():
     env = DexGraspEnv(num_envs=2, seed=0, nthread=1, episode_length=1)
     out = env.step(env.reset().set("action", torch.zeros(2, 24)))["next"]
     assert out["done"].all() and out["truncated"].all() and not out["terminated"].any()
