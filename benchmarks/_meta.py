@@ -1,5 +1,5 @@
 """What every result file records: commit, versions, machine (see torchrl_dexgrasp.utils.logging); and
-the benchmarks' timing helper."""
+the benchmarks' timing helpers and their ``LABEL=PATH`` arguments."""
 
 import json
 import statistics
@@ -8,7 +8,8 @@ from pathlib import Path
 
 from torchrl_dexgrasp.utils.logging import run_metadata
 
-__all__ = ["RESULTS", "BatchClock", "TimedBatch", "median_seconds", "repo_path", "run_metadata", "write_result"]
+__all__ = ["RESULTS", "BatchClock", "TimedBatch", "label_and_path", "median_seconds", "repo_path", "run_metadata",
+           "write_result"]
 
 RESULTS = Path(__file__).parent / "results"
 ROOT = Path(__file__).resolve().parents[1]
@@ -28,6 +29,15 @@ class TimedBatch:
 
     def __getattr__(self, name):
         return getattr(self._batch, name)
+
+
+def label_and_path(item: str, tool: str, what: str = "RUN") -> tuple[str, str]:
+    """A ``LABEL=PATH`` argument split at its last ``=`` (a label may hold one, ``optim=fast``; a path
+    seldom does); without a label, a one-line error that names ``tool``."""
+    label, sep, path = item.rpartition("=")
+    if not sep or not label or not path:
+        raise SystemExit(f"{tool}: {item!r} is not LABEL={what}")
+    return label, path
 
 
 def repo_path(path: Path) -> str:

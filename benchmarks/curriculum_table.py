@@ -20,7 +20,7 @@ import json
 from pathlib import Path
 
 import matplotlib
-from _meta import run_metadata
+from _meta import label_and_path, run_metadata
 from learning_curves import read_scalars
 
 from torchrl_dexgrasp.configs.objects import SPLITS
@@ -76,7 +76,7 @@ def main() -> None:
     args = parser.parse_args()
     arms = {}
     for item in args.runs:
-        label, _, path = item.partition("=")
+        label, path = label_and_path(item, "curriculum_table")
         arms[label] = arm(Path(path))
     print(f"{'arm':>8} {'frames':>10} " + " ".join(f"{s + ' held/reached':>28}" for s in SPLITS))
     for label, a in arms.items():

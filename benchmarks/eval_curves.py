@@ -31,7 +31,7 @@ import json
 from pathlib import Path
 
 import matplotlib
-from _meta import RESULTS, repo_path, run_metadata, write_result
+from _meta import RESULTS, label_and_path, repo_path, run_metadata, write_result
 
 from torchrl_dexgrasp.configs.objects import SPLITS
 
@@ -130,9 +130,7 @@ def main() -> None:
     throughput = json.loads((RESULTS / f"{args.throughput}.json").read_text()) if args.throughput else None
     runs = {}
     for item in args.runs:
-        label, sep, path = item.partition("=")
-        if not sep:
-            raise SystemExit(f"eval_curves: {item!r} is not LABEL=RUN")
+        label, path = label_and_path(item, "eval_curves")
         evals, kept, config, finished, recorded = read_source(path)
         ratio = recorded.get("replay_ratio", _knob(config, "distill", "replay_ratio", 1.0))
         steps = int(recorded.get("rollout_steps", _knob(config, "collector", "rollout_steps", 1)))

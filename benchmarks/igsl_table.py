@@ -25,7 +25,7 @@ import json
 from pathlib import Path
 
 import matplotlib
-from _meta import repo_path, run_metadata
+from _meta import label_and_path, repo_path, run_metadata
 
 from torchrl_dexgrasp.configs.objects import SPLITS
 
@@ -173,8 +173,8 @@ def main() -> None:
     parser.add_argument("--ppo", nargs="*", default=[], metavar="LABEL=RUN", help="PPO runs to compare with")
     parser.add_argument("--name", default="igsl_compare")
     args = parser.parse_args()
-    loops = {label: loop_or_committed(path) for label, _, path in (a.partition("=") for a in args.loops)}
-    ppos = {label: ppo(Path(path)) for label, _, path in (a.partition("=") for a in args.ppo)}
+    loops = {label: loop_or_committed(path) for label, path in (label_and_path(a, "igsl_table") for a in args.loops)}
+    ppos = {label: ppo(Path(path)) for label, path in (label_and_path(a, "igsl_table") for a in args.ppo)}
     print(f"{'arm':>10} {'iter':>5} {'frames':>11} {'SS own':>8} {'G':>8} " + " ".join(f"{s:>16}" for s in SPLITS))
     for label, lp in loops.items():
         for r in lp["rows"]:

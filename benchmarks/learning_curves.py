@@ -18,7 +18,7 @@ from pathlib import Path
 
 import matplotlib
 import yaml
-from _meta import run_metadata
+from _meta import label_and_path, run_metadata
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -108,14 +108,6 @@ def plot_compare(runs: dict[str, dict], title: str, path: Path, max_frames: floa
     fig.savefig(path, dpi=90)
 
 
-def _label_and_path(item: str, what: str) -> tuple[str, str]:
-    """``LABEL=PATH`` split at its last ``=``: a label may hold one (``optim=fast``), a path seldom does."""
-    label, sep, path = item.rpartition("=")
-    if not sep or not label:
-        raise SystemExit(f"learning_curves: {item!r} is not LABEL={what}")
-    return label, path
-
-
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("run", type=Path)
@@ -151,11 +143,11 @@ def main() -> None:
         runs = {args.label: c}
         record["compared_with"] = {}
         for item in args.compare_result:
-            label, path = _label_and_path(item, "JSON")
+            label, path = label_and_path(item, "learning_curves", "JSON")
             runs[label] = json.loads(Path(path).read_text())["curves"]
             record["compared_with"][label] = {"result_file": path}
         for item in args.compare:
-            label, run = _label_and_path(item, "RUN")
+            label, run = label_and_path(item, "learning_curves", "RUN")
             runs[label] = curves(read_scalars(Path(run)))
             overrides = Path(run) / ".hydra" / "overrides.yaml"
             record["compared_with"][label] = {

@@ -29,7 +29,7 @@ import math
 from pathlib import Path
 
 import matplotlib
-from _meta import repo_path, run_metadata
+from _meta import label_and_path, repo_path, run_metadata
 from scipy import stats
 
 from torchrl_dexgrasp.configs.objects import SPLITS
@@ -105,9 +105,7 @@ def main() -> None:
     sources: dict[str, str] = {}
     tasks: dict[str, dict | None] = {}
     for item in args.runs:
-        label, sep, path = item.partition("=")
-        if not sep:
-            parser.error(f"{item!r}: expected LABEL=RUN")
+        label, path = label_and_path(item, "vision_table")
         for name, splits in policies(label, Path(path)).items():
             rows[name], sources[name] = splits, repo_path(Path(path))
             tasks[name] = per_task_held(Path(path)) if name == label else None
