@@ -280,10 +280,8 @@ class DexGraspEnv(EnvBase):
         self._padded_hulls = self._env_hulls = None  # the same, padded; and each env's own (several tasks)
         specs = [*ROBOT_KEYS.values(), *OBJECT_KEYS.values(), (3, 1.0)]
         self._obs_dims = [d for d, _ in specs]
+        self._obs_scales = [s for _, s in specs]  # applied in float64, before the one cast to float32
         self._obs_dim = int(sum(self._obs_dims))
-        # the keys whose scale is not 1, per group: scaled in float64 before the one cast to float32
-        self._obs_scaled = {group: [(k, s) for k, (_, s) in keys.items() if s != 1.0]
-                            for group, keys in (("robot", ROBOT_KEYS), ("object", OBJECT_KEYS))}  # fmt: skip
         self._reward_keys = [f"r_{c}" for c in self.reward_fn.components]
         # the sensor columns the observation reads, gathered in one take, in the observation's
         # order: fingertip pos, quat, linvel, angvel (13 per tip), force, torque (6 per tip), object vel
@@ -524,16 +522,13 @@ class DexGraspEnv(EnvBase):
             "linvel": sensors[:, 95:98],
             "angvel": sensors[:, 98:101],
         }
-        for group, values in (("robot", robot), ("object", obj)):
-            for key, scale in self._obs_scaled[group]:
-                values[key] = values[key] * scale
         tips = tips_flat.reshape(n, 5, 3)
-        # gathered and cast to float32 in one concatenation (each value rounded once, as a float64
-        # scratch cast afterwards would be), clipped and sanitised in place; the keys are views of
-        # this fresh array (the caller keeps what it returns). Clipping after the cast is exact: +-clip
-        # is a float32 and rounding is monotonic.
-        pieces = [robot[k] for k in ROBOT_KEYS] + [obj[k] for k in OBJECT_KEYS]  # each [N, d]
-        pieces.append(sc.target - obj_pos)
+        # scaled (new arrays: the reward reads the raw ones), gathered and cast to float32 in one
+        # concatenation (each value rounded once, as a float64 scratch cast afterwards would be),
+        # clipped and sanitised in place; the keys are views of this fresh array (the caller keeps
+        # what it returns). Clipping after the cast is exact: +-clip is a float32, rounding is monotonic.
+        pieces = [robot[k] for k in ROBOT_KEYS] + [obj[k] for k in OBJECT_KEYS] + [sc.target - obj_pos]  # [N, d]
+        pieces = [p if s == 1.0 else p * s for p, s in zip(pieces, self._obs_scales)]
         flat = np.empty((n, self._obs_dim), np.float32)
         with np.errstate(over="ignore"):  # a diverged value beyond float32 becomes inf, then the clip
             np.concatenate(pieces, axis=1, out=flat, casting="same_kind")
