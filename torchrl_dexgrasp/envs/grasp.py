@@ -483,7 +483,7 @@ class DexGraspEnv(EnvBase):
         ctrl[:, self._root_ctrl] = action[:, :6]
         ctrl[:, self._finger_ctrl] = self._lo + 0.5 * (action[:, 6:] + 1.0) * self._span
         unstable = self.physics.step(self.substeps)
-        self.step_count += 1
+        np.add(self.step_count, 1, out=self.step_count)  # in place (`+=` would go through nn.Module.__setattr__)
         if unstable.any():
             self.num_unstable += int(unstable.sum())
             logger.warning("%d simulations diverged and are truncated", int(unstable.sum()))
@@ -557,7 +557,7 @@ class DexGraspEnv(EnvBase):
             columns[unstable] = 0.0
             held &= ~unstable
         if not reset:
-            self.success |= held
+            np.logical_or(self.success, held, out=self.success)
         # the [N, 1] columns from two buffers (one float32, one bool), split into disjoint views;
         # done and truncated are two columns of the same values, terminated a column of False
         floats = torch.from_numpy(columns).to(self.device).split(1, dim=1)

@@ -19,10 +19,11 @@ from torchrl_dexgrasp.sim.scene import GraspScene
 
 logger = logging.getLogger(__name__)
 
-_UNSTABLE_WARNINGS = np.array(
-    [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
-                      mujoco.mjtWarning.mjWARN_BADQACC)]  # fmt: skip
-)
+_UNSTABLE_IDS = sorted(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                                         mujoco.mjtWarning.mjWARN_BADQACC))  # fmt: skip
+assert _UNSTABLE_IDS == list(range(_UNSTABLE_IDS[0], _UNSTABLE_IDS[-1] + 1)), "MuJoCo renumbered its warnings"
+#: MuJoCo's bad qpos/qvel/qacc warnings: a contiguous run of mjtWarning, read as a view (no gather)
+_UNSTABLE_WARNINGS = slice(_UNSTABLE_IDS[0], _UNSTABLE_IDS[-1] + 1)
 #: Above this speed (m/s or rad/s on any dof) a simulation counts as diverged even when
 #: MuJoCo did not flag it; nothing in this scene moves that fast.
 MAX_QVEL = 1e3
@@ -151,9 +152,9 @@ class BatchedPhysics:
         except mujoco.batch.SimulationError as err:
             logger.warning("%s", err)
             failed[err.ids] = True
-        counts = self.batch.warning[:, _UNSTABLE_WARNINGS, 1].sum(axis=1)
+        counts = self._unstable_counts()
         failed |= counts != self._warnings_seen
-        self._warnings_seen = counts.astype(np.int64)
+        self._warnings_seen = counts
         # whole-array screens first (a max or min is NaN if any element is); the per-simulation
         # masks only when a screen fails
         qpos, qvel = self.qpos, self.qvel
@@ -181,7 +182,11 @@ class BatchedPhysics:
             self.batch.bind(name)[...] = state[name]
         self.forward()
         # divergence is read as a change of this batch's own warning counters from here on
-        self._warnings_seen = self.batch.warning[:, _UNSTABLE_WARNINGS, 1].sum(axis=1).astype(np.int64)
+        self._warnings_seen = self._unstable_counts()
+
+    def _unstable_counts(self) -> np.ndarray:
+        """``[nsim]``: how often MuJoCo has flagged each simulation's state as bad (a fresh array)."""
+        return self.batch.warning[:, _UNSTABLE_WARNINGS, 1].sum(axis=1, dtype=np.int64)
 
     # ---------------------------------------------------------------- views
     def get_model(self, sim: int) -> mujoco.MjModel:
