@@ -5,11 +5,13 @@ tensors, torchrl's step machinery), measured directly rather than as a ratio of 
     python benchmarks/env_overhead.py                      # N in {256, 1024}, writes results/env_overhead.json
     python benchmarks/env_overhead.py --against HEAD~1     # also the env of another commit, paired
 
-With ``--against REV`` the env module and the physics step of commit ``REV`` (``git show``) run beside
+With ``--against REV`` the env, physics and scene modules of commit ``REV`` (``git show``) run beside
 the tree's in alternating blocks of the same actions from the same reset; each block checks that both
-envs returned the same tensordicts bit for bit (``mismatched_blocks``), and the saving is the median
-of the paired differences. A block's physics time is what the batch's own ``step`` took (a thin proxy
-around it), so the machine's speed drifting between blocks moves both numbers of a block alike.
+envs returned the same tensordicts bit for bit (``mismatched_blocks``), and the savings are the medians
+of the paired differences: outside physics (``saved_ms``) and in all (``saved_total_ms``; it also
+counts what a change of the scene, e.g. its sensors, costs inside the physics step). A block's physics
+time is what the batch's own ``step`` took (a thin proxy around it), so the machine's speed drifting
+between blocks moves both numbers of a block alike.
 """
 
 from __future__ import annotations
@@ -26,22 +28,30 @@ from _meta import ROOT, TimedBatch, run_metadata, write_result
 
 from torchrl_dexgrasp.envs import DexGraspEnv
 
-
-def _module_at(rev: str, path: str, name: str) -> types.ModuleType:
-    """The module ``path`` as it is at commit ``rev``, imported under ``name``."""
-    source = subprocess.run(["git", "show", f"{rev}:{path}"], capture_output=True, text=True, check=True,
-                            cwd=ROOT).stdout  # fmt: skip
-    module = types.ModuleType(name)
-    module.__file__ = path
-    sys.modules[name] = module
-    exec(compile(source, f"{rev}:{path}", "exec"), module.__dict__)
-    return module
+#: the modules whose commit ``--against`` swaps in, in import order (each imports the ones before it)
+MODULES = ("torchrl_dexgrasp.sim.scene", "torchrl_dexgrasp.sim.physics", "torchrl_dexgrasp.envs.grasp")
 
 
-def make_env(cls, num_envs: int, seed: int, physics_step=None) -> DexGraspEnv:
-    env = cls(num_envs=num_envs, seed=seed)
-    if physics_step is not None:
-        env.physics.step = types.MethodType(physics_step, env.physics)
+def env_class_at(rev: str) -> type:
+    """``DexGraspEnv`` as it is at commit ``rev``, with that commit's physics and scene modules (the
+    rest of the package is the tree's)."""
+    saved = {name: sys.modules[name] for name in MODULES}
+    try:
+        for name in MODULES:
+            path = name.replace(".", "/") + ".py"
+            source = subprocess.run(["git", "show", f"{rev}:{path}"], capture_output=True, text=True, check=True,
+                                    cwd=ROOT).stdout  # fmt: skip
+            module = types.ModuleType(f"{name}@{rev}")
+            module.__file__ = path
+            sys.modules[name] = sys.modules[module.__name__] = module  # the next module imports this one
+            exec(compile(source, f"{rev}:{path}", "exec"), module.__dict__)
+        return module.DexGraspEnv
+    finally:
+        sys.modules.update(saved)
+
+
+def make_env(cls, num_envs: int, seed: int, reward: str) -> DexGraspEnv:
+    env = cls(num_envs=num_envs, seed=seed, reward=reward)
     env.physics.batch = TimedBatch(env.physics.batch)
     return env
 
@@ -80,19 +90,16 @@ def main() -> None:
     parser.add_argument("--blocks", type=int, default=21)
     parser.add_argument("--against", default=None, help="a git revision whose env runs beside the tree's")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--reward", default="paper", help="the env's reward preset (the recipes': reference_lifted)")
     parser.add_argument("--name", default="env_overhead", help="results/<name>.json")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    old = None
-    if args.against:
-        old_grasp = _module_at(args.against, "torchrl_dexgrasp/envs/grasp.py", "_grasp_at_rev")
-        old_physics = _module_at(args.against, "torchrl_dexgrasp/sim/physics.py", "_physics_at_rev")
-        old = (old_grasp.DexGraspEnv, old_physics.BatchedPhysics.step)
+    old = env_class_at(args.against) if args.against else None
     results = []
     for n in args.sizes:
-        envs = {"tree": make_env(DexGraspEnv, n, args.seed)}
+        envs = {"tree": make_env(DexGraspEnv, n, args.seed, args.reward)}
         if old:
-            envs[args.against] = make_env(old[0], n, args.seed, old[1])
+            envs[args.against] = make_env(old, n, args.seed, args.reward)
         m = measure(envs, args.steps, args.blocks, args.seed)
         row = {"N": n, "mismatched_blocks": m["mismatched_blocks"]}
         for name, r in m["rows"].items():
@@ -103,15 +110,17 @@ def main() -> None:
         if old:
             new, prev = m["rows"]["tree"]["overhead_ms"], m["rows"][args.against]["overhead_ms"]
             row["saved_ms"] = statistics.median(p - q for p, q in zip(prev, new))
+            new, prev = m["rows"]["tree"]["total_ms"], m["rows"][args.against]["total_ms"]
+            row["saved_total_ms"] = statistics.median(p - q for p, q in zip(prev, new))
         results.append(row)
         line = "  ".join(f"{name}: {row[name]['overhead_ms']:.2f} ms outside physics of {row[name]['total_ms']:.2f}"
                          for name in envs)  # fmt: skip
         if old:
-            line += f"  saved {row['saved_ms']:.3f} ms (median of paired blocks)"
+            line += f"  saved {row['saved_ms']:.3f} ms outside physics, {row['saved_total_ms']:.3f} in all (medians)"
         print(f"N={n}: {line}  mismatched blocks {row['mismatched_blocks']}")
     out = {"benchmark": "env_overhead", **run_metadata(args.seed, "default"), "against": args.against,
-           "steps_per_block": args.steps, "blocks": args.blocks, "policy": "uniform random actions in [-1, 1]",
-           "results": results}  # fmt: skip
+           "reward": args.reward, "steps_per_block": args.steps, "blocks": args.blocks,
+           "policy": "uniform random actions in [-1, 1]", "results": results}  # fmt: skip
     write_result(args.name, out)
 
 
