@@ -284,17 +284,12 @@ class DexGraspEnv(EnvBase):
         self._obs_dim = int(sum(self._obs_dims))
         self._reward_keys = [f"r_{c}" for c in self.reward_fn.components]
         # the sensor columns the observation reads, gathered in one take, in the observation's
-        # order: fingertip pos, quat, linvel, angvel (13 per tip), force, torque (6 per tip), palm
-        # position, hand root xmat (row-major, from its three column sensors), object position,
-        # object xmat (likewise), object velocity
+        # order: fingertip pos, quat, linvel, angvel (13 per tip), force, torque (6 per tip), object vel
         kin, wr, ov = sc.sensor_tip_kinematics, sc.sensor_tip_wrench, sc.sensor_object_vel
         blocks = [[kin + 13 * j + c for j in range(5) for c in range(lo, hi)] for lo, hi in ((0, 3), (3, 7), (7, 10),
                                                                                               (10, 13))]  # fmt: skip
         blocks += [[wr + 6 * j + c for j in range(5) for c in range(lo, hi)] for lo, hi in ((0, 3), (3, 6))]
-        row_major = [3 * col + row for row in range(3) for col in range(3)]  # xmat[row, col] = axis col's [row]
-        pose = sc.sensor_object_pose
-        blocks += [sc.sensor_palm_pos + np.arange(3), sc.sensor_root_axes + np.array(row_major)]
-        blocks += [pose + np.arange(3), pose + 3 + np.array(row_major), ov + np.arange(6)]
+        blocks += [[ov + c for c in range(6)]]
         self._sensor_cols = np.concatenate(blocks)
 
         self.task_of = np.zeros(num_envs, np.int64)
@@ -501,7 +496,8 @@ class DexGraspEnv(EnvBase):
         sc, ph, n = self.scene, self.physics, self.num_envs
         sensors = ph.sensordata[:, self._sensor_cols]  # one gather; its column blocks are 2-D views
         tips_flat = sensors[:, 0:15]
-        palm, obj_pos = sensors[:, 95:98], sensors[:, 107:110]
+        obj_pos = ph.xpos[:, sc.object_body]
+        palm = ph.site_xpos[:, sc.palm_site]
         joint_pos = ph.qpos[:, self._finger_qpos] - self._jlo  # a copy: to [-1, 1] over each joint's range
         joint_pos *= 2.0
         joint_pos /= self._jspan
@@ -517,14 +513,14 @@ class DexGraspEnv(EnvBase):
             "fingertip_force": sensors[:, 65:80],
             "fingertip_torque": sensors[:, 80:95],
             "root_pos": palm,
-            "root_rot": sensors[:, 98:107],
+            "root_rot": ph.xmat[:, sc.hand_root_body],
             "prev_action": self.prev_action,
         }
         obj = {
             "pos": obj_pos,
-            "rot": sensors[:, 110:119],
-            "linvel": sensors[:, 119:122],
-            "angvel": sensors[:, 122:125],
+            "rot": ph.xmat[:, sc.object_body],
+            "linvel": sensors[:, 95:98],
+            "angvel": sensors[:, 98:101],
         }
         tips = tips_flat.reshape(n, 5, 3)
         # scaled (new arrays: the reward reads the raw ones), gathered and cast to float32 in one
@@ -596,8 +592,8 @@ class DexGraspEnv(EnvBase):
                 pad = [np.concatenate([h, np.repeat(h[:1], width - len(h), 0)]) for h in self._hulls]
                 self._padded_hulls = np.stack(pad)
                 self._env_hulls = (self.task_of.copy(), self._padded_hulls[self.task_of])  # [N, V_max, 3]
-        sensors, pose = self.physics.sensordata, self.scene.sensor_object_pose
-        up = sensors[:, pose + 5 : pose + 12 : 3]  # the world z row of the object's xmat: each column sensor's z
+        ph, body = self.physics, self.scene.object_body
+        up = ph.xmat[:, body, 6:9]  # the world z row of each object's rotation
         if len(self._hulls) == 1:
             low = (up @ self._hulls[0].T).min(axis=1)
         else:  # each env's own hull, padded to the largest (rows re-gathered only where a reset changed the task)
@@ -607,7 +603,7 @@ class DexGraspEnv(EnvBase):
                 tasks[changed] = self.task_of[changed]
                 hull[changed] = self._padded_hulls[tasks[changed]]
             low = np.matmul(hull, up[:, :, None])[:, :, 0].min(axis=1)  # 9x faster than a product per task (64)
-        return sensors[:, pose + 2] + low
+        return ph.xpos[:, body, 2] + low
 
     # ------------------------------------------------------------------ helpers
     def __repr__(self) -> str:

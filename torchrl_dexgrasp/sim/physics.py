@@ -59,12 +59,9 @@ class BatchedPhysics:
 
     Attributes:
         qpos, qvel, ctrl: live ``(nsim, ...)`` state arrays.
-        sensordata, qfrc_actuator, xpos, xmat, site_xpos, site_xmat: derived arrays, current
+        xpos, xmat, site_xpos, site_xmat, sensordata, qfrc_actuator: derived arrays, current
             after every :meth:`step` for positions and velocities; force-type values
-            describe the last substep. MuJoCo copies a derived field out of every simulation
-            after each call once it is bound: the env reads poses from ``sensordata`` (the
-            scene's pose sensors), and ``xpos``, ``xmat``, ``site_xpos``, ``site_xmat`` bind on
-            first use (they are current from then on).
+            describe the last substep.
 
     Examples:
         >>> from torchrl_dexgrasp.objects.builtin import builtin_tasks
@@ -85,7 +82,8 @@ class BatchedPhysics:
         # persistent: derived fields then reflect each simulation, and stage VEL is free
         self.batch = mujoco.batch.Batch(scene.model, self.nsim, nthread, persistent=True)
         b = self.batch
-        for name in ("qpos", "qvel", "ctrl", "sensordata", "qfrc_actuator"):
+        for name in ("qpos", "qvel", "ctrl", "xpos", "xmat", "site_xpos", "site_xmat", "sensordata",
+                     "qfrc_actuator"):  # fmt: skip
             setattr(self, name, b.bind(name))
         self._fields = {name: b.expand(name) for name in _OBJECT_FIELDS + _AFTER_SETCONST}
         self._warnings_seen = np.zeros(self.nsim, np.int64)
@@ -96,12 +94,6 @@ class BatchedPhysics:
     @property
     def nthread(self) -> int:
         return self.batch.nthread
-
-    # derived fields the env does not read each step: bound (and from then on copied out) on first use
-    xpos = property(lambda self: self.batch.bind("xpos"))
-    xmat = property(lambda self: self.batch.bind("xmat"))
-    site_xpos = property(lambda self: self.batch.bind("site_xpos"))
-    site_xmat = property(lambda self: self.batch.bind("site_xmat"))
 
     # ---------------------------------------------------------------- objects
     def _object_values(self, obj: int) -> dict[str, np.ndarray]:

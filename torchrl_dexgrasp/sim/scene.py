@@ -283,16 +283,6 @@ class GraspScene:
         for stype in ("FRAMELINVEL", "FRAMEANGVEL"):
             spec.add_sensor(name=f"object_{stype.lower()}", type=getattr(mujoco.mjtSensor, f"mjSENS_{stype}"),
                             objtype=mujoco.mjtObj.mjOBJ_XBODY, objname="object")  # fmt: skip
-        # The poses the observation and rewards read, as sensors (copies of xpos, the columns of xmat
-        # and site_xpos, bit for bit): the step then reads one gather of sensordata, and MuJoCo need
-        # not copy out xpos, xmat and site_xpos of every body and site after each step.
-        poses = [("object", mujoco.mjtObj.mjOBJ_XBODY, ("FRAMEPOS", "FRAMEXAXIS", "FRAMEYAXIS", "FRAMEZAXIS")),
-                 ("hand_root", mujoco.mjtObj.mjOBJ_XBODY, ("FRAMEXAXIS", "FRAMEYAXIS", "FRAMEZAXIS")),
-                 ("palm_centre", mujoco.mjtObj.mjOBJ_SITE, ("FRAMEPOS",))]  # fmt: skip
-        for objname, objtype, stypes in poses:
-            for stype in stypes:
-                spec.add_sensor(name=f"{objname}_{stype.lower()}", type=getattr(mujoco.mjtSensor, f"mjSENS_{stype}"),
-                                objtype=objtype, objname=objname)  # fmt: skip
         return spec
 
     def _build_catalogue(self) -> mujoco.MjSpec:
@@ -336,9 +326,6 @@ class GraspScene:
         self.sensor_tip_kinematics = adr(f"tip_{FINGERTIP_BODIES[0]}_framepos")  # 5 x 13 values
         self.sensor_tip_wrench = adr(f"tip_{FINGERTIP_BODIES[0]}_force")  # 5 x 6 values
         self.sensor_object_vel = adr("object_framelinvel")  # 6 values
-        self.sensor_object_pose = adr("object_framepos")  # 12 values: position, then xmat's columns
-        self.sensor_root_axes = adr("hand_root_framexaxis")  # 9 values: the hand root's xmat columns
-        self.sensor_palm_pos = adr("palm_centre_framepos")  # 3 values
         self.target = np.asarray(self.config.target, np.float64)
         self.camera_ids = np.array([m.camera(f"cam{k}").id for k in range(len(CAMERA_POSITIONS))])
 
