@@ -74,8 +74,9 @@ def collect(env, actor, batches: int):
     """One batch ``[N, 8]`` of ``env`` under ``actor`` (its time dim named, as PPO reads it), then
     ``batches`` more timed: the first batch and the frames/s of the others (None for ``batches=0``)."""
     n = env.batch_size[0]
+    devices = dict.fromkeys(("env_device", "policy_device", "storing_device"), env.device)  # as the runner names them
     col = Collector(env, actor, frames_per_batch=n * 8, total_frames=n * 8 * (batches + 1), track_traj_ids=False,
-                    auto_register_policy_transforms=False)  # fmt: skip
+                    auto_register_policy_transforms=False, **devices)  # fmt: skip
     it = iter(col)
     data = next(it)  # also the warm-up
     start = time.perf_counter()

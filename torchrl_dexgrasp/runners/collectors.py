@@ -61,6 +61,9 @@ def make_workers_collector(env_factory: Callable[[], EnvBase], wrap: Callable[[E
     ``env_frames`` frames per worker and batch, ``total_frames`` in all; the workers' envs are
     seeded from ``seed`` as torchrl's ``set_seed`` does (each its own seed)."""
     factory = _WrappedFactory(env_factory, wrap)
+    # every device named (CPU workers, CPU learner): torchrl then skips its per-step copy of each
+    # step's data to the env's device, as the runner's single collector does
+    devices = {"env_device": "cpu", "policy_device": "cpu", "storing_device": "cpu"}
     common = dict(total_frames=total_frames)
     if init_random_frames:
         common["init_random_frames"] = init_random_frames
@@ -68,7 +71,7 @@ def make_workers_collector(env_factory: Callable[[], EnvBase], wrap: Callable[[E
         cls = MultiSyncCollector if sync else MultiAsyncCollector
         extra = {"auto_register_policy_transforms": False, **({"cat_results": "stack"} if sync else {})}
         collector = cls([factory] * workers, policy, frames_per_batch=env_frames * workers if sync else env_frames,
-                        **extra, **common)  # fmt: skip
+                        **devices, **extra, **common)  # fmt: skip
     else:
         why = ray_available()
         if why is not None:
@@ -77,7 +80,8 @@ def make_workers_collector(env_factory: Callable[[], EnvBase], wrap: Callable[[E
 
         collector = RayCollector([factory] * workers, policy, frames_per_batch=env_frames * workers, sync=True,
                                  collector_class=Collector, num_collectors=workers,
-                                 collector_kwargs={"track_traj_ids": False, "auto_register_policy_transforms": False},
+                                 collector_kwargs={"track_traj_ids": False, "auto_register_policy_transforms": False,
+                                                   **devices},
                                  remote_configs={"num_cpus": 1, "num_gpus": None, "memory": 2 * 1024**3},
                                  ray_init_config=_ray_init_config(), **common)  # fmt: skip
     collector.set_seed(seed)

@@ -304,9 +304,11 @@ class Runner:
             if remaining > 0 and workers > 1:
                 collector = self._workers_collector(env, algo, frames, remaining, ckpt)
             elif remaining > 0:
-                # a learner on another device than the env: the collector runs the policy and stores there
-                extra = {} if env.device == device else {"policy_device": device, "storing_device": device,
-                                                         "env_device": env.device}  # fmt: skip
+                # the policy runs and the batch is stored on the learner's device (where it is not the
+                # env's, the collector moves each step's data); named also where they are all the env's,
+                # so that torchrl skips its per-step copy of the step's data to the env's device (about
+                # 1 % of a collection step at the CPU preset in a profile; the same results bit for bit)
+                extra = {"policy_device": device, "storing_device": device, "env_device": env.device}
                 random_frames = max(0, getattr(algo, "init_random_frames", 0) - frames)  # what is left of them
                 if random_frames:
                     extra["init_random_frames"] = random_frames
