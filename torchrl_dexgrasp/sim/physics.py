@@ -21,9 +21,10 @@ logger = logging.getLogger(__name__)
 
 _UNSTABLE_IDS = sorted(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
                                          mujoco.mjtWarning.mjWARN_BADQACC))  # fmt: skip
-assert _UNSTABLE_IDS == list(range(_UNSTABLE_IDS[0], _UNSTABLE_IDS[-1] + 1)), "MuJoCo renumbered its warnings"
-#: MuJoCo's bad qpos/qvel/qacc warnings: a contiguous run of mjtWarning, read as a view (no gather)
-_UNSTABLE_WARNINGS = slice(_UNSTABLE_IDS[0], _UNSTABLE_IDS[-1] + 1)
+#: MuJoCo's bad qpos/qvel/qacc warnings: a contiguous run of mjtWarning (read as a view, no gather)
+_UNSTABLE_WARNINGS = (slice(_UNSTABLE_IDS[0], _UNSTABLE_IDS[-1] + 1)
+                      if _UNSTABLE_IDS == list(range(_UNSTABLE_IDS[0], _UNSTABLE_IDS[-1] + 1))
+                      else np.array(_UNSTABLE_IDS))  # fmt: skip
 #: Above this speed (m/s or rad/s on any dof) a simulation counts as diverged even when
 #: MuJoCo did not flag it; nothing in this scene moves that fast.
 MAX_QVEL = 1e3
