@@ -4,6 +4,7 @@ tensors, torchrl's step machinery), measured directly rather than as a ratio of 
 
     python benchmarks/env_overhead.py                      # N in {256, 1024}, writes results/env_overhead.json
     python benchmarks/env_overhead.py --against HEAD~1     # also the env of another commit, paired
+    python benchmarks/env_overhead.py --against-kernel numpy   # the tree's env on its numpy path, paired
 
 With ``--against REV`` the env, physics and scene modules of commit ``REV`` (``git show``) run beside
 the tree's in alternating blocks of the same actions from the same reset; each block checks that both
@@ -11,7 +12,8 @@ envs returned the same tensordicts bit for bit (``mismatched_blocks``), and the 
 of the paired differences: outside physics (``saved_ms``) and in all (``saved_total_ms``; it also
 counts what a change of the scene, e.g. its sensors, costs inside the physics step). A block's physics
 time is what the batch's own ``step`` took (a thin proxy around it), so the machine's speed drifting
-between blocks moves both numbers of a block alike.
+between blocks moves both numbers of a block alike. ``--against-kernel K`` pairs the same way the tree's
+env (on ``--kernel``, its default) with the tree's env built with ``kernel=K``.
 """
 
 from __future__ import annotations
@@ -50,8 +52,8 @@ def env_class_at(rev: str) -> type:
         sys.modules.update(saved)
 
 
-def make_env(cls, num_envs: int, seed: int, reward: str) -> DexGraspEnv:
-    env = cls(num_envs=num_envs, seed=seed, reward=reward)
+def make_env(cls, num_envs: int, seed: int, reward: str, **kwargs) -> DexGraspEnv:
+    env = cls(num_envs=num_envs, seed=seed, reward=reward, **kwargs)
     env.physics.batch = TimedBatch(env.physics.batch)
     return env
 
@@ -89,17 +91,25 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=40, help="env steps per block")
     parser.add_argument("--blocks", type=int, default=21)
     parser.add_argument("--against", default=None, help="a git revision whose env runs beside the tree's")
+    parser.add_argument("--kernel", default="auto", choices=["auto", "numba", "numpy"], help="the tree env's")
+    parser.add_argument("--against-kernel", default=None, choices=["numba", "numpy"],
+                        help="the tree's env on this kernel runs beside the tree's")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--reward", default="paper", help="the env's reward preset (the recipes': reference_lifted)")
     parser.add_argument("--name", default="env_overhead", help="results/<name>.json")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.against and args.against_kernel:
+        parser.error("--against and --against-kernel: one of them")
     old = env_class_at(args.against) if args.against else None
+    other = args.against or (f"kernel={args.against_kernel}" if args.against_kernel else None)
     results = []
     for n in args.sizes:
-        envs = {"tree": make_env(DexGraspEnv, n, args.seed, args.reward)}
+        envs = {"tree": make_env(DexGraspEnv, n, args.seed, args.reward, kernel=args.kernel)}
         if old:
-            envs[args.against] = make_env(old, n, args.seed, args.reward)
+            envs[other] = make_env(old, n, args.seed, args.reward)
+        elif other:
+            envs[other] = make_env(DexGraspEnv, n, args.seed, args.reward, kernel=args.against_kernel)
         m = measure(envs, args.steps, args.blocks, args.seed)
         row = {"N": n, "mismatched_blocks": m["mismatched_blocks"]}
         for name, r in m["rows"].items():
@@ -107,19 +117,19 @@ def main() -> None:
                          "overhead_ms": statistics.median(r["overhead_ms"]),
                          "physics_ms": statistics.median(t - o for t, o in zip(r["total_ms"], r["overhead_ms"])),
                          "overhead_ms_blocks": r["overhead_ms"]}  # fmt: skip
-        if old:
-            new, prev = m["rows"]["tree"]["overhead_ms"], m["rows"][args.against]["overhead_ms"]
+        if other:
+            new, prev = m["rows"]["tree"]["overhead_ms"], m["rows"][other]["overhead_ms"]
             row["saved_ms"] = statistics.median(p - q for p, q in zip(prev, new))
-            new, prev = m["rows"]["tree"]["total_ms"], m["rows"][args.against]["total_ms"]
+            new, prev = m["rows"]["tree"]["total_ms"], m["rows"][other]["total_ms"]
             row["saved_total_ms"] = statistics.median(p - q for p, q in zip(prev, new))
         results.append(row)
         line = "  ".join(f"{name}: {row[name]['overhead_ms']:.2f} ms outside physics of {row[name]['total_ms']:.2f}"
                          for name in envs)  # fmt: skip
-        if old:
+        if other:
             line += f"  saved {row['saved_ms']:.3f} ms outside physics, {row['saved_total_ms']:.3f} in all (medians)"
         print(f"N={n}: {line}  mismatched blocks {row['mismatched_blocks']}")
-    out = {"benchmark": "env_overhead", **run_metadata(args.seed, "default"), "against": args.against,
-           "reward": args.reward, "steps_per_block": args.steps, "blocks": args.blocks,
+    out = {"benchmark": "env_overhead", **run_metadata(args.seed, "default"), "against": other,
+           "kernel": envs["tree"].kernel, "reward": args.reward, "steps_per_block": args.steps, "blocks": args.blocks,
            "policy": "uniform random actions in [-1, 1]", "results": results}  # fmt: skip
     write_result(args.name, out)
 

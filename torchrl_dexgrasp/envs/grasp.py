@@ -18,6 +18,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from torchrl_dexgrasp.envs import kernels
+from torchrl_dexgrasp.envs.kernels import StepKernel
 from torchrl_dexgrasp.envs.observations import GOAL_KEY, OBJECT_KEYS, ROBOT_KEYS, STATE_KEYS
 from torchrl_dexgrasp.envs.rewards import SUCCESS_TOLERANCE, make_reward, object_at_target
 from torchrl_dexgrasp.objects.builtin import builtin_tasks
@@ -210,6 +212,10 @@ class DexGraspEnv(EnvBase):
             (MuJoCo Warp, :class:`~torchrl_dexgrasp.sim.warp_physics.WarpPhysics`; optional,
             ``pip install "torchrl-dexgrasp[warp]"``).
         warp_device: the Warp device of ``physics="warp"`` (``"cuda"``; ``"cpu"`` for checks).
+        kernel: how observation, reward and success are computed after a step: ``"numba"`` (one
+            compiled pass, :mod:`~torchrl_dexgrasp.envs.kernels`), ``"numpy"`` (the reference, array
+            by array) or ``"auto"`` (numba where it imports and knows the reward, else numpy). Both
+            give the same outputs, bit for bit.
 
     Examples:
         >>> env = DexGraspEnv(num_envs=4, seed=0)
@@ -236,6 +242,7 @@ class DexGraspEnv(EnvBase):
         seed: int | None = None,
         physics: str = "mujoco",
         warp_device: str = "cuda",
+        kernel: str = "auto",
     ):
         for name, value in (("num_envs", num_envs), ("episode_length", episode_length), ("nthread", nthread)):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
@@ -248,6 +255,8 @@ class DexGraspEnv(EnvBase):
             raise ValueError(f"nan_action must be 'raise' or 'zero', got {nan_action!r}")
         if physics not in ("mujoco", "warp"):
             raise ValueError(f"physics must be 'mujoco' or 'warp', got {physics!r}")
+        if kernel not in ("auto", "numba", "numpy"):
+            raise ValueError(f"kernel must be 'auto', 'numba' or 'numpy', got {kernel!r}")
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.tasks = list(tasks) if tasks is not None else default_tasks()
         if not self.tasks:
@@ -302,8 +311,27 @@ class DexGraspEnv(EnvBase):
         self.num_unstable = 0
         self.num_bad_actions = 0
         self._generators: list[np.random.Generator] = []
+        self._kernel = self._make_kernel(kernel)
         self._make_specs()
         self._set_seed(seed)
+
+    def _make_kernel(self, kernel: str) -> StepKernel | None:
+        """The compiled step kernel ``kernel`` asks for, or None for the numpy path."""
+        if kernel == "numpy":
+            return None
+        why = kernels.numba_missing() or (None if kernels.supports(self.reward_fn) else
+                                          f"it does not know the reward {type(self.reward_fn).__name__}")  # fmt: skip
+        if why is None:
+            return StepKernel(self)
+        if kernel == "numba":
+            raise RuntimeError(f"DexGraspEnv(kernel='numba'): {why}; pass kernel='numpy' or 'auto'")
+        logger.info("DexGraspEnv: the numpy step path (%s)", why)
+        return None
+
+    @property
+    def kernel(self) -> str:
+        """``"numba"`` or ``"numpy"``: which path computes observation, reward and success."""
+        return "numpy" if self._kernel is None else "numba"
 
     # ------------------------------------------------------------------ specs
     def _make_specs(self) -> None:
@@ -493,6 +521,17 @@ class DexGraspEnv(EnvBase):
     # ------------------------------------------------------------------ observation
     def _observe(self, a_z: np.ndarray, truncated: np.ndarray, unstable: np.ndarray,
                  reset: bool = False) -> TensorDictBase:  # fmt: skip
+        if self._kernel is not None and self._kernel.reward_fn is self.reward_fn:
+            flat, columns, flags = self._kernel(a_z, truncated, unstable, reset)
+        else:  # the numpy path, or a reward set after the kernel was built
+            flat, columns, flags = self._observe_numpy(a_z, truncated, unstable, reset)
+        return self._pack(flat, columns, flags, reset)
+
+    def _observe_numpy(self, a_z: np.ndarray, truncated: np.ndarray, unstable: np.ndarray,
+                       reset: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+        """The observation ``[N, D]`` float32, the reward's parts and sum ``[N, K + 1]`` float32 and the
+        flags ``[N, 6]`` (success, success_held, sim_unstable, done, truncated, terminated), array by
+        array; updates ``self.success``."""
         sc, ph, n = self.scene, self.physics, self.num_envs
         sensors = ph.sensordata[:, self._sensor_cols]  # one gather; its column blocks are 2-D views
         tips_flat = sensors[:, 0:15]
@@ -536,12 +575,6 @@ class DexGraspEnv(EnvBase):
         np.clip(flat, -clip, clip, out=flat)  # +-inf to +-clip, as nan_to_num then clip; NaN stays
         if np.isnan(np.add.reduce(flat, axis=None)):  # clipped, the sum is finite unless a NaN is left
             np.copyto(flat, 0.0, where=np.isnan(flat))
-        views = torch.from_numpy(flat).to(self.device).split(self._obs_dims, dim=1)
-        robot_td, object_td = {}, {}
-        out = {"robot": robot_td, "object": object_td}
-        for (group, name), view in zip(STATE_KEYS[:-1], views):
-            (robot_td if group == "robot" else object_td)[name] = view
-        out[GOAL_KEY] = views[-1]
         held = object_at_target(obj_pos, sc.target, SUCCESS_TOLERANCE)
         # the reward's parts and their sum, float32 (each float64 value rounded once on assignment)
         columns = np.empty((n, len(self._reward_keys) + 1), np.float32)
@@ -558,10 +591,21 @@ class DexGraspEnv(EnvBase):
             held &= ~unstable
         if not reset:
             np.logical_or(self.success, held, out=self.success)
+        flags = np.stack([self.success, held, unstable, truncated, truncated, np.zeros(n, bool)], axis=1)
+        return flat, columns, flags
+
+    def _pack(self, flat: np.ndarray, columns: np.ndarray, flags: np.ndarray, reset: bool) -> TensorDictBase:
+        """The step's (or a reset's, without reward) output tensordict: views of the three arrays."""
+        n = self.num_envs
+        views = torch.from_numpy(flat).to(self.device).split(self._obs_dims, dim=1)
+        robot_td, object_td = {}, {}
+        out = {"robot": robot_td, "object": object_td}
+        for (group, name), view in zip(STATE_KEYS[:-1], views):
+            (robot_td if group == "robot" else object_td)[name] = view
+        out[GOAL_KEY] = views[-1]
         # the [N, 1] columns from two buffers (one float32, one bool), split into disjoint views;
         # done and truncated are two columns of the same values, terminated a column of False
         floats = torch.from_numpy(columns).to(self.device).split(1, dim=1)
-        flags = np.stack([self.success, held, unstable, truncated, truncated, np.zeros(n, bool)], axis=1)
         info = dict(zip(self._reward_keys, floats))
         success, success_held, sim_unstable, done, trunc, term = torch.from_numpy(flags).to(self.device).split(1, dim=1)
         info.update(success=success, success_held=success_held, sim_unstable=sim_unstable)
