@@ -14,6 +14,7 @@ time per step (outside ``mujoco.batch``'s step) and its physics over the replay'
 the ratio: the first is free of the machine's drift, the second should be 1.
 
     python benchmarks/env_throughput.py --reward reference_lifted   # the recipes' reward (low_z each step)
+    python benchmarks/env_throughput.py --kernel numpy              # the env's numpy step path
 """
 
 from __future__ import annotations
@@ -221,6 +222,8 @@ def main() -> None:
                         help="distinct objects in the model for the many-objects run (N=256)")
     parser.add_argument("--reward", default="paper", choices=sorted(REWARDS),
                         help="the env's reward (paper: its default; the recipes train with reference_lifted)")
+    parser.add_argument("--kernel", default="auto", choices=["auto", "numba", "numpy"],
+                        help="DexGraspEnv's step kernel (auto: numba where it imports)")
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--name", default="env_throughput", help="results/<name>.json")
     args = parser.parse_args()
@@ -230,7 +233,7 @@ def main() -> None:
     gen = torch.Generator().manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
 
-    envs = {n: DexGraspEnv(num_envs=n, seed=args.seed, reward=args.reward) for n in args.sizes}
+    envs = {n: DexGraspEnv(num_envs=n, seed=args.seed, reward=args.reward, kernel=args.kernel) for n in args.sizes}
     control_dt = envs[args.sizes[0]].scene.config.timestep * envs[args.sizes[0]].substeps
     runs: dict[str, list[float]] = {}
     ratios: dict[int, list[float]] = {n: [] for n in args.sizes}
@@ -299,6 +302,7 @@ def main() -> None:
     if not args.quick:
         RESULTS.mkdir(exist_ok=True)
         out = {"benchmark": "env_throughput", **run_metadata(args.seed, "default"), "reward": args.reward,
+               "kernel": envs[args.sizes[0]].kernel,
                "rounds": args.rounds,
                "frames_per_measurement": args.frames, "policy": "uniform random actions in [-1, 1]",
                "results": rows, "gym_baseline": gym, "distinct_objects": distinct, "raw_runs": runs}  # fmt: skip
