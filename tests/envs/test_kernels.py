@@ -100,3 +100,24 @@ def test_kernel_argument():
     assert DexGraspEnv(num_envs=2, kernel="numpy").kernel == "numpy"
     with pytest.raises(ValueError, match="kernel must be"):
         DexGraspEnv(num_envs=2, kernel="c++")
+
+
+@pytest.mark.parametrize("nan_action", ["raise", "zero"])
+def test_kernel_env_handles_non_finite_actions_as_the_numpy_env(nan_action):
+    envs = [DexGraspEnv(num_envs=4, seed=2, nthread=1, nan_action=nan_action, kernel=k) for k in ("numpy", "numba")]
+    tds = [e.reset() for e in envs]
+    action = torch.rand(4, 24, generator=torch.Generator().manual_seed(1)) * 4 - 2  # beyond [-1, 1]: clipped
+    action[1, 7], action[3, 0] = float("nan"), float("inf")
+    before = [(e.prev_action.copy(), e.physics.ctrl.copy()) for e in envs]
+    outs = []
+    for env, td, (prev, ctrl) in zip(envs, tds, before):
+        if nan_action == "raise":
+            with pytest.raises(ValueError, match="non-finite action in envs \\[1, 3\\]"):
+                env.step(td.set("action", action.clone()))
+            assert np.array_equal(env.prev_action, prev) and np.array_equal(env.physics.ctrl, ctrl)  # nothing written
+        else:
+            outs.append(env.step(td.set("action", action.clone())))
+            assert env.num_bad_actions == 2
+    if outs:
+        for key in outs[0].keys(True, True):
+            assert _bits(outs[0][key]) == _bits(outs[1][key]), key

@@ -495,6 +495,19 @@ class DexGraspEnv(EnvBase):
         if action.dtype not in (torch.float32, torch.float64):
             action = action.to(torch.float64)
         action = action.detach().cpu().numpy()  # a view of a CPU float tensor
+        if self._kernel is None or not self._kernel.act(action):  # the kernel writes only finite actions
+            self._act_numpy(action)
+        unstable = self.physics.step(self.substeps)
+        np.add(self.step_count, 1, out=self.step_count)  # in place (`+=` would go through nn.Module.__setattr__)
+        if unstable.any():
+            self.num_unstable += int(unstable.sum())
+            logger.warning("%d simulations diverged and are truncated", int(unstable.sum()))
+        truncated = (self.step_count >= self.episode_length) | unstable
+        return self._observe(self.prev_action[:, 2], truncated, unstable)
+
+    def _act_numpy(self, action: np.ndarray) -> None:
+        """Clip ``action`` into ``prev_action`` and map it into the controls; non-finite values raise
+        or become 0 (``nan_action``)."""
         if not np.isfinite(action).all():  # the per-env mask only when the whole-array test fails
             bad = ~np.isfinite(action).all(axis=1)
             if self.nan_action == "raise":
@@ -510,13 +523,6 @@ class DexGraspEnv(EnvBase):
         ctrl = self.physics.ctrl
         ctrl[:, self._root_ctrl] = action[:, :6]
         ctrl[:, self._finger_ctrl] = self._lo + 0.5 * (action[:, 6:] + 1.0) * self._span
-        unstable = self.physics.step(self.substeps)
-        np.add(self.step_count, 1, out=self.step_count)  # in place (`+=` would go through nn.Module.__setattr__)
-        if unstable.any():
-            self.num_unstable += int(unstable.sum())
-            logger.warning("%d simulations diverged and are truncated", int(unstable.sum()))
-        truncated = (self.step_count >= self.episode_length) | unstable
-        return self._observe(action[:, 2], truncated, unstable)
 
     # ------------------------------------------------------------------ observation
     def _observe(self, a_z: np.ndarray, truncated: np.ndarray, unstable: np.ndarray,

@@ -35,7 +35,7 @@ PAPER, REFERENCE, REFERENCE_REST, REFERENCE_LIFTED = range(4)
 _PRESETS = {PaperReward: PAPER, ReferenceReward: REFERENCE, ReferenceRestReward: REFERENCE_REST,
             ReferenceLiftedReward: REFERENCE_LIFTED}  # fmt: skip
 
-_kernel = None  # compiled on first use (cached on disk by numba)
+_kernels = None  # (step, action) kernels, compiled on first use (cached on disk by numba)
 
 
 def numba_missing() -> str | None:
@@ -78,9 +78,9 @@ class StepKernel:
     """
 
     def __init__(self, env):
-        global _kernel
-        if _kernel is None:
-            _kernel = _compile()
+        global _kernels
+        if _kernels is None:
+            _kernels = _compile()
         self.env = env
         sc, cols, rows = env.scene, env._sensor_cols, []
 
@@ -116,6 +116,13 @@ class StepKernel:
         self.preset, self.params = _reward_params(env.reward_fn)
         self.num_columns = len(env.reward_fn.components) + 1
         self._no_hulls = np.zeros((1, 1, 3))
+        self.root, self.finger = _indices(env._root_ctrl), _indices(env._finger_ctrl)
+
+    def act(self, action: np.ndarray) -> bool:
+        """Write a finite ``[N, 24]`` action, clipped, into ``env.prev_action`` and mapped into the
+        controls, as the env's numpy path does; False, writing nothing, if any value is not finite."""
+        env = self.env
+        return _kernels[1](action, env.prev_action, env.physics.ctrl, self.root, self.finger, env._lo, env._span)
 
     def __call__(self, a_z: np.ndarray, truncated: np.ndarray, unstable: np.ndarray, reset: bool):
         env = self.env
@@ -128,7 +135,7 @@ class StepKernel:
         obs = np.empty((n, env._obs_dim), np.float32)
         columns = np.empty((n, self.num_columns), np.float32)
         flags = np.empty((n, 6), np.bool_)
-        _kernel(ph.sensordata, ph.qpos, ph.qvel, ph.qfrc_actuator, ph.xpos.reshape(n, -1), ph.xmat.reshape(n, -1),
+        _kernels[0](ph.sensordata, ph.qpos, ph.qvel, ph.qfrc_actuator, ph.xpos.reshape(n, -1), ph.xmat.reshape(n, -1),
                 ph.site_xpos.reshape(n, -1), env.prev_action, sc.target, self.src, self.col, self.scale, self.lo,
                 self.span, env.obs_clip, sc.object_body, sc.palm_site, self.tips, np.ascontiguousarray(a_z, np.float64),
                 self.preset, self.params, env.rest_height, hulls, env.task_of, SUCCESS_TOLERANCE,
@@ -235,4 +242,21 @@ def _compile():
             flags[i, 4] = truncated[i]
             flags[i, 5] = False
 
-    return step_kernel
+    @numba.njit(nogil=True, cache=True)
+    def action_kernel(action, prev, ctrl, root, finger, lo, span):
+        n, dim = action.shape
+        for i in range(n):
+            for j in range(dim):
+                if not np.isfinite(action[i, j]):
+                    return False
+        for i in range(n):
+            for j in range(dim):
+                v = np.float64(action[i, j])
+                prev[i, j] = -1.0 if v < -1.0 else (1.0 if v > 1.0 else v)  # np.clip
+            for j in range(len(root)):
+                ctrl[i, root[j]] = prev[i, j]
+            for j in range(len(finger)):  # the finger targets mapped linearly onto the actuators' ranges
+                ctrl[i, finger[j]] = lo[j] + 0.5 * (prev[i, len(root) + j] + 1.0) * span[j]
+        return True
+
+    return step_kernel, action_kernel

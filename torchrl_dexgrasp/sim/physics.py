@@ -110,23 +110,24 @@ class BatchedPhysics:
         bvh = slice(int(sc.model.body_bvhadr[body]), int(sc.model.body_bvhadr[body] + sc.model.body_bvhnum[body]))
         f = self._fields
 
-        def write(sim: int, values: dict[str, np.ndarray], names: Sequence[str]) -> None:
-            for name in names:
+        def write(sims: np.ndarray, values: dict[str, np.ndarray], names: Sequence[str]) -> None:
+            for name in names:  # one assignment per field for all simulations showing this object
                 if name.startswith("geom_"):
-                    f[name][sim, geoms] = values[name]
+                    f[name][sims[:, None], geoms] = values[name]
                 elif name.startswith("body_"):
-                    f[name][sim, body] = values[name]
+                    f[name][sims, body] = values[name]
                 elif name == "bvh_aabb":
-                    f[name][sim, bvh] = values[name]
+                    f[name][sims, bvh] = values[name]
                 else:  # dof_length
-                    f[name][sim, dof : dof + 6] = values[name]
+                    f[name][sims, dof : dof + 6] = values[name]
 
-        for sim, obj in zip(ids, objects):
-            write(int(sim), self._object_values(int(obj)), _OBJECT_FIELDS)
+        groups = [(ids[objects == obj], self._object_values(int(obj))) for obj in np.unique(objects)]
+        for sims, values in groups:
+            write(sims, values, _OBJECT_FIELDS)
         if len(ids):
             self.batch.set_const(ids)
-            for sim, obj in zip(ids, objects):
-                write(int(sim), self._object_values(int(obj)), _AFTER_SETCONST)
+            for sims, values in groups:
+                write(sims, values, _AFTER_SETCONST)
         self.object_of[ids] = objects
 
     # ---------------------------------------------------------------- stepping
