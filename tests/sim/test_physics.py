@@ -5,6 +5,7 @@ import pytest
 from torchrl_dexgrasp.envs.grasp import default_tasks
 from torchrl_dexgrasp.objects.generate import generate
 from torchrl_dexgrasp.objects.meshes import make_record
+from torchrl_dexgrasp.sim import physics as physics_module
 from torchrl_dexgrasp.sim.hand import COUPLING_TENDONS, FINGER_ACTUATORS, FINGER_JOINTS
 from torchrl_dexgrasp.sim.physics import MAX_QVEL, BatchedPhysics
 from torchrl_dexgrasp.sim.scene import (
@@ -93,7 +94,17 @@ def test_per_simulation_objects_are_bit_identical(multipart_assets):
         np.testing.assert_array_equal(physics.qpos[i], d.qpos)
 
 
-def test_divergence_is_detected(assets):
+@pytest.fixture(params=["numba", "numpy"])
+def screen(request, monkeypatch):
+    """Each divergence test on both screens: the compiled one (where numba imports) and numpy's."""
+    if request.param == "numpy":
+        monkeypatch.setattr(physics_module, "_screen", False)
+    elif physics_module._screen_kernel() is None:
+        pytest.skip("numba does not import")
+    return request.param
+
+
+def test_divergence_is_detected(assets, screen):
     physics = BatchedPhysics(GraspScene(assets[:1]), nsim=3, nthread=1)
     physics.reset()
     physics.forward()
@@ -105,7 +116,7 @@ def test_divergence_is_detected(assets):
 
 @pytest.mark.parametrize("qpos_value", [np.inf, -np.inf, np.nan])
 @pytest.mark.parametrize("qvel_value", [MAX_QVEL * 2, -MAX_QVEL * 2, np.nan])
-def test_absurd_state_mujoco_does_not_flag_is_detected(assets, qpos_value, qvel_value):
+def test_absurd_state_mujoco_does_not_flag_is_detected(assets, qpos_value, qvel_value, screen):
     # what our own whole-array screens must catch after a step that raised no MuJoCo warning
     physics = BatchedPhysics(GraspScene(assets[:1]), nsim=4, nthread=1)
     physics.reset()

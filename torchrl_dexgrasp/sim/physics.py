@@ -29,6 +29,38 @@ _UNSTABLE_WARNINGS = (slice(_UNSTABLE_IDS[0], _UNSTABLE_IDS[-1] + 1)
 #: MuJoCo did not flag it; nothing in this scene moves that fast.
 MAX_QVEL = 1e3
 
+_screen = None  # the compiled divergence screen: built on first use, False where numba does not import
+
+
+def _screen_kernel():
+    """The divergence screen of :meth:`BatchedPhysics.step` as one compiled pass over the simulations
+    (numba), or None (then numpy screens the arrays one after another; the same flags)."""
+    global _screen
+    if _screen is None:
+        try:
+            import numba
+        except ImportError:
+            _screen = False
+            return None
+
+        @numba.njit(nogil=True, cache=True)
+        def screen(warning, lo, hi, qpos, qvel, max_qvel, seen, failed):
+            for i in range(qpos.shape[0]):
+                count = 0
+                for w in range(lo, hi):
+                    count += warning[i, w, 1]
+                bad = count != seen[i]
+                seen[i] = count
+                for j in range(qpos.shape[1]):
+                    bad = bad or not np.isfinite(qpos[i, j])
+                for j in range(qvel.shape[1]):
+                    bad = bad or not abs(qvel[i, j]) < max_qvel  # NaN too
+                failed[i] = failed[i] or bad
+
+        _screen = screen
+    return _screen or None
+
+
 # Object-slot model fields written per simulation, and whether set_const overwrites them
 # (those are written again after it).
 _OBJECT_FIELDS = ("geom_dataid", "geom_size", "geom_aabb", "geom_pos", "geom_quat", "geom_sameframe",
@@ -154,6 +186,11 @@ class BatchedPhysics:
         except mujoco.batch.SimulationError as err:
             logger.warning("%s", err)
             failed[err.ids] = True
+        screen = _screen_kernel() if isinstance(_UNSTABLE_WARNINGS, slice) else None
+        if screen is not None:  # updates the counters seen in place
+            w = _UNSTABLE_WARNINGS
+            screen(self.batch.warning, w.start, w.stop, self.qpos, self.qvel, MAX_QVEL, self._warnings_seen, failed)
+            return failed
         counts = self._unstable_counts()
         failed |= counts != self._warnings_seen
         self._warnings_seen = counts
