@@ -212,10 +212,10 @@ class DexGraspEnv(EnvBase):
             (MuJoCo Warp, :class:`~torchrl_dexgrasp.sim.warp_physics.WarpPhysics`; optional,
             ``pip install "torchrl-dexgrasp[warp]"``).
         warp_device: the Warp device of ``physics="warp"`` (``"cuda"``; ``"cpu"`` for checks).
-        kernel: how observation, reward and success are computed after a step: ``"numba"`` (one
-            compiled pass, :mod:`~torchrl_dexgrasp.envs.kernels`), ``"numpy"`` (the reference, array
-            by array) or ``"auto"`` (numba where it imports and knows the reward, else numpy). Both
-            give the same outputs, bit for bit.
+        kernel: how the step's own work (the action's mapping, observation, reward, success) is
+            computed: ``"numba"`` (compiled passes over the envs, :mod:`~torchrl_dexgrasp.envs.kernels`),
+            ``"numpy"`` (the reference, array by array) or ``"auto"`` (numba where it imports, else
+            numpy). Both give the same outputs, bit for bit.
 
     Examples:
         >>> env = DexGraspEnv(num_envs=4, seed=0)
@@ -330,7 +330,8 @@ class DexGraspEnv(EnvBase):
 
     @property
     def kernel(self) -> str:
-        """``"numba"`` or ``"numpy"``: which path computes observation, reward and success."""
+        """``"numba"`` or ``"numpy"``: which path computes the step's action mapping, observation,
+        reward and success."""
         return "numpy" if self._kernel is None else "numba"
 
     # ------------------------------------------------------------------ specs

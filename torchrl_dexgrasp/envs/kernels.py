@@ -1,17 +1,21 @@
-"""The env's per-step observation, reward and success test as one compiled pass over the envs (numba).
+"""The env's per-step work as compiled passes over the envs (numba): the action's clip and control
+mapping before the physics step, and after it the observation, the reward's parts and sum, and the
+episode flags.
 
 :class:`~torchrl_dexgrasp.envs.grasp.DexGraspEnv` computes these with numpy (``kernel="numpy"``, the
 reference) or, by default where numba imports, with :class:`StepKernel`: one loop over envs that reads
 MuJoCo's arrays in place and writes the float32 observation (scaled, clipped, NaN to 0), the reward's
-parts and sum, and the episode flags. Right after a physics step the numpy path's two dozen array
-operations run on cold caches and cost several times their warm time (``benchmarks/results/
-cold_after_step.json``); one pass touches each value once. The kernel mirrors numpy's arithmetic
-operation for operation (float64, numpy's summation order, one rounding to float32), so both paths
-give the same bits (``tests/envs/test_kernels.py``); one exception: ``reference_lifted``'s lowest point
-of the object is a 3-term dot product that numpy's matmul may fuse, so it can differ in its last bit.
+parts and sum, and the flags. Right after a physics step MuJoCo's arrays are out of cache and the
+numpy path's two dozen array operations each run several times slower than warm (``benchmarks/
+results/cold_after_step.json``); one pass touches each value once. The kernels mirror numpy's
+arithmetic operation for operation (float64, numpy's summation order, one rounding to float32), so
+both paths give the same bits (``tests/envs/test_kernels.py``). The one place they may differ is the
+last bit of ``reference_lifted``'s lowest point of the object (a 3-term dot product that numpy's
+matmul may fuse), which matters only for an object exactly at the gate's clearance.
 
-The reward presets it knows are the four of :data:`~torchrl_dexgrasp.envs.rewards.REWARDS`, with their
-constants read from the env's reward object; any other reward runs the numpy path.
+The reward presets the kernel knows are the four of :data:`~torchrl_dexgrasp.envs.rewards.REWARDS`,
+with their constants read from the env's reward object; a reward object of another type runs the
+numpy path.
 """
 
 from __future__ import annotations
