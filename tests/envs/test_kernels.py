@@ -121,3 +121,23 @@ def test_kernel_env_handles_non_finite_actions_as_the_numpy_env(nan_action):
     if outs:
         for key in outs[0].keys(True, True):
             assert _bits(outs[0][key]) == _bits(outs[1][key]), key
+
+
+def test_a_reward_set_after_construction_is_computed_with_its_own_constants():
+    """The kernel reads a preset's constants once (rewards are frozen); a reward object set on the env
+    afterwards, even the same preset with other constants, takes the numpy path."""
+    import dataclasses
+
+    envs = [DexGraspEnv(num_envs=8, seed=3, nthread=1, kernel=k) for k in ("numba", "numpy")]
+    for env in envs:
+        env.reward_fn = dataclasses.replace(env.reward_fn, w_reach=5.0)
+    tds = [e.reset() for e in envs]
+    action = torch.rand(8, 24, generator=torch.Generator().manual_seed(2)) * 2 - 1
+    steps = [env.step(td.set("action", action.clone()))["next"] for env, td in zip(envs, tds)]
+    for key in steps[0].keys(True, True):
+        assert _bits(steps[0][key]) == _bits(steps[1][key]), key
+    reach = steps[0]["info", "r_reach"]
+    assert (reach < 0).all() and envs[0]._kernel.params[0] == 0.5  # the new weight, not the kernel's
+    untouched = DexGraspEnv(num_envs=8, seed=3, nthread=1, kernel="numba")
+    base = untouched.step(untouched.reset().set("action", action.clone()))["next"]["info", "r_reach"]
+    assert torch.allclose(reach, base * 10.0)
