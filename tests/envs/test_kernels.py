@@ -1,5 +1,7 @@
 """The compiled step kernel against the numpy path: the same outputs, bit for bit."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -16,6 +18,12 @@ N = 64
 
 def _bits(x) -> bytes:
     return np.ascontiguousarray(x.numpy() if isinstance(x, torch.Tensor) else x).tobytes()
+
+
+def _assert_same_bits(a, b) -> None:
+    """Every leaf of tensordict ``a`` equals ``b``'s, bit for bit."""
+    for key in a.keys(True, True):
+        assert _bits(a[key]) == _bits(b[key]), key
 
 
 class _Arrays:
@@ -91,8 +99,7 @@ def test_kernel_env_rolls_out_as_the_numpy_env():
         for i, env in enumerate(envs):
             step, tds[i] = env.step_and_maybe_reset(tds[i].set("action", action.clone()))
             steps.append(step)
-        for key in steps[0].keys(True, True):
-            assert _bits(steps[0][key]) == _bits(steps[1][key]), key
+        _assert_same_bits(*steps)
 
 
 def test_kernel_argument():
@@ -119,23 +126,19 @@ def test_kernel_env_handles_non_finite_actions_as_the_numpy_env(nan_action):
             outs.append(env.step(td.set("action", action.clone())))
             assert env.num_bad_actions == 2
     if outs:
-        for key in outs[0].keys(True, True):
-            assert _bits(outs[0][key]) == _bits(outs[1][key]), key
+        _assert_same_bits(*outs)
 
 
 def test_a_reward_set_after_construction_is_computed_with_its_own_constants():
     """The kernel reads a preset's constants once (rewards are frozen); a reward object set on the env
     afterwards, even the same preset with other constants, takes the numpy path."""
-    import dataclasses
-
     envs = [DexGraspEnv(num_envs=8, seed=3, nthread=1, kernel=k) for k in ("numba", "numpy")]
     for env in envs:
         env.reward_fn = dataclasses.replace(env.reward_fn, w_reach=5.0)
     tds = [e.reset() for e in envs]
     action = torch.rand(8, 24, generator=torch.Generator().manual_seed(2)) * 2 - 1
     steps = [env.step(td.set("action", action.clone()))["next"] for env, td in zip(envs, tds)]
-    for key in steps[0].keys(True, True):
-        assert _bits(steps[0][key]) == _bits(steps[1][key]), key
+    _assert_same_bits(*steps)
     reach = steps[0]["info", "r_reach"]
     assert (reach < 0).all() and envs[0]._kernel.params[0] == 0.5  # the new weight, not the kernel's
     untouched = DexGraspEnv(num_envs=8, seed=3, nthread=1, kernel="numba")
