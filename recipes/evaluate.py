@@ -73,14 +73,14 @@ def main(raw: DictConfig) -> None:
 
     from torchrl_dexgrasp.modules import ScriptedGraspPolicy
     from torchrl_dexgrasp.modules.specs import load_policy
-    from torchrl_dexgrasp.stages.evaluate import evaluate, policy_scene
+    from torchrl_dexgrasp.stages.evaluate import evaluate, policy_episode_length, policy_scene
 
     torch.set_num_threads(cfg.threads or os.cpu_count())
     out = Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
     try:
         if cfg.policy == "scripted":
             policy, transform, preset, trained = ScriptedGraspPolicy(), StepCounter, "scripted", None
-            described = "the scripted grasp"
+            described, length = "the scripted grasp", 200
         else:
             path = resolve_policy(cfg.policy)
             loaded = load_policy(path)
@@ -97,21 +97,24 @@ def main(raw: DictConfig) -> None:
             else:
                 policy, transform = loaded.actor, loaded.make_transform
             preset = str(cfg.policy)
-            trained = policy_scene(loaded)  # from the record just read
+            trained, length = policy_scene(loaded), policy_episode_length(loaded)  # from the record just read
         scene = configs.scene_from(cfg.scene, trained)
+        length = length if cfg.episode_length is None else cfg.episode_length
+        if length < 1:
+            raise ValueError(f"episode_length must be >= 1, got {length}")
         tasks, objects_meta = eval_tasks(cfg.tasks)
     except (TypeError, ValueError, KeyError, FileNotFoundError) as err:
         raise SystemExit(f"evaluate: {err}") from None
     result = evaluate(policy, tasks, episodes_per_task=cfg.episodes_per_task,
                       num_envs=cfg.num_envs, env_transform=transform, seed=cfg.seed,
                       video=out / "rollout.gif" if cfg.video else None, video_envs=cfg.video_envs,
-                      scene_config=scene)  # fmt: skip
+                      scene_config=scene, episode_length=length)  # fmt: skip
     summary = result.summary()
     video = Path(result.video).name if result.video else None  # beside result.json
     record = {"recipe": "evaluate", **run_metadata(cfg.seed, preset), "policy_is": described,
               "summary": summary, "video": video,
               "per_task": result.per_task(), "objects": objects_meta, "tasks": [t.name for t in tasks],
-              "scene": dataclasses.asdict(scene),
+              "scene": dataclasses.asdict(scene), "episode_length": length,
               "config": OmegaConf.to_container(raw, resolve=True)}  # fmt: skip
     atomic_write_json(record, out / "result.json")
     for split, s in summary.items():

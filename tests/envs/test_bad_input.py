@@ -101,7 +101,8 @@ def test_any_num_envs_is_taken_or_refused_by_us(value):
 
 
 @SETTINGS
-@given(field=st.sampled_from(["num_envs", "nthread", "num_tasks", "num_categories", "reward", "split", "objects"]),
+@given(field=st.sampled_from(["num_envs", "episode_length", "nthread", "num_tasks", "num_categories", "reward", "split",
+                              "objects"]),
        value=st.one_of(st.integers(-3, 3), st.text(max_size=4), st.none()))
 def test_env_config_values_are_taken_or_refused_in_our_words(field, value):
     try:

@@ -19,7 +19,9 @@ from torchrl_dexgrasp.stages.evaluate import policy_scene
 from torchrl_dexgrasp.utils.config import check_overrides, schema_paths
 
 ROOT = Path(__file__).resolve().parents[2]
-TINY = ["env.num_envs=8", "collector.total_frames=256", "model.hidden=[32,32]", "logger.backend=csv"]
+# 16-step episodes: two per env in the 32 steps of 256 frames (the last batch ends the second), and short evaluations
+TINY = ["env.num_envs=8", "collector.total_frames=256", "model.hidden=[32,32]", "logger.backend=csv",
+        "env.episode_length=16"]  # fmt: skip
 
 
 def _recipe(name, *args, timeout=300, extra_env=None):
@@ -35,6 +37,7 @@ def test_ppo_recipe_trains_and_evaluate_reproduces_its_numbers(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads((run / "result.json").read_text())
     assert result["final"]["frames"] == 256 and result["preset"] == "cpu" and result["scene"]["root_force"] == 300
+    assert result["final"]["train/episode_length"] == 16 and result["config"]["env"]["episode_length"] == 16
     assert result["config"]["env"]["reward"] == "reference_lifted" and "train/r_lift" in result["final"]
     assert result["eval"]["train"]["episodes"] == 3
     assert torch.load(run / "checkpoint.pt", weights_only=True)["policy"]["modules"]["actor"][
@@ -45,7 +48,7 @@ def test_ppo_recipe_trains_and_evaluate_reproduces_its_numbers(tmp_path):
                    "episodes_per_task=3", "video=false")  # the PPO recipe evaluates with seed + 1
     assert proc.returncode == 0, proc.stderr[-3000:]
     again = json.loads((tmp_path / "eval" / "result.json").read_text())
-    assert again["scene"]["root_force"] == 300
+    assert again["scene"]["root_force"] == 300 and again["episode_length"] == 16  # the policy's own episodes
     for key in ("success", "success_held", "episodes"):
         assert again["summary"]["train"][key] == result["eval"]["train"][key], key
 
@@ -407,7 +410,7 @@ def test_curriculum_recipe_walks_its_stages_and_records_them(tmp_path):
     proc = _recipe("curriculum", f"hydra.run.dir={run}", "env.num_envs=8", "model.hidden=[32]", "logger.backend=csv",
                    "env.benchmark_preset=tiny", "env.num_tasks=6", "collector.total_frames=384",
                    "curriculum.levels=[1,3]", "curriculum.stage_frames=[64,128]", "curriculum.bank_samples=24",
-                   "eval.episodes_per_task=1", "eval.max_tasks=2",
+                   "eval.episodes_per_task=1", "eval.max_tasks=2", "env.episode_length=16",
                    extra_env={"TORCHRL_DEXGRASP_CACHE": str(tmp_path / "cache")})  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads((run / "result.json").read_text())
@@ -418,7 +421,7 @@ def test_curriculum_recipe_walks_its_stages_and_records_them(tmp_path):
     assert len(result["tasks"]["train"]) == 6
 
 
-_TINY_TASKS = ["env.objects=procedural", "env.benchmark_preset=tiny", "env.num_tasks=6"]
+_TINY_TASKS = ["env.objects=procedural", "env.benchmark_preset=tiny", "env.num_tasks=6", "env.episode_length=16"]
 
 
 @pytest.fixture(scope="module")

@@ -113,6 +113,32 @@ def test_a_policy_without_its_scene_is_evaluated_in_the_default_one_with_a_warni
     assert "records no scene" in caplog.text
 
 
+def test_episode_length_sets_how_many_steps_each_evaluated_episode_runs():
+    class Counting(ScriptedGraspPolicy):
+        calls = 0
+
+        def forward(self, tensordict):
+            self.calls += 1
+            return super().forward(tensordict)
+
+    policy = Counting()
+    res = evaluate(policy, [builtin_task("box", 0.06)], episodes_per_task=3, env_transform=StepCounter,
+                   progress=False, episode_length=7)  # fmt: skip
+    assert policy.calls == 7 and res.episodes.tolist() == [3]  # one chunk of three envs, seven steps
+    assert res.success_held.tolist() == [0]  # the scripted grasp has not lifted the box after 7 steps
+
+
+def test_a_policy_is_evaluated_for_the_episode_length_it_was_trained_with(tmp_path):
+    from torchrl_dexgrasp.modules.specs import mlp_policy_spec, save_policy
+    from torchrl_dexgrasp.stages.evaluate import policy_episode_length
+
+    spec = mlp_policy_spec(218, 24, hidden=(8,))
+    save_policy(tmp_path / "short.pt", spec, spec.build(), meta={"config": {"env": {"episode_length": 50}}})
+    save_policy(tmp_path / "before.pt", spec, spec.build(), meta={"config": {"env": {"num_envs": 4}}})
+    save_policy(tmp_path / "bare.pt", spec, spec.build())
+    assert [policy_episode_length(tmp_path / f"{n}.pt") for n in ("short", "before", "bare")] == [50, 200, 200]
+
+
 def test_bank_entries_run_at_their_pose_and_yaw_one_episode_each(monkeypatch):
     from torchrl_dexgrasp.curriculum import TaskBank
     from torchrl_dexgrasp.stages import evaluate as ev

@@ -15,12 +15,13 @@ def test_the_same_weights_are_evaluated_once_and_changed_weights_or_a_video_agai
     calls = []
 
     def fake_evaluate(policy, tasks, **kwargs):
+        assert kwargs["episode_length"] == 20  # the recipe's env.episode_length
         calls.append(kwargs["video"])
         return SimpleNamespace(n=len(calls))
 
     monkeypatch.setattr(train_stage, "evaluate", fake_evaluate)
     cfg = SimpleNamespace(eval=SimpleNamespace(episodes_per_task=1), env=SimpleNamespace(num_envs=2, reward="x",
-                          nthread=1), seed=0)  # fmt: skip
+                          nthread=1, episode_length=20), seed=0)  # fmt: skip
     setup = train_stage.RecipeSetup(cfg, [], {"train": ["a task"]}, {}, None, [])
     actor = TensorDictModule(torch.nn.Linear(3, 2), in_keys=["observation"], out_keys=["action"])
     first = setup.evaluate(MeanActor(actor))  # as the runner's periodic evaluation gets it

@@ -138,13 +138,15 @@ class EnvConfig(ObjectsConfig):
     # one of REWARD_PRESETS (docs/env.md#rewards); the results made before 2026-12-24 used "reference"
     reward: str = "reference_lifted"
     num_envs: int = 256
+    episode_length: int = 200  # control steps per episode, in training and the recipe's evaluations (paper: 200)
     nthread: int = 0  # MuJoCo threads (0: all CPUs); 1 (and threads=1): two runs side by side, no oversubscription
     latent: str | None = None  # an encoder file (recipes/train_autoencoder.py's encoder.pt): z = E(P_0) in the state
     latent_size: bool = True  # with env.latent: append the object's size to z (a unit-sphere encoder drops it)
     scene: SceneOverrides = dataclasses.field(default_factory=SceneOverrides)
 
     def __post_init__(self):
-        for name, optional in (("num_envs", False), ("nthread", False), ("num_tasks", True), ("num_categories", True)):
+        for name, optional in (("num_envs", False), ("episode_length", False), ("nthread", False), ("num_tasks", True),
+                               ("num_categories", True)):  # fmt: skip
             value = getattr(self, name)
             if not (optional and value is None) and (isinstance(value, bool) or not isinstance(value, int)):
                 raise TypeError(f"env.{name} must be an integer{' or null' if optional else ''}, got {value!r}")
@@ -157,6 +159,8 @@ class EnvConfig(ObjectsConfig):
             raise ValueError(f"env.nthread must be >= 0, got {self.nthread}")
         if int(self.num_envs) != self.num_envs or self.num_envs < 1:
             raise ValueError(f"env.num_envs must be an integer >= 1, got {self.num_envs}")
+        if self.episode_length < 1:
+            raise ValueError(f"env.episode_length must be >= 1, got {self.episode_length}")
         if (self.num_tasks is not None and self.num_tasks < 1) or (self.num_categories or 1) < 1:
             raise ValueError(f"env.num_tasks and env.num_categories must be >= 1 (or null), got {self.num_tasks}, "
                              f"{self.num_categories}")  # fmt: skip
@@ -437,6 +441,7 @@ class EvaluateRecipeConfig:
     tasks: EvalTasksConfig = dataclasses.field(default_factory=EvalTasksConfig)
     scene: SceneOverrides = dataclasses.field(default_factory=SceneOverrides)  # on top of the policy's own scene
     episodes_per_task: int = 10
+    episode_length: int | None = None  # control steps per episode (null: the policy's own, 200 for the scripted grasp)
     num_envs: int = 256
     video: bool = True
     video_envs: int = 4

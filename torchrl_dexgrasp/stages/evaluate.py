@@ -165,6 +165,7 @@ def evaluate(
     progress: bool = True,
     scene_config: SceneConfig | None = None,
     nthread: int = 0,
+    episode_length: int = 200,
 ) -> EvalResult:
     """Run ``episodes_per_task`` deterministic episodes of every task and count successes.
 
@@ -184,6 +185,7 @@ def evaluate(
         scene_config: physical constants of the scene (evaluate with the ones the policy was
             trained with); the defaults if None.
         nthread: MuJoCo threads (0: all CPUs).
+        episode_length: control steps per episode (the paper's 200; evaluate with the policy's own).
 
     Examples:
         >>> from torchrl.envs import StepCounter
@@ -202,7 +204,7 @@ def evaluate(
     schedule = np.repeat(np.arange(len(tasks)), episodes_per_task)
     n = min(num_envs, len(schedule))
     base = DexGraspEnv(tasks, num_envs=n, reward=reward, seed=seed, scene_config=scene_config, nthread=nthread,
-                       device=_policy_device(policy))  # fmt: skip
+                       episode_length=episode_length, device=_policy_device(policy))  # fmt: skip
     env: EnvBase = TransformedEnv(base, (env_transform or state_observation)())
     success = np.zeros(len(tasks), np.int64)
     held = np.zeros(len(tasks), np.int64)
@@ -245,8 +247,8 @@ def _entry_chunks(tasks: Sequence[Task], bank, entries: Sequence[int], what: str
 
 def evaluate_entries(policy: Callable, tasks: Sequence[Task], bank, entries: Sequence[int], *, num_envs: int = 256,
                      env_transform: Callable[[], Transform] | None = None, reward: str = "paper", seed: int = 0,
-                     scene_config: SceneConfig | None = None, nthread: int = 0,
-                     deterministic: bool = True) -> dict:  # fmt: skip
+                     scene_config: SceneConfig | None = None, nthread: int = 0, deterministic: bool = True,
+                     episode_length: int = 200) -> dict:  # fmt: skip
     """One episode of each task-bank entry (task, resting pose and yaw as the bank gives them), with
     the policy's mean action (``deterministic=False``: sampled actions, as it acts while training,
     drawn from the torch RNG): the rates of a policy on a cluster of pose-level tasks (the
@@ -258,7 +260,7 @@ def evaluate_entries(policy: Callable, tasks: Sequence[Task], bank, entries: Seq
     reached, held = [], []
     for env, base, k in _entry_chunks(tasks, bank, entries, "evaluate", num_envs, env_transform, reward=reward,
                                       seed=seed, scene_config=scene_config, nthread=nthread,
-                                      device=_policy_device(policy)):  # fmt: skip
+                                      episode_length=episode_length, device=_policy_device(policy)):  # fmt: skip
         r, h = _run_chunk(env, base, policy, None, [], deterministic)
         reached.append(r[:k])
         held.append(h[:k])
@@ -296,6 +298,17 @@ def policy_scene(source) -> SceneConfig:
     scene = dict(meta.get("scene") or {})
     scene.pop("max_parts", None)
     return SceneConfig.from_overrides(scene)
+
+
+def policy_episode_length(source) -> int:
+    """The episode length a policy was trained with, as :func:`policy_scene` reads its scene: its recipe
+    config's ``env.episode_length``, or the paper's 200 for a policy saved without one (before the setting
+    existed, or by a recipe without an ``env`` group)."""
+    from torchrl_dexgrasp.modules.specs import LoadedPolicy, read_policy_record
+
+    meta = source.meta if isinstance(source, LoadedPolicy) else read_policy_record(source).get("meta", {})
+    env = (meta.get("config") or {}).get("env") or {}
+    return int(env.get("episode_length", 200))
 
 
 def _policy_device(policy) -> torch.device:

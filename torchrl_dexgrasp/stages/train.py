@@ -63,7 +63,8 @@ class RecipeSetup:
 
     @property
     def env_kwargs(self) -> dict:
-        return {"reward": self.cfg.env.reward, "scene_config": self.scene, "nthread": self.cfg.env.nthread}
+        return {"reward": self.cfg.env.reward, "scene_config": self.scene, "nthread": self.cfg.env.nthread,
+                "episode_length": self.cfg.env.episode_length}
 
     def make_env(self) -> TransformedEnv:
         """The training env: every training task, ``env.num_envs`` envs, the observation stack."""
