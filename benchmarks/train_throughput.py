@@ -42,7 +42,7 @@ from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.envs import TransformedEnv
 
-from torchrl_dexgrasp.algorithms.ppo import PPO, PPOOptimConfig, minibatch_step, update_autocast
+from torchrl_dexgrasp.algorithms.ppo import PPO, PPOLossConfig, PPOOptimConfig, minibatch_step, update_autocast
 from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
 from torchrl_dexgrasp.modules.mlp import make_actor_critic
 from torchrl_dexgrasp.objects.builtin import builtin_task
@@ -92,15 +92,16 @@ def bench_collect(env, actor, batches: int) -> float:
 
 
 def bench_train(num_envs: int, hidden, updates: int, device: str = "cpu", optim: PPOOptimConfig | None = None,
-                warmup: int = 0, policy_threads: int = 1) -> dict:  # fmt: skip
+                warmup: int = 0, policy_threads: int = 1, loss: PPOLossConfig | None = None) -> dict:  # fmt: skip
     """``train_ppo`` for ``warmup + updates`` updates; ``fps`` over the timed ones (after ``warmup``
-    batches: a compiled loss compiles in the first), ``collect_s``/``update_s`` over all."""
+    batches: a compiled loss compiles in the first), ``collect_s``/``update_s`` over all. ``loss``: another
+    schedule than Table B's (epochs, minibatches), for the variants that change it."""
     clock = BatchClock()
     frames = num_envs * 8 * (updates + warmup)
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
         collector = CollectorConfig(frames, policy_threads=policy_threads)
-        res = train_ppo(lambda: make_env(num_envs), tmp, collector=collector,
+        res = train_ppo(lambda: make_env(num_envs), tmp, collector=collector, loss=loss,
                         model=MLPConfig(hidden=hidden), checkpoint=CheckpointConfig(10**9), device=device,
                         optim=optim, hooks=[clock], progress=False)  # fmt: skip
     m = res.metrics
@@ -145,7 +146,13 @@ VARIANTS = {"compile": {"compile": True}, "fused": {"adam": "fused"},
             "floss+before+fused": {"fused_loss": True, "kl_timing": "before_step", "adam": "fused"},
             "floss+compile+before+fused": {"fused_loss": True, "compile": True, "kl_timing": "before_step",
                                            "adam": "fused"},
-            "policy_all": {"policy_threads": 0}}  # fmt: skip
+            "policy_all": {"policy_threads": 0},
+            # another schedule than Table B's (not the same algorithm: measure its learning before using it)
+            "epochs3": {"epochs": 3},
+            "epochs3+floss+compile+before+fused": {"epochs": 3, "fused_loss": True, "compile": True,
+                                                   "kl_timing": "before_step", "adam": "fused"}}  # fmt: skip
+#: the variants' settings that are the loss's (the schedule), not the optimiser's
+SCHEDULE = ("epochs", "minibatches")
 
 
 def bench_matmul(dtype: torch.dtype, threads: int, reps: int = 10, shape: tuple[int, int, int] = (2048, 1024, 1024)
@@ -251,9 +258,10 @@ def main() -> None:
             for variant in args.variants:  # the same training with optim settings of issue 15
                 settings = dict(VARIANTS[variant])
                 threads = settings.pop("policy_threads", 1)
+                schedule = {k: settings.pop(k) for k in SCHEDULE if k in settings}
                 row[f"train_{variant}"] = bench_train(num_envs, hidden, updates, args.device,
-                                                      PPOOptimConfig(**settings), warmup=2,
-                                                      policy_threads=threads)  # fmt: skip
+                                                      PPOOptimConfig(**settings), warmup=2, policy_threads=threads,
+                                                      loss=PPOLossConfig(**schedule) if schedule else None)  # fmt: skip
                 row[f"ratio_train_{variant}_env"] = row[f"train_{variant}"]["fps"] / row["env_fps"]
             row["ratio_train_env"] = row["train"]["fps"] / row["env_fps"]
             t_c, t_u = row["train"]["collect_s"], row["train"]["update_s"]
