@@ -147,6 +147,11 @@ VARIANTS = {"compile": {"compile": True}, "fused": {"adam": "fused"},
             "floss+compile+before+fused": {"fused_loss": True, "compile": True, "kl_timing": "before_step",
                                            "adam": "fused"},
             "policy_all": {"policy_threads": 0},
+            # the update under bf16 autocast (optim.precision=bf16; =auto picks it on AMX/AVX512-BF16 CPUs for the
+            # paper's widths), alone and with the fast settings
+            "bf16": {"precision": "bf16"},
+            "bf16+floss+compile+before+fused": {"precision": "bf16", "fused_loss": True, "compile": True,
+                                                "kl_timing": "before_step", "adam": "fused"},
             # another schedule than Table B's (not the same algorithm: measure its learning before using it)
             "epochs3": {"epochs": 3},
             "epochs3+floss+compile+before+fused": {"epochs": 3, "fused_loss": True, "compile": True,
