@@ -520,6 +520,14 @@ def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path,
     assert "another scene (root_force=300" in last and "env.scene" in last
 
 
+def _stds(actor) -> torch.Tensor:
+    """The per-dimension std of an actor with a state-independent, exp-mapped scale."""
+    from tensordict.nn import AddStateIndependentNormalScale
+
+    scale = next(m for m in actor.modules() if isinstance(m, AddStateIndependentNormalScale))
+    return scale.state_independent_scale.detach().exp()
+
+
 def test_vision_recipe_distils_a_state_teacher_and_reports_both(tmp_path, monkeypatch, latent_generalist):
     root, cache = latent_generalist
     sg1 = root / "sg1"
@@ -556,7 +564,11 @@ def test_vision_recipe_distils_a_state_teacher_and_reports_both(tmp_path, monkey
     from torchrl_dexgrasp.algorithms.ppo import policy_std  # its distillation gave it its teacher's std
 
     teacher_std = policy_std(load_policy(sg1).actor)
-    assert policy_std(student.actor) == pytest.approx(teacher_std) != pytest.approx(0.5)  # not the init std
+    teacher_stds, student_stds = _stds(load_policy(sg1).actor), _stds(student.actor)
+    # per action dimension, as distillation copies it (the mean over dimensions can stay within 1e-6 of the
+    # init's after a few Adam steps of +-lr each): the teacher's, not the init std
+    assert torch.allclose(student_stds, teacher_stds, rtol=1e-5) and (teacher_stds - 0.5).abs().max() > 1e-4
+    assert policy_std(student.actor) == pytest.approx(teacher_std)
     assert second["start_meta"]["std"] == pytest.approx({"saved": teacher_std, "teachers": teacher_std})
     assert second["eval"]["student"] == result["eval"]["student"]  # the same VG_1, evaluated the same
     first_loop, second_loop = load_policy(run / "loop" / "policy.pt"), load_policy(again / "loop" / "policy.pt")
