@@ -71,6 +71,7 @@ def main(raw: DictConfig) -> None:
     import torch
     from torchrl.envs import StepCounter
 
+    from torchrl_dexgrasp.envs.grasp import EPISODE_LENGTH
     from torchrl_dexgrasp.modules import ScriptedGraspPolicy
     from torchrl_dexgrasp.modules.specs import load_policy
     from torchrl_dexgrasp.stages.evaluate import evaluate, policy_episode_length, policy_scene
@@ -80,7 +81,7 @@ def main(raw: DictConfig) -> None:
     try:
         if cfg.policy == "scripted":
             policy, transform, preset, trained = ScriptedGraspPolicy(), StepCounter, "scripted", None
-            described, length = "the scripted grasp", 200
+            described, length = "the scripted grasp", EPISODE_LENGTH
         else:
             path = resolve_policy(cfg.policy)
             loaded = load_policy(path)

@@ -30,6 +30,8 @@ from torchrl_dexgrasp.sim.scene import GraspScene, ObjectAsset, SceneConfig
 logger = logging.getLogger(__name__)
 
 ACTION_DIM = 24
+#: Control steps per episode, the paper's (and every evaluation's default).
+EPISODE_LENGTH = 200
 #: Clearance between the lowest point of a spawned object and the table top, metres.
 SPAWN_CLEARANCE = 0.005
 
@@ -232,7 +234,7 @@ class DexGraspEnv(EnvBase):
         num_envs: int = 16,
         *,
         reward: str = "paper",
-        episode_length: int = 200,
+        episode_length: int = EPISODE_LENGTH,
         scene_config: SceneConfig | None = None,
         nthread: int = 0,
         obs_clip: float = 5.0,

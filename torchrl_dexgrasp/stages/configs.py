@@ -138,7 +138,7 @@ class EnvConfig(ObjectsConfig):
     # one of REWARD_PRESETS (docs/env.md#rewards); the results made before 2026-12-24 used "reference"
     reward: str = "reference_lifted"
     num_envs: int = 256
-    episode_length: int = 200  # control steps per episode, in training and the recipe's evaluations (paper: 200)
+    episode_length: int = 200  # control steps per episode, in training and evaluations (envs.grasp.EPISODE_LENGTH)
     nthread: int = 0  # MuJoCo threads (0: all CPUs); 1 (and threads=1): two runs side by side, no oversubscription
     latent: str | None = None  # an encoder file (recipes/train_autoencoder.py's encoder.pt): z = E(P_0) in the state
     latent_size: bool = True  # with env.latent: append the object's size to z (a unit-sphere encoder drops it)

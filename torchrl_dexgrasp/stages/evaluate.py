@@ -26,6 +26,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 from tqdm import tqdm
 
 from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
+from torchrl_dexgrasp.envs.grasp import EPISODE_LENGTH
 from torchrl_dexgrasp.modules.modes import eval_mode
 from torchrl_dexgrasp.objects.tasks import Task, TaskSet
 from torchrl_dexgrasp.sim.scene import SceneConfig
@@ -165,7 +166,7 @@ def evaluate(
     progress: bool = True,
     scene_config: SceneConfig | None = None,
     nthread: int = 0,
-    episode_length: int = 200,
+    episode_length: int = EPISODE_LENGTH,
 ) -> EvalResult:
     """Run ``episodes_per_task`` deterministic episodes of every task and count successes.
 
@@ -248,7 +249,7 @@ def _entry_chunks(tasks: Sequence[Task], bank, entries: Sequence[int], what: str
 def evaluate_entries(policy: Callable, tasks: Sequence[Task], bank, entries: Sequence[int], *, num_envs: int = 256,
                      env_transform: Callable[[], Transform] | None = None, reward: str = "paper", seed: int = 0,
                      scene_config: SceneConfig | None = None, nthread: int = 0, deterministic: bool = True,
-                     episode_length: int = 200) -> dict:  # fmt: skip
+                     episode_length: int = EPISODE_LENGTH) -> dict:  # fmt: skip
     """One episode of each task-bank entry (task, resting pose and yaw as the bank gives them), with
     the policy's mean action (``deterministic=False``: sampled actions, as it acts while training,
     drawn from the torch RNG): the rates of a policy on a cluster of pose-level tasks (the
@@ -288,9 +289,9 @@ def policy_scene(source) -> SceneConfig:
     :class:`~torchrl_dexgrasp.modules.specs.LoadedPolicy` (its file is not read again) or the path of
     a ``policy.pt``, run directory or checkpoint. ``max_parts`` (a capacity that the env sizes to its
     tasks) is left at its default; a policy saved without its scene gets the default scene."""
-    from torchrl_dexgrasp.modules.specs import LoadedPolicy, read_policy_record
+    from torchrl_dexgrasp.modules.specs import LoadedPolicy
 
-    meta = source.meta if isinstance(source, LoadedPolicy) else read_policy_record(source).get("meta", {})
+    meta = _policy_meta(source)
     if meta.get("scene") is None:
         name = "the policy" if isinstance(source, LoadedPolicy) else str(source)  # its repr holds every weight
         logger.warning("%s records no scene: evaluating in the default scene, which may not be the one it was "
@@ -304,11 +305,16 @@ def policy_episode_length(source) -> int:
     """The episode length a policy was trained with, as :func:`policy_scene` reads its scene: its recipe
     config's ``env.episode_length``, or the paper's 200 for a policy saved without one (before the setting
     existed, or by a recipe without an ``env`` group)."""
+    env = (_policy_meta(source).get("config") or {}).get("env") or {}
+    return int(env.get("episode_length", EPISODE_LENGTH))
+
+
+def _policy_meta(source) -> dict:
+    """The ``meta`` record of a :class:`~torchrl_dexgrasp.modules.specs.LoadedPolicy` (its file is not read
+    again) or of the ``policy.pt``, run directory or checkpoint at a path."""
     from torchrl_dexgrasp.modules.specs import LoadedPolicy, read_policy_record
 
-    meta = source.meta if isinstance(source, LoadedPolicy) else read_policy_record(source).get("meta", {})
-    env = (meta.get("config") or {}).get("env") or {}
-    return int(env.get("episode_length", 200))
+    return source.meta if isinstance(source, LoadedPolicy) else read_policy_record(source).get("meta", {})
 
 
 def _policy_device(policy) -> torch.device:
