@@ -22,31 +22,39 @@ import argparse
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 import types
+from pathlib import Path
 
 import torch
 from _meta import ROOT, TimedBatch, run_metadata, write_result
 
 from torchrl_dexgrasp.envs import DexGraspEnv
 
-#: the modules whose commit ``--against`` swaps in, in import order (each imports the ones before it)
-MODULES = ("torchrl_dexgrasp.sim.scene", "torchrl_dexgrasp.sim.physics", "torchrl_dexgrasp.envs.grasp")
+#: the modules whose commit ``--against`` swaps in, in import order (each may import the ones before it)
+MODULES = ("torchrl_dexgrasp.sim.scene", "torchrl_dexgrasp.sim.physics", "torchrl_dexgrasp.envs.kernels",
+           "torchrl_dexgrasp.envs.grasp")
 
 
 def env_class_at(rev: str) -> type:
     """``DexGraspEnv`` as it is at commit ``rev``, with that commit's physics and scene modules (the
     rest of the package is the tree's)."""
     saved = {name: sys.modules[name] for name in MODULES}
+    # each source is written to a file of its own: numba's on-disk cache (cache=True) needs one to locate
+    folder = Path(tempfile.mkdtemp(prefix=f"env_at_{rev.replace('/', '_')}_"))
     try:
         for name in MODULES:
             path = name.replace(".", "/") + ".py"
             source = subprocess.run(["git", "show", f"{rev}:{path}"], capture_output=True, text=True, check=True,
                                     cwd=ROOT).stdout  # fmt: skip
+            file = folder / path
+            file.parent.mkdir(parents=True, exist_ok=True)
+            file.write_text(source)
             module = types.ModuleType(f"{name}@{rev}")
-            module.__file__ = path
+            module.__file__ = str(file)
             sys.modules[name] = sys.modules[module.__name__] = module  # the next module imports this one
-            exec(compile(source, f"{rev}:{path}", "exec"), module.__dict__)
+            exec(compile(source, str(file), "exec"), module.__dict__)
         return module.DexGraspEnv
     finally:
         sys.modules.update(saved)

@@ -508,6 +508,15 @@ class DexGraspEnv(EnvBase):
         truncated = (self.step_count >= self.episode_length) | unstable
         return self._observe(self.prev_action[:, 2], truncated, unstable)
 
+    def _step_proc_data(self, next_tensordict_out: TensorDictBase) -> TensorDictBase:
+        """torchrl's completion of a step's output (missing done keys filled in, the reward reshaped to its
+        spec) has nothing to do here: ``_step`` returns every done key and the ``[N, 1]`` reward by
+        construction. Skipped unless ``run_type_checks`` is set (a TransformedEnv over this env never
+        calls it: it completes its own output)."""
+        if self.run_type_checks:
+            return super()._step_proc_data(next_tensordict_out)
+        return next_tensordict_out
+
     def _act_numpy(self, action: np.ndarray) -> None:
         """Clip ``action`` into ``prev_action`` and map it into the controls; non-finite values raise
         or become 0 (``nan_action``)."""

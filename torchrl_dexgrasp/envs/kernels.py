@@ -114,6 +114,10 @@ class StepKernel:
             raise RuntimeError(f"StepKernel: {len(rows)} observation columns for an observation of {env._obs_dim}")
         table = np.array(rows)
         self.src, self.col = table[:, 0].astype(np.int64), table[:, 1].astype(np.int64)
+        # the observation's runs of columns from one source, [R, 3] (source, first, end): the kernel's
+        # inner loops then branch per run, not per column
+        starts = np.flatnonzero(np.r_[True, np.diff(self.src) != 0])
+        self.runs = np.stack([self.src[starts], starts, np.r_[starts[1:], len(self.src)]], axis=1)
         self.scale, self.lo, self.span = table[:, 2].copy(), table[:, 3].copy(), table[:, 4].copy()
         self.tips = np.ascontiguousarray(cols[0:15], np.int64)  # the fingertip positions' sensor columns
         self.reward_fn = env.reward_fn  # the reward it computes (the env falls back to numpy if it changes)
@@ -140,8 +144,8 @@ class StepKernel:
         columns = np.empty((n, self.num_columns), np.float32)
         flags = np.empty((n, 6), np.bool_)
         _kernels[0](ph.sensordata, ph.qpos, ph.qvel, ph.qfrc_actuator, ph.xpos.reshape(n, -1), ph.xmat.reshape(n, -1),
-                ph.site_xpos.reshape(n, -1), env.prev_action, sc.target, self.src, self.col, self.scale, self.lo,
-                self.span, env.obs_clip, sc.object_body, sc.palm_site, self.tips, np.ascontiguousarray(a_z, np.float64),
+                ph.site_xpos.reshape(n, -1), env.prev_action, sc.target, self.col, self.scale, self.lo, self.span,
+                self.runs, env.obs_clip, sc.object_body, sc.palm_site, self.tips, np.ascontiguousarray(a_z, np.float64),
                 self.preset, self.params, env.rest_height, hulls, env.task_of, SUCCESS_TOLERANCE,
                 np.ascontiguousarray(unstable, np.bool_), np.ascontiguousarray(truncated, np.bool_), env.success,
                 reset, obs, columns, flags)  # fmt: skip
@@ -164,44 +168,56 @@ def _compile():
             low = h if h < low else low
         return oz + low
 
+    @numba.njit(nogil=True, cache=True, inline="always")
+    def bounded(v, clip):  # numpy casts to float32, clips to +-clip and zeroes NaN: the same values, as clip
+        # is a float32 and rounding is monotonic
+        if v != v:
+            return 0.0
+        if v > clip:
+            return clip
+        if v < -clip:
+            return -clip
+        return v
+
     @numba.njit(nogil=True, cache=True)
-    def step_kernel(sd, qpos, qvel, qfrc, xpos, xmat, sxpos, prev, target, src, col, scale, lo, span, clip, obj,
-                    palm, tips, a_z, preset, p, rest_z, hulls, task_of, tol, unstable, truncated, success, reset,
-                    out, columns, flags):  # fmt: skip
-        n, dim = out.shape
+    def step_kernel(sd, qpos, qvel, qfrc, xpos, xmat, sxpos, prev, target, col, scale, lo, span, runs, clip,
+                    obj, palm, tips, a_z, preset, p, rest_z, hulls, task_of, tol, unstable, truncated, success,
+                    reset, out, columns, flags):  # fmt: skip
+        n = out.shape[0]
         k = columns.shape[1]
         for i in range(n):
             ox, oy, oz = xpos[i, 3 * obj], xpos[i, 3 * obj + 1], xpos[i, 3 * obj + 2]
             gx, gy, gz = target[0] - ox, target[1] - oy, target[2] - oz
-            for j in range(dim):
-                s, c = src[j], col[j]
+            for r in range(runs.shape[0]):  # one source per run: a branch per run, none per column
+                s, first, end = runs[r, 0], runs[r, 1], runs[r, 2]
                 if s == SENSOR:
-                    v = sd[i, c] * scale[j]
+                    for j in range(first, end):
+                        out[i, j] = bounded(sd[i, col[j]] * scale[j], clip)
                 elif s == QPOS:
-                    v = (qpos[i, c] - lo[j]) * 2.0 / span[j] - 1.0
+                    for j in range(first, end):
+                        out[i, j] = bounded((qpos[i, col[j]] - lo[j]) * 2.0 / span[j] - 1.0, clip)
                 elif s == QVEL:
-                    v = qvel[i, c] * scale[j]
+                    for j in range(first, end):
+                        out[i, j] = bounded(qvel[i, col[j]] * scale[j], clip)
                 elif s == QFRC:
-                    v = qfrc[i, c] * scale[j]
+                    for j in range(first, end):
+                        out[i, j] = bounded(qfrc[i, col[j]] * scale[j], clip)
                 elif s == XPOS:
-                    v = xpos[i, c] * scale[j]
+                    for j in range(first, end):
+                        out[i, j] = bounded(xpos[i, col[j]] * scale[j], clip)
                 elif s == XMAT:
-                    v = xmat[i, c] * scale[j]
+                    for j in range(first, end):
+                        out[i, j] = bounded(xmat[i, col[j]] * scale[j], clip)
                 elif s == SITE_XPOS:
-                    v = sxpos[i, c] * scale[j]
+                    for j in range(first, end):
+                        out[i, j] = bounded(sxpos[i, col[j]] * scale[j], clip)
                 elif s == PREV_ACTION:
-                    v = prev[i, c] * scale[j]
+                    for j in range(first, end):
+                        out[i, j] = bounded(prev[i, col[j]] * scale[j], clip)
                 else:
-                    v = (gx if c == 0 else (gy if c == 1 else gz)) * scale[j]
-                # numpy casts to float32, clips to +-clip and zeroes NaN: the same values, as clip is a
-                # float32 and rounding is monotonic
-                if v != v:
-                    v = 0.0
-                elif v > clip:
-                    v = clip
-                elif v < -clip:
-                    v = -clip
-                out[i, j] = v
+                    for j in range(first, end):
+                        c = col[j]
+                        out[i, j] = bounded((gx if c == 0 else (gy if c == 1 else gz)) * scale[j], clip)
             d_goal = norm3(gx, gy, gz)
             held = d_goal <= tol and not unstable[i]
             if reset or unstable[i]:  # no reward at a reset; a diverged simulation earns nothing
