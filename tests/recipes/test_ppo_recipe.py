@@ -522,10 +522,9 @@ def test_igsl_recipe_runs_the_loop_from_a_saved_generalist_and_resumes(tmp_path,
 
 def _stds(actor) -> torch.Tensor:
     """The per-dimension std of an actor with a state-independent, exp-mapped scale."""
-    from tensordict.nn import AddStateIndependentNormalScale
+    from torchrl_dexgrasp.modules.mlp import find_state_independent_scale
 
-    scale = next(m for m in actor.modules() if isinstance(m, AddStateIndependentNormalScale))
-    return scale.state_independent_scale.detach().exp()
+    return find_state_independent_scale(actor).state_independent_scale.detach().exp()
 
 
 def test_vision_recipe_distils_a_state_teacher_and_reports_both(tmp_path, monkeypatch, latent_generalist):

@@ -16,7 +16,7 @@ from collections.abc import Callable
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import AddStateIndependentNormalScale, TensorDictModuleBase
+from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers import SamplerWithoutReplacement
@@ -27,7 +27,7 @@ from torchrl_dexgrasp.algorithms.base import Algorithm
 from torchrl_dexgrasp.algorithms.ppo import make_adam, update_autocast
 from torchrl_dexgrasp.configs.algorithms import DistillConfig
 from torchrl_dexgrasp.modules.ensemble import StackedModules
-from torchrl_dexgrasp.modules.mlp import find_norm, norm_key
+from torchrl_dexgrasp.modules.mlp import find_norm, find_state_independent_scale, norm_key
 from torchrl_dexgrasp.modules.specs import PolicySpec
 from torchrl_dexgrasp.objectives import DAggerValueLoss
 
@@ -36,7 +36,7 @@ from torchrl_dexgrasp.objectives import DAggerValueLoss
 def set_state_independent_std(actor: nn.Module, std: torch.Tensor) -> None:
     """Set the std of ``actor``'s state-independent Gaussian (its ``AddStateIndependentNormalScale``,
     exp-mapped) to ``std`` (a scalar or one per action dimension); refused for other actors."""
-    scale = next((m for m in actor.modules() if isinstance(m, AddStateIndependentNormalScale)), None)
+    scale = find_state_independent_scale(actor)
     if scale is None or scale.scale_mapping != "exp":
         raise ValueError("distill.student_std='teachers' needs a student with a state-independent, exp-mapped std "
                          "(AddStateIndependentNormalScale)")  # fmt: skip

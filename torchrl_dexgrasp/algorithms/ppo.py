@@ -8,14 +8,13 @@ import functools
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import AddStateIndependentNormalScale
 from torch import nn
 from torchrl.objectives import ClipPPOLoss, KLAdaptiveLR
 from torchrl.objectives.value import GAE
 
 from torchrl_dexgrasp.algorithms.base import Algorithm
 from torchrl_dexgrasp.configs.algorithms import PPOLossConfig, PPOOptimConfig, check_minibatches
-from torchrl_dexgrasp.modules.mlp import find_norm, norm_key
+from torchrl_dexgrasp.modules.mlp import find_norm, find_state_independent_scale, norm_key
 from torchrl_dexgrasp.modules.specs import PolicySpec
 from torchrl_dexgrasp.modules.vision import FrozenFeatures
 from torchrl_dexgrasp.objectives.gaussian_ppo import GaussianPPOLoss
@@ -306,7 +305,7 @@ class PPO(Algorithm):
 
 def policy_std(actor: nn.Module) -> float:
     """Mean std of a state-independent-scale actor (nan for other actors)."""
-    for module in actor.modules():
-        if isinstance(module, AddStateIndependentNormalScale):
-            return max(module.state_independent_scale.detach().exp().mean().item(), module.scale_lb)
-    return float("nan")
+    scale = find_state_independent_scale(actor)
+    if scale is None:
+        return float("nan")
+    return max(scale.state_independent_scale.detach().exp().mean().item(), scale.scale_lb)

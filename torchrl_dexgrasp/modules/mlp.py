@@ -74,6 +74,12 @@ def find_norm(module: nn.Module) -> RunningNorm | None:
     return next((m for m in module.modules() if isinstance(m, RunningNorm)), None)
 
 
+def find_state_independent_scale(module: nn.Module) -> AddStateIndependentNormalScale | None:
+    """The (first) ``AddStateIndependentNormalScale`` inside ``module`` (the std of the state and
+    vision actors built here), or None."""
+    return next((m for m in module.modules() if isinstance(m, AddStateIndependentNormalScale)), None)
+
+
 def norm_key(actor: nn.Module):
     """The tensordict key whose values the actor's :class:`RunningNorm` normalises: the norm's
     ``key`` where its builder set one (a vision actor's robot state), else the actor's first in-key."""
