@@ -19,7 +19,8 @@ For each size (envs, hidden widths) one round measures, back to back:
 The ratio train/env is issue 15's target (>= 0.35 at the CPU preset). Two bounds beside it: the
 FLOP bound (``flop_bound_ratio_*``): collection at env-only speed, then an update whose matmul FLOPs
 (counted by FlopCounterMode, ``update_gflop``) run at the machine's measured fp32 peak, either a large
-matmul's or one minibatch through the widest hidden layer's (``matmul_gflops_layer``); and the bound
+matmul's or one minibatch through the widest hidden layer's (``matmul_gflops_layer``; ``_onednn``: the same
+product through oneDNN, ``optim.linear=onednn``, where this torch has it); and the bound
 for overlapping collection with learning, ``(t_collect + t_update) / max(t_collect, t_update)``
 applied to the measured times (on this 2-core machine both phases already use both cores).
 Rounds are repeated and the median taken, because the machine is shared and noisy.
@@ -44,6 +45,7 @@ from torchrl.envs import TransformedEnv
 
 from torchrl_dexgrasp.algorithms.ppo import PPO, PPOLossConfig, PPOOptimConfig, minibatch_step, update_autocast
 from torchrl_dexgrasp.envs import DexGraspEnv, state_observation
+from torchrl_dexgrasp.modules.linear import onednn_linear, onednn_missing
 from torchrl_dexgrasp.modules.mlp import make_actor_critic
 from torchrl_dexgrasp.objects.builtin import builtin_task
 from torchrl_dexgrasp.runners import CheckpointConfig, CollectorConfig, learner_device
@@ -155,25 +157,36 @@ VARIANTS = {"compile": {"compile": True}, "fused": {"adam": "fused"},
             # another schedule than Table B's (not the same algorithm: measure its learning before using it)
             "epochs3": {"epochs": 3},
             "epochs3+floss+compile+before+fused": {"epochs": 3, "fused_loss": True, "compile": True,
-                                                   "kl_timing": "before_step", "adam": "fused"}}  # fmt: skip
+                                                   "kl_timing": "before_step", "adam": "fused"},
+            # the networks' linear layers through oneDNN (optim.linear=onednn; =auto, in optim=fast, picks it
+            # on AMD CPUs with AVX-512, where MKL runs its AVX2 path), alone and with the other fast settings
+            "onednn": {"linear": "onednn"},
+            "onednn+floss+compile+before+fused": {"linear": "onednn", "fused_loss": True, "compile": True,
+                                                  "kl_timing": "before_step", "adam": "fused"}}  # fmt: skip
 #: the variants' settings that are the loss's (the schedule), not the optimiser's
 SCHEDULE = ("epochs", "minibatches")
 
 
-def bench_matmul(dtype: torch.dtype, threads: int, reps: int = 10, shape: tuple[int, int, int] = (2048, 1024, 1024)
-                 ) -> float:  # fmt: skip
+def bench_matmul(dtype: torch.dtype, threads: int, reps: int = 10, shape: tuple[int, int, int] = (2048, 1024, 1024),
+                 backend: str = "aten") -> float:  # fmt: skip
     """GFLOP/s of an ``m x k @ k x n`` matmul; by default 2048x1024 @ 1024x1024 (a paper-size layer on
-    one minibatch); the median of ``reps`` timed calls (at least 20 for a small one)."""
+    one minibatch); the median of ``reps`` timed calls (at least 20 for a small one). ``backend``:
+    torch's ``a @ b`` ("aten") or a linear layer's product through oneDNN ("onednn", modules/linear.py)."""
     torch.set_num_threads(threads)
     m, k, n = shape
     a, b = torch.randn(m, k, dtype=dtype), torch.randn(k, n, dtype=dtype)
-    a @ b
+    if backend == "onednn":
+        b_t = b.t().contiguous()  # a layer's weight, [n, k]
+        product = lambda: onednn_linear(a, b_t, None)  # noqa: E731
+    else:
+        product = lambda: a @ b  # noqa: E731
+    product()
     inner = max(1, 2 * 10**8 // (2 * m * k * n))  # calls per timing: ~0.2 GFLOP each
     times = []
     for _ in range(max(reps, 1 if m * k * n >= 10**9 else 20)):
         start = time.perf_counter()
         for _ in range(inner):
-            a @ b
+            product()
         times.append((time.perf_counter() - start) / inner)
     return 2 * m * k * n / statistics.median(times) / 1e9
 
@@ -252,6 +265,9 @@ def main() -> None:
             env = make_env(num_envs)
             actor, _ = make_actor_critic(218, 24, hidden)
             row = {"matmul_gflops_layer": bench_matmul(torch.float32, cores, 2 if args.quick else 10, layer)}
+            if onednn_missing() is None:  # the same layer's product through oneDNN (optim.linear=onednn)
+                row["matmul_gflops_layer_onednn"] = bench_matmul(torch.float32, cores, 2 if args.quick else 10, layer,
+                                                                 backend="onednn")  # fmt: skip
             for threads in sorted({1, cores}):  # the runner's default collector.policy_threads=1, and all
                 torch.set_num_threads(threads)
                 suffix = "" if threads == 1 else f"_{threads}t"
@@ -291,8 +307,10 @@ def main() -> None:
         for variant in args.variants:
             med[f"train_{variant}_fps"] = statistics.median(r[f"train_{variant}"]["fps"] for r in rows)
         if device.type == "cpu":  # the peaks are the CPU's: no bound for a learner elsewhere
-            med.update(flop_bound(num_envs * 8, flops, med["env_fps"], {
-                "matmul": out["matmul_gflops"][f"fp32_{cores}t"], "layer": med["matmul_gflops_layer"]}))
+            peaks = {"matmul": out["matmul_gflops"][f"fp32_{cores}t"], "layer": med["matmul_gflops_layer"]}
+            if "matmul_gflops_layer_onednn" in med:
+                peaks["layer_onednn"] = med["matmul_gflops_layer_onednn"]
+            med.update(flop_bound(num_envs * 8, flops, med["env_fps"], peaks))
         out["sizes"][name] = {"num_envs": num_envs, "hidden": list(hidden), "minibatch": minibatch,
                               "update_gflop": flops / 1e9, "median": med,
                               "rounds": rows}  # fmt: skip

@@ -58,7 +58,7 @@ def _other_value(path: str, default, kind):
     choices = {"env.objects": "procedural", "loss.minibatches": 8, "curriculum.kind": "ocl",
                "curriculum.levels": [1, 8, 32],
                "curriculum.stage_frames": [1000, 2000, 3000], "env.reward": "paper", "optim.kl": "approx",
-               "optim.precision": "bf16", "optim.adam": "fused",
+               "optim.precision": "bf16", "optim.adam": "fused", "optim.linear": "onednn",
                "logger.backend": "csv", "device": "cuda:1", "env.benchmark_preset": "tiny",
                "env.split": "unseen_object",
                "model.obs_key": "obs", "env.category": "sphere", "tasks.objects": "procedural", "policy": "a/run",

@@ -14,6 +14,7 @@ from torchrl.objectives.value import GAE
 
 from torchrl_dexgrasp.algorithms.base import Algorithm
 from torchrl_dexgrasp.configs.algorithms import PPOLossConfig, PPOOptimConfig, check_minibatches
+from torchrl_dexgrasp.modules.linear import resolve_linear_backend, use_linear_backend
 from torchrl_dexgrasp.modules.mlp import find_norm, find_state_independent_scale, norm_key
 from torchrl_dexgrasp.modules.specs import PolicySpec
 from torchrl_dexgrasp.modules.vision import FrozenFeatures
@@ -171,6 +172,10 @@ class PPO(Algorithm):
         self.modules = {"actor": actor, "critic": critic}
         self.spec = spec
         lc, oc = self.cfg_loss, self.cfg_optim
+        #: the library of the networks' linear layers, ``optim.linear`` resolved (modules/linear.py); the
+        #: layers are switched in place, so the collector's policy (this actor) runs it too
+        self.linear = resolve_linear_backend(oc.linear, self.device.type)
+        use_linear_backend((actor, critic), self.linear)
         self.loss_fn = ClipPPOLoss(actor, critic, clip_epsilon=lc.clip_epsilon, entropy_coeff=lc.entropy_coeff,
                                    entropy_bonus=lc.entropy_coeff > 0, critic_coeff=lc.value_coeff,
                                    loss_critic_type="l2", normalize_advantage=False)  # fmt: skip
@@ -254,7 +259,8 @@ class PPO(Algorithm):
                 "train/kl": sum(kls) / len(kls), "train/kl_last": kls[-1], "train/lr": self.optim.param_groups[0]["lr"],
                 "train/lr_mean": sum(lrs) / len(lrs), "train/std": policy_std(self.actor),
                 "train/loc_abs": flat["loc"].abs().mean().item(),
-                "train/critic_warmup": 0.0, "train/bf16": float(self.precision == "bf16")}  # fmt: skip
+                "train/critic_warmup": 0.0, "train/bf16": float(self.precision == "bf16"),
+                "train/onednn": float(self.linear == "onednn")}  # fmt: skip
 
     def _critic_update(self, flat: TensorDictBase) -> dict[str, float]:
         """``optim.critic_warmup_frames``: the epochs and minibatches of an update with the critic's
@@ -273,7 +279,8 @@ class PPO(Algorithm):
                 self.optim.step()  # the actor's parameters have no gradient: Adam leaves them
         return {"train/loss_critic": loss.item(), "train/lr": self.optim.param_groups[0]["lr"],
                 "train/std": policy_std(self.actor), "train/loc_abs": flat["loc"].abs().mean().item(),
-                "train/critic_warmup": 1.0, "train/bf16": float(self.precision == "bf16")}  # fmt: skip
+                "train/critic_warmup": 1.0, "train/bf16": float(self.precision == "bf16"),
+                "train/onednn": float(self.linear == "onednn")}  # fmt: skip
 
     #: a callable adding a term to every minibatch's loss (None for PPO; DAPG's behaviour cloning)
     auxiliary_loss = None

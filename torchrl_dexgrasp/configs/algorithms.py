@@ -53,6 +53,9 @@ class PPOOptimConfig:
     max_grad_norm: float = 1.0
     precision: str = "fp32"  # "bf16": autocast the update's forward passes; "auto": bf16 where it pays (auto_precision)
     adam: str = "default"  # torch's Adam implementation: "default" (single-tensor on CPU), "foreach" or "fused"
+    # the library of the actor's and critic's fp32 linear layers on a CPU, in collection and update:
+    # "aten" (torch's: MKL), "onednn" or "auto" (oneDNN on AMD CPUs with AVX-512; modules/linear.py)
+    linear: str = "aten"
     compile: bool = False  # torch.compile the loss (forward and backward); the first update compiles (about a minute)
     # ClipPPOLoss's terms computed on the actor's and critic's tensors in one function (objectives/gaussian_ppo.py:
     # no distribution objects or tensordicts per minibatch; equal to float rounding); with compile, that is compiled
@@ -84,15 +87,18 @@ class PPOOptimConfig:
             raise ValueError("optim.kl_timing=before_step reads the analytic KL: use optim.kl=analytic")
         if self.precision not in ("fp32", "bf16", "auto"):
             raise ValueError(f"optim.precision must be 'fp32', 'bf16' or 'auto', got {self.precision!r}")
+        if self.linear not in ("aten", "onednn", "auto"):
+            raise ValueError(f"optim.linear must be 'aten', 'onednn' or 'auto', got {self.linear!r}")
         if self.adam not in ADAM_IMPLS:
             raise ValueError(f"optim.adam must be 'default', 'foreach' or 'fused', got {self.adam!r}")
 
 
 #: ``optim=fast`` in the PPO recipes (recipe group ``optim``): the fastest update of the same schedule on
 #: a CPU (1.6x the default update at the CPU preset; docs/ppo.md): ClipPPOLoss's terms on tensors, compiled
-#: (a C++ compiler at run time, about a minute's compilation in the first update), fused Adam, and the KL
-#: read before the step as the reference does; ``optim=default`` is the dataclass's own
-FAST_OPTIM = {"fused_loss": True, "compile": True, "adam": "fused", "kl_timing": "before_step"}
+#: (a C++ compiler at run time, about a minute's compilation in the first update), fused Adam, the KL
+#: read before the step as the reference does, and oneDNN's linear layers where MKL lags (AMD with
+#: AVX-512); ``optim=default`` is the dataclass's own
+FAST_OPTIM = {"fused_loss": True, "compile": True, "adam": "fused", "kl_timing": "before_step", "linear": "auto"}
 #: the options of the recipe group ``optim`` (the PPO and curriculum recipes): the fields each sets
 OPTIM_PRESETS = {"default": {}, "fast": FAST_OPTIM}
 

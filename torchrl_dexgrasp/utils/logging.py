@@ -115,6 +115,15 @@ def cpu_info() -> tuple[str, list[str]]:
     return model, sorted(f for f in flags if f.startswith(("avx512", "amx", "avx2", "fma")))
 
 
+def cpu_vendor() -> str:
+    """The CPU's vendor id from /proc/cpuinfo ("GenuineIntel", "AuthenticAMD"), or "" where unknown."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return ""
+    return next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("vendor_id")), "")
+
+
 def run_metadata(seed: int, preset: str) -> dict:
     """Commit (and whether the tree was dirty), package versions, seed, preset and the machine:
     what every result file records."""
