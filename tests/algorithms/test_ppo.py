@@ -19,10 +19,10 @@ def _batch(actor, n=4, t=8):
     return td
 
 
-def _random_batch(n=8, t=4, d=12, extra=False):
+def _random_batch(n=8, t=4, d=12, extra=False, hidden=(16,)):
     """A small actor-critic and a random [n, t] batch it acted on (episodes end at the last step)."""
     torch.manual_seed(0)
-    actor, critic = make_actor_critic(d, 3, hidden=(16,))
+    actor, critic = make_actor_critic(d, 3, hidden=hidden)
     done = torch.zeros(n, t, 1, dtype=torch.bool)
     done[:, -1] = True
     data = TensorDict({"observation": torch.randn(n, t, d),

@@ -12,6 +12,7 @@ from torch import nn
 from torchrl_dexgrasp.algorithms.ppo import PPO
 from torchrl_dexgrasp.configs.algorithms import PPOLossConfig, PPOOptimConfig
 from torchrl_dexgrasp.modules.linear import (
+    MIN_WIDTH,
     OneDNNLinear,
     auto_linear_backend,
     onednn_linear,
@@ -28,7 +29,7 @@ def _pair(bias: bool = True):
     torch.manual_seed(0)
     ref = nn.Sequential(nn.Linear(20, 32, bias=bias), nn.ELU(), nn.Linear(32, 5, bias=bias))
     fast = copy.deepcopy(ref)
-    assert use_linear_backend(fast, "onednn") == 2
+    assert use_linear_backend(fast, "onednn", min_width=1) == 2
     return ref, fast
 
 
@@ -64,10 +65,18 @@ def test_switching_keeps_parameters_and_state_dict_and_switches_back():
     ref, fast = _pair()
     assert list(fast.state_dict()) == list(ref.state_dict())
     assert all(torch.equal(a, b) for a, b in zip(fast.state_dict().values(), ref.state_dict().values()))
-    assert use_linear_backend([fast], "aten") == 2
+    assert use_linear_backend([fast], "aten") == 0
     assert all(type(m) is nn.Linear for m in fast if isinstance(m, nn.Linear))
     with pytest.raises(ValueError, match="backend must be 'aten' or 'onednn', got 'auto'"):
         use_linear_backend(fast, "auto")
+
+
+def test_only_layers_at_least_min_width_wide_in_and_out_go_to_onednn():
+    actor, critic = make_actor_critic(218, 24, hidden=(256, 256, 128))
+    assert use_linear_backend((actor, critic), "onednn") == 6  # 3 hidden layers each; the heads stay torch's
+    heads = [m for m in (*actor.modules(), *critic.modules()) if type(m) is nn.Linear]
+    assert sorted(m.out_features for m in heads) == [1, 24]  # the value and the action's mean
+    assert all(min(m.in_features, m.out_features) < MIN_WIDTH for m in heads)
 
 
 @needs_onednn
@@ -108,7 +117,7 @@ def test_auto_takes_onednn_only_on_amd_with_avx512():
 def test_ppo_with_onednn_switches_the_shared_actor_and_updates_as_aten_does():
     from tests.algorithms.test_ppo import _random_batch
 
-    actor, critic, data = _random_batch()
+    actor, critic, data = _random_batch(d=MIN_WIDTH, hidden=(MIN_WIDTH,))  # one layer oneDNN takes in each
     algos = [PPO(*copy.deepcopy((actor, critic)), PPOLossConfig(epochs=2, minibatches=2), PPOOptimConfig(linear=k))
              for k in ("aten", "onednn")]  # fmt: skip
     assert [a.linear for a in algos] == ["aten", "onednn"]

@@ -7,7 +7,8 @@ about half oneDNN's speed (docs/results.md, "oneDNN for the linear layers"). :fu
 switches every ``nn.Linear`` of a module to :class:`OneDNNLinear` (the same parameters and state
 dict; forward and backward through oneDNN) or back, in place. The two round differently (float32
 sums in another order, about 1e-7 relative), so the default stays ``aten``; ``optim.linear=auto``
-(part of ``optim=fast``) takes oneDNN only where it was measured faster, see :func:`auto_linear_backend`.
+(part of ``optim=fast``) takes oneDNN only where it was measured faster, see :func:`auto_linear_backend`,
+and only for layers at least :data:`MIN_WIDTH` wide.
 
 oneDNN runs on torch's OpenMP threads (``torch.set_num_threads`` applies). A layer falls back to
 ``nn.Linear``'s own forward where oneDNN would not be the same computation or cannot run: a non-CPU
@@ -22,6 +23,10 @@ from torch import nn
 
 #: the values of ``optim.linear``
 LINEAR_BACKENDS = ("aten", "onednn", "auto")
+#: the narrowest layer (fewer inputs or outputs) that :func:`use_linear_backend` gives oneDNN: narrower
+#: products ran slower through it (0.4-0.9x at widths 32-64, 1.6x at 128, 2x from 256, for 512 rows on
+#: an AMD EPYC with AVX-512; docs/results.md), so the output heads (24 actions, 1 value) stay torch's
+MIN_WIDTH = 128
 
 
 def onednn_missing() -> str | None:
@@ -105,18 +110,19 @@ def resolve_linear_backend(backend: str, device_type: str = "cpu") -> str:
     return backend
 
 
-def use_linear_backend(modules, backend: str) -> int:
-    """Switch every ``nn.Linear`` inside ``modules`` (a module or an iterable of them) to ``backend``
-    ("aten" or "onednn"; resolve "auto" first) in place; the number of layers. Parameters, buffers
-    and state-dict keys are unchanged."""
+def use_linear_backend(modules, backend: str, min_width: int = MIN_WIDTH) -> int:
+    """Switch the ``nn.Linear`` layers inside ``modules`` (a module or an iterable of them) to ``backend``
+    ("aten" or "onednn"; resolve "auto" first) in place: to oneDNN those at least ``min_width`` wide in
+    and out (:data:`MIN_WIDTH`), the others to torch's; the number of layers oneDNN runs. Parameters,
+    buffers and state-dict keys are unchanged."""
     if backend not in ("aten", "onednn"):
         raise ValueError(f"use_linear_backend: backend must be 'aten' or 'onednn', got {backend!r}")
-    cls = OneDNNLinear if backend == "onednn" else nn.Linear
     modules = [modules] if isinstance(modules, nn.Module) else list(modules)
     count = 0
     for module in modules:
         for layer in module.modules():
             if type(layer) in (nn.Linear, OneDNNLinear):
-                layer.__class__ = cls
-                count += 1
+                wide = min(layer.in_features, layer.out_features) >= min_width
+                layer.__class__ = OneDNNLinear if backend == "onednn" and wide else nn.Linear
+                count += layer.__class__ is OneDNNLinear
     return count
