@@ -4,8 +4,8 @@ sgemm in the x86 wheels) or oneDNN (``onednn``), the other GEMM library those wh
 MKL picks its kernels by CPU vendor: on an AMD CPU with AVX-512 it runs its AVX2 path, and a
 ``[512, 256] x [256, 256]`` product there (the CPU preset's minibatch through a hidden layer) ran at
 about half oneDNN's speed (docs/results.md, "oneDNN for the linear layers"). :func:`use_linear_backend`
-switches every ``nn.Linear`` of a module to :class:`OneDNNLinear` (the same parameters and state
-dict; forward and backward through oneDNN) or back, in place. The two round differently (float32
+switches the wide ``nn.Linear`` layers of a module to :class:`OneDNNLinear` (the same parameters and
+state dict; forward and backward through oneDNN) or back, in place. The two round differently (float32
 sums in another order, about 1e-7 relative), so the default stays ``aten``; ``optim.linear=auto``
 (part of ``optim=fast``) takes oneDNN only where it was measured faster, see :func:`auto_linear_backend`,
 and only for layers at least :data:`MIN_WIDTH` wide.
@@ -84,9 +84,9 @@ class OneDNNLinear(nn.Linear):
 
 
 def auto_linear_backend(vendor: str | None = None, cpu_flags: list[str] | None = None) -> str:
-    """``optim.linear=auto``: ``"onednn"`` on an AMD CPU with AVX-512 (MKL's AVX2 path there; oneDNN
-    measured 1.3x on the fast update), ``"aten"`` elsewhere (Intel: MKL's own CPUs; AMD without AVX-512:
-    not measured) and where oneDNN cannot run."""
+    """``optim.linear=auto``: ``"onednn"`` on an AMD CPU with AVX-512 (MKL's AVX2 path there; training
+    measured 1.58x faster at the paper's sizes, 1.11x with the fast update at the CPU preset), ``"aten"``
+    elsewhere (Intel: MKL's own CPUs; AMD without AVX-512: not measured) and where oneDNN cannot run."""
     if onednn_missing() is not None:
         return "aten"
     from torchrl_dexgrasp.utils.logging import cpu_info, cpu_vendor
@@ -106,7 +106,7 @@ def resolve_linear_backend(backend: str, device_type: str = "cpu") -> str:
     if backend == "auto":
         return auto_linear_backend()
     if backend == "onednn" and (why := onednn_missing()) is not None:
-        raise RuntimeError(f"optim.linear=onednn: {why}; use optim.linear=aten")
+        raise ValueError(f"optim.linear=onednn: {why}; use optim.linear=aten")
     return backend
 
 
