@@ -12,7 +12,8 @@ generalist):
   actions, no policy: the ceiling;
 * ``train_r{r}[_t{T}][_bf16][_fused]``: ``run_vision_recipe`` with ``distill.replay_ratio=r``,
   ``collector.rollout_steps=T`` (1, the preset's, unless said) and ``distill.precision=bf16``
-  where said (``--precisions``; ``_fused``/``_foreach``: ``distill.adam``, ``--adams``), for the
+  where said (``--precisions``; ``_fused``/``_foreach``: ``distill.adam``, ``--adams``; ``_onednn``:
+  ``distill.linear=onednn``, ``--linears``), for the
   same frames at every T
   (every update: T env steps of every env with the student acting and the teacher labelling, then
   ``distill.epochs`` epochs over ``r x 64 x T`` buffered samples in ``distill.minibatches``
@@ -71,7 +72,8 @@ def bench_env(cfg, steps: int) -> float:
 
 
 def bench_train(overrides: list[str], ratio: float, rollout_steps: int, updates: int, num_envs: int,
-                precision: str = "fp32", adam: str = "default", policy_threads: int | None = None) -> dict:  # fmt: skip
+                precision: str = "fp32", adam: str = "default", policy_threads: int | None = None,
+                linear: str = "aten") -> dict:  # fmt: skip
     """The vision distillation of ``num_envs`` envs for ``updates`` updates of ``rollout_steps`` env
     steps at ``replay_ratio=ratio``, ``distill.precision=precision`` and ``distill.adam=adam``: the
     runner's timings."""
@@ -81,7 +83,8 @@ def bench_train(overrides: list[str], ratio: float, rollout_steps: int, updates:
             overrides = [*overrides, f"collector.policy_threads={policy_threads}"]
         cfg, raw = vision_config([*overrides, f"distill.replay_ratio={ratio}", f"collector.total_frames={frames}",
                                   f"collector.rollout_steps={rollout_steps}", f"distill.precision={precision}",
-                                  f"distill.adam={adam}", "eval.episodes_per_task=0", "eval.every=0",
+                                  f"distill.adam={adam}", f"distill.linear={linear}", "eval.episodes_per_task=0",
+                                  "eval.every=0",
                                   "logger.backend=none"])  # fmt: skip
         final = run_vision_recipe(cfg, raw, Path(tmp))["final"]
     return {"fps": final["time/fps"], "collect_s": final["time/collect_s"], "update_s": final["time/update_s"],
@@ -90,13 +93,15 @@ def bench_train(overrides: list[str], ratio: float, rollout_steps: int, updates:
 
 
 def variant(ratio: float, rollout_steps: int, precision: str = "fp32", adam: str = "default",
-            policy_threads: int | None = None) -> str:  # fmt: skip
+            policy_threads: int | None = None, linear: str = "aten") -> str:  # fmt: skip
     """A measurement's key: ``r{replay_ratio}`` plus ``_t{rollout_steps}`` where it is not 1,
-    ``_{precision}`` where it is not fp32, ``_{adam}`` where it is not the default Adam and
-    ``_pt{policy_threads}`` where ``collector.policy_threads`` is set (not the preset's)."""
+    ``_{precision}`` where it is not fp32, ``_{adam}`` where it is not the default Adam,
+    ``_pt{policy_threads}`` where ``collector.policy_threads`` is set (not the preset's) and
+    ``_{linear}`` where ``distill.linear`` is not torch's."""
     return (f"r{ratio:g}" + (f"_t{rollout_steps}" if rollout_steps != 1 else "")
             + (f"_{precision}" if precision != "fp32" else "") + (f"_{adam}" if adam != "default" else "")
-            + (f"_pt{policy_threads}" if policy_threads is not None else ""))
+            + (f"_pt{policy_threads}" if policy_threads is not None else "")
+            + (f"_{linear}" if linear != "aten" else ""))
 
 
 def main() -> None:
@@ -113,6 +118,8 @@ def main() -> None:
                         help="distill.precision of the update (bf16: autocast, for CPUs with AMX/AVX512-BF16)")
     parser.add_argument("--adams", nargs="+", default=["default"], choices=["default", "foreach", "fused"],
                         help="distill.adam of the update")
+    parser.add_argument("--linears", nargs="+", default=["aten"], choices=["aten", "onednn"],
+                        help="distill.linear (the student's linear layers: torch's MKL or oneDNN)")
     parser.add_argument("--policy-threads", type=int, nargs="+", default=[None],
                         help="collector.policy_threads (torch threads of the collecting policy; 0: all; "
                              "default: the preset's)")  # fmt: skip
@@ -132,20 +139,20 @@ def main() -> None:
     cfg, _ = vision_config(overrides)
     n = cfg.env.num_envs
     variants = list(itertools.product(args.ratios, args.rollout_steps, args.precisions, args.adams,
-                                      args.policy_threads))
+                                      args.policy_threads, args.linears))
     rows = []
     for r in range(rounds):
         row = {"env_fps": bench_env(cfg, 5 if args.quick else args.env_steps)}
-        for ratio, steps, precision, adam, pt in variants:
-            res = bench_train(overrides, ratio, steps, max(1, updates // steps), n, precision, adam, pt)
-            key = variant(ratio, steps, precision, adam, pt)
+        for ratio, steps, precision, adam, pt, linear in variants:
+            res = bench_train(overrides, ratio, steps, max(1, updates // steps), n, precision, adam, pt, linear)
+            key = variant(ratio, steps, precision, adam, pt, linear)
             row[f"train_{key}"] = res
             row[f"ratio_train_{key}_env"] = res["fps"] / row["env_fps"]
         rows.append(row)
         print(f"round {r}", json.dumps(row))
     med = {"env_fps": statistics.median(r["env_fps"] for r in rows)}
-    for ratio, steps, precision, adam, pt in variants:
-        key = variant(ratio, steps, precision, adam, pt)
+    for ratio, steps, precision, adam, pt, linear in variants:
+        key = variant(ratio, steps, precision, adam, pt, linear)
         med[f"train_{key}_fps"] = statistics.median(r[f"train_{key}"]["fps"] for r in rows)
         med[f"ratio_train_{key}_env"] = statistics.median(r[f"ratio_train_{key}_env"] for r in rows)
         med[f"update_over_collect_{key}"] = statistics.median(

@@ -137,3 +137,19 @@ def test_make_actor_critic_is_unchanged_by_default():
     actor, critic = make_actor_critic(12, 3, hidden=(16,))
     algo = PPO(actor, critic)
     assert algo.linear == "aten" and not any(type(m) is OneDNNLinear for m in actor.modules())
+
+
+@needs_onednn
+def test_distillation_switches_the_student_not_its_teachers():
+    from tests.algorithms.test_distillation import _teachers, route_by_task
+    from torchrl_dexgrasp.algorithms.distillation import Distillation
+    from torchrl_dexgrasp.configs.algorithms import DistillConfig
+
+    actor, critic = make_actor_critic(218, 24, hidden=(MIN_WIDTH,))
+    teachers, nets = _teachers()
+    algo = Distillation(actor, critic, teachers, route_by_task, DistillConfig(linear="onednn"))
+    assert algo.linear == "onednn"
+    assert sum(type(m) is OneDNNLinear for m in (*actor.modules(), *critic.modules())) == 2  # 218 -> 128, not the heads
+    assert not any(type(m) is OneDNNLinear for net in nets for m in net.modules())
+    with pytest.raises(ValueError, match="distill.linear must be 'aten', 'onednn' or 'auto', got 'x'"):
+        DistillConfig(linear="x")

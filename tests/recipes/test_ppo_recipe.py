@@ -72,6 +72,7 @@ def _other_value(path: str, default, kind):
                "model.transpn.embed": 8, "model.transpn.heads": 2, "model.pn.out_dim": 32, "loop": True,
                "teachers": "a/run", "igsl.teachers_from": "a/run",
                "distill.act": "teacher", "distill.precision": "bf16", "distill.adam": "fused",
+               "distill.linear": "onednn",
                "collector.backend": "ray", "optim.kl_timing": "before_step", "dapg.demo_actions": "sample",
                "gail.demo_actions": "sample"}  # fmt: skip
     if path in choices:

@@ -27,6 +27,7 @@ from torchrl_dexgrasp.algorithms.base import Algorithm
 from torchrl_dexgrasp.algorithms.ppo import make_adam, update_autocast
 from torchrl_dexgrasp.configs.algorithms import DistillConfig
 from torchrl_dexgrasp.modules.ensemble import StackedModules
+from torchrl_dexgrasp.modules.linear import resolve_linear_backend, use_linear_backend
 from torchrl_dexgrasp.modules.mlp import find_norm, find_state_independent_scale, norm_key
 from torchrl_dexgrasp.modules.specs import PolicySpec
 from torchrl_dexgrasp.objectives import DAggerValueLoss
@@ -122,6 +123,10 @@ class Distillation(Algorithm):
         self.modules = {"actor": actor, "critic": critic}
         self.spec = spec
         c = self.cfg
+        #: the library of the student's linear layers, ``distill.linear`` resolved (modules/linear.py); the
+        #: teachers are stacked (vmapped) and keep torch's
+        self.linear = resolve_linear_backend(c.linear, self.device.type)
+        use_linear_backend((actor, critic), self.linear)
         self.loss_fn = DAggerValueLoss(actor, critic, value_clip=c.value_clip, value_coeff=c.value_coeff)
         self.optim_actor = make_adam(actor.parameters(), c.lr, c.adam)
         self.optim_critic = make_adam(critic.parameters(), c.lr, c.adam)
@@ -176,7 +181,7 @@ class Distillation(Algorithm):
             set_state_independent_std(self.actor, self.teacher_var.sqrt())
         return {"train/loss_actor": actor_losses[-1], "train/loss_actor_mean": sum(actor_losses) / len(actor_losses),
                 "train/loss_critic": critic_losses[-1], "train/buffer": len(self.buffer),
-                "train/actor_samples": len(stored)}  # fmt: skip
+                "train/actor_samples": len(stored), "train/onednn": float(self.linear == "onednn")}  # fmt: skip
 
     def _epoch(self, loss_of, optim: torch.optim.Optimizer, data: TensorDictBase) -> list[float]:
         """One shuffled pass of ``minibatches`` optimiser steps on ``loss_of(minibatch)``."""

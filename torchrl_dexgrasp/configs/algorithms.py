@@ -133,6 +133,9 @@ class DistillConfig:
     # fp32); no faster at the vision CPU preset on an AMX Xeon (docs/vision.md), for wider students
     precision: str = "fp32"
     adam: str = "default"  # the actor's and critic's Adam: "foreach" / "fused" are faster and round differently
+    # the library of the student's fp32 linear layers on a CPU (collection and update), as PPO's optim.linear:
+    # "aten" (torch's: MKL), "onednn" or "auto" (oneDNN on AMD CPUs with AVX-512; modules/linear.py)
+    linear: str = "aten"
     # the student's (state-independent) std, which the DAgger loss (on means) never trains: "own" keeps
     # the one it was built or cloned with; "teachers" sets it after every update to the root mean square
     # of the routed teachers' std over every sample labelled so far, so that a PPO fine-tuning of the
@@ -142,6 +145,8 @@ class DistillConfig:
     def __post_init__(self):
         if self.student_std not in ("own", "teachers"):
             raise ValueError(f"distill.student_std must be 'own' or 'teachers', got {self.student_std!r}")
+        if self.linear not in ("aten", "onednn", "auto"):
+            raise ValueError(f"distill.linear must be 'aten', 'onednn' or 'auto', got {self.linear!r}")
         if self.adam not in ADAM_IMPLS:
             raise ValueError(f"distill.adam must be 'default', 'foreach' or 'fused', got {self.adam!r}")
         if self.precision not in ("fp32", "bf16"):
