@@ -8,10 +8,12 @@ import copy
 import pytest
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from torchrl_dexgrasp.algorithms.ppo import PPO
 from torchrl_dexgrasp.configs.algorithms import PPOLossConfig, PPOOptimConfig
 from torchrl_dexgrasp.modules.linear import (
+    MIN_ROWS,
     MIN_WIDTH,
     OneDNNLinear,
     auto_linear_backend,
@@ -45,9 +47,9 @@ def _grads(net, x):
 def test_onednn_layers_compute_the_same_forward_and_gradients_to_rounding(bias):
     ref, fast = _pair(bias)
     assert all(type(m) is OneDNNLinear for m in fast if isinstance(m, nn.Linear))
-    x = torch.randn(6, 3, 20)  # leading dims are flattened into the product's rows and restored
+    x = torch.randn(MIN_ROWS // 4, 4, 20)  # leading dims are flattened into the product's rows and restored
     (y0, gx0, gp0), (y1, gx1, gp1) = _grads(ref, x), _grads(fast, x)
-    assert y1.shape == (6, 3, 5) and y1.dtype == torch.float32
+    assert y1.shape == (MIN_ROWS // 4, 4, 5) and y1.dtype == torch.float32
     torch.testing.assert_close(y1, y0, rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(gx1, gx0, rtol=1e-5, atol=1e-5)
     for a, b in zip(gp1, gp0):
@@ -80,21 +82,42 @@ def test_only_layers_at_least_min_width_wide_in_and_out_go_to_onednn():
 
 
 @needs_onednn
-def test_falls_back_to_torch_where_onednn_would_differ():
+def test_a_batch_of_fewer_than_min_rows_runs_torchs_product(monkeypatch):
+    import torchrl_dexgrasp.modules.linear as linear
+
+    calls = []
+    monkeypatch.setattr(linear, "onednn_linear", lambda *args: calls.append(args[0].shape) or F.linear(*args))
+    _, fast = _pair()
+    fast(torch.randn(MIN_ROWS - 1, 20))
+    assert calls == []
+    fast(torch.randn(MIN_ROWS // 2, 2, 20))
+    assert calls == [(MIN_ROWS, 20), (MIN_ROWS, 32)]
+
+
+@needs_onednn
+def test_falls_back_to_torch_where_onednn_would_differ(monkeypatch):
+    import torchrl_dexgrasp.modules.linear as linear
+
+    calls = []
+    monkeypatch.setattr(linear, "onednn_linear", lambda *args: calls.append(1) or F.linear(*args))
     ref, fast = _pair()
-    x = torch.randn(4, 20)
+    x = torch.randn(MIN_ROWS, 20)  # enough rows for oneDNN
+    fast(x)
+    assert len(calls) == 2  # the control: both layers through oneDNN
+    calls.clear()
     with torch.autocast("cpu", dtype=torch.bfloat16):  # bf16 is autocast's: the layer is nn.Linear's
         assert fast(x).dtype == torch.bfloat16
     assert fast.double()(x.double()).dtype == torch.float64
     fast.float()
-    batched = torch.func.vmap(fast)(torch.randn(3, 4, 20))  # inside a functorch transform
-    assert batched.shape == (3, 4, 5)
+    xs = torch.randn(3, MIN_ROWS, 20)
+    torch.testing.assert_close(torch.func.vmap(fast)(xs), ref(xs))  # inside a functorch transform
+    assert calls == []
 
 
 @needs_onednn
 def test_a_compiled_onednn_mlp_matches_eager_torch():
     ref, fast = _pair()
-    x = torch.randn(8, 20)
+    x = torch.randn(MIN_ROWS, 20)
     (y0, gx0, gp0) = _grads(ref, x)
     (y1, gx1, gp1) = _grads(torch.compile(fast), x)
     torch.testing.assert_close(y1, y0, rtol=1e-5, atol=1e-6)
@@ -117,7 +140,8 @@ def test_auto_takes_onednn_only_on_amd_with_avx512():
 def test_ppo_with_onednn_switches_the_shared_actor_and_updates_as_aten_does():
     from tests.algorithms.test_ppo import _random_batch
 
-    actor, critic, data = _random_batch(d=MIN_WIDTH, hidden=(MIN_WIDTH,))  # one layer oneDNN takes in each
+    # one layer oneDNN takes in each net, and minibatches of MIN_ROWS samples
+    actor, critic, data = _random_batch(n=MIN_ROWS // 4, t=8, d=MIN_WIDTH, hidden=(MIN_WIDTH,))
     algos = [PPO(*copy.deepcopy((actor, critic)), PPOLossConfig(epochs=2, minibatches=2), PPOOptimConfig(linear=k))
              for k in ("aten", "onednn")]  # fmt: skip
     assert [a.linear for a in algos] == ["aten", "onednn"]

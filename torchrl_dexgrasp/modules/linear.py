@@ -13,7 +13,8 @@ and only for layers at least :data:`MIN_WIDTH` wide.
 oneDNN runs on torch's OpenMP threads (``torch.set_num_threads`` applies). A layer falls back to
 ``nn.Linear``'s own forward where oneDNN would not be the same computation or cannot run: a non-CPU
 or non-float32 tensor, under autocast (bf16 is autocast's job), inside a functorch transform (vmap,
-grad: the stacked specialists and torchrl's vectorised value estimates).
+grad: the stacked specialists and torchrl's vectorised value estimates); and for a batch of fewer
+than :data:`MIN_ROWS` rows, where MKL's product is faster.
 """
 
 from __future__ import annotations
@@ -27,6 +28,9 @@ LINEAR_BACKENDS = ("aten", "onednn", "auto")
 #: products ran slower through it (0.4-0.9x at widths 32-64, 1.6x at 128, 2x from 256, for 512 rows on
 #: an AMD EPYC with AVX-512; docs/results.md), so the output heads (24 actions, 1 value) stay torch's
 MIN_WIDTH = 128
+#: the fewest rows (samples) a product needs to go through oneDNN; fewer run torch's (MKL's) product: at
+#: 64 rows even a 128-wide layer ran 0.58x through oneDNN (the vision student's 16-sample minibatches)
+MIN_ROWS = 256
 
 
 def onednn_missing() -> str | None:
@@ -79,8 +83,10 @@ class OneDNNLinear(nn.Linear):
                 or w.device.type != "cpu" or torch.is_autocast_enabled("cpu")
                 or torch._C._are_functorch_transforms_active()):  # fmt: skip
             return super().forward(x)
-        out = onednn_linear(x.reshape(-1, x.shape[-1]), w, self.bias)
-        return out.reshape(*x.shape[:-1], w.shape[0])
+        rows = x.reshape(-1, x.shape[-1])
+        if rows.shape[0] < MIN_ROWS:  # a small batch: MKL's product is the faster one
+            return super().forward(x)
+        return onednn_linear(rows, w, self.bias).reshape(*x.shape[:-1], w.shape[0])
 
 
 def auto_linear_backend(vendor: str | None = None, cpu_flags: list[str] | None = None) -> str:
