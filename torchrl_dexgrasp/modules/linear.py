@@ -112,7 +112,7 @@ def resolve_linear_backend(backend: str, device_type: str = "cpu") -> str:
     if backend == "auto":
         return auto_linear_backend()
     if backend == "onednn" and (why := onednn_missing()) is not None:
-        raise ValueError(f"optim.linear=onednn: {why}; use optim.linear=aten")
+        raise ValueError(f"linear=onednn (optim.linear, distill.linear): {why}; use linear=aten")
     return backend
 
 
